@@ -1,0 +1,37 @@
+"""quadhybrid: batch Monte-Carlo robustness analysis of hybrid quadrotor take-off and landing.
+
+The model, maneuvers and controllers are those of "Robust take-off and landing for a quadrotor
+vehicle" (equation numbers in the code refer to it). Everything exported here is pure and
+`jit`/`vmap`-able unless it says otherwise; float64 needs `jax_enable_x64`.
+"""
+
+from .integrate import STATUS_NAMES as STATUS_NAMES
+from .integrate import SimConfig as SimConfig
+from .integrate import Status as Status
+from .integrate import Trajectory as Trajectory
+from .integrate import Transitions as Transitions
+from .integrate import simulate as simulate
+from .integrate import simulate_batch as simulate_batch
+from .model import FF as FF
+from .model import LL as LL
+from .model import MODE_NAMES as MODE_NAMES
+from .model import TL as TL
+from .model import flow as flow
+from .model import force_z as force_z
+from .model import guard as guard
+from .model import reset as reset
+from .model import to_com as to_com
+from .model import torque_contact as torque_contact
+from .params import Environment as Environment
+from .params import Nominal as Nominal
+from .params import Params as Params
+from .params import Vehicle as Vehicle
+from .params import paper_params as paper_params
+from .params import validate_params as validate_params
+from .signals import ConstantInput as ConstantInput
+from .signals import Controller as Controller
+from .signals import Measurement as Measurement
+from .signals import PerfectSensor as PerfectSensor
+from .signals import constant_input as constant_input
+
+__version__ = "0.1.0"

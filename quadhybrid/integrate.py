@@ -1,0 +1,618 @@
+"""Event-accurate fixed-step integration of the hybrid automaton.
+
+Scheme (one step of length dt from t_k = k dt):
+
+1. *Sample.* The controller's discrete state is updated and its output computed (every step for
+   the continuous law; every `hold` steps with zero-order hold).
+2. *Settle.* If a guard holds at t_k (a controller switch can make one hold), jumps are taken at
+   that instant, each followed by the new mode's guards, up to `max_jumps` (then JUMP_CAP).
+3. *Flow.* One classical RK4 step in the current mode; the controller is evaluated at every stage.
+4. *Events.* If at the end of the step some guard surface of the mode has been crossed, the
+   crossing is localised: Illinois (bracketing regula falsi) iterations on the RK4 dense output
+   ξ(τ) = RK4(ξ_k, τ), then one Newton step written in differentiable form, so the event time
+   carries its derivative with respect to the parameters (implicit function theorem). The reset
+   is applied there, jumps are settled, and the rest of the step is integrated in the new mode;
+   up to `max_events` events per step (then EVENT_CAP).
+
+Steps 2 and 4 are expensive and rare. They run under a *batch-level* `lax.cond` (the predicate
+is "any run of the batch needs it"), so a batch pays for them only on the steps where some run
+crosses a guard; inside the branch a `vmap` selects per run. (A `lax.cond` with a batched
+predicate would become a select and cost every run both branches every step.)
+
+Guard surfaces used for localisation, per mode (the event when a value becomes >= 0):
+  LL: F_Z (-> FF), F_τ (-> TL);
+  TL: F_Z (-> FF), −θ (-> LL: the other foot touches down), θ − (π/2 − γ) (overturn);
+  FF: −(height of the lowest foot) (-> LL if |θ| <= level_tol, TL if θ > 0, else the mirror
+      contact on P1, which is not modelled and ends the run with MIRROR_CONTACT).
+The ground is never passed through: a contact is an impact whatever the sign of F_Z; with
+F_Z >= 0 the next guard check lifts off at once (a touch-and-go, recorded like any transition).
+Guard priority at one instant (MODEL_NOTES): from LL, FF before TL; from TL, FF before LL; from
+FF, LL before TL. A guard is evaluated with the input of the mode being left.
+
+Why not diffrax: its event handling under `vmap` stops or localises every run at the pace of
+the slowest, and a hybrid restart loop re-enters `diffeqsolve` per event; the batch-level
+`lax.cond` above, a fixed step count and no trajectory storage are what make a sweep fast.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from . import model
+from .model import FF, LL, TL, contact_height, flow_ff, foot_heights, force_z, theta_max, \
+    tl_accelerations, to_com, torque_contact
+from .model import flow_fused as flow
+from .model import reset_fused as reset
+from .params import Params
+from .signals import PerfectSensor
+
+__all__ = [
+    "Status", "STATUS_NAMES", "SimConfig", "Transitions", "Trajectory", "RunState",
+    "simulate", "simulate_batch", "make_config",
+]
+
+
+class Status:
+    """Per-run status codes (diffrax-style `RESULTS`): a run never raises inside a batch."""
+
+    FINISHED = 0        #: reached t_final
+    OVERTURNED = 1      #: θ reached π/2 − γ in TL (the edge of D(TL))
+    MIRROR_CONTACT = 2  #: touched down on P1 with θ < −level_tol (outside the model)
+    JUMP_CAP = 3        #: guards kept firing at one instant beyond max_jumps
+    EVENT_CAP = 4       #: more than max_events localised events within one step
+    NONFINITE = 5       #: the state became NaN or inf; the last finite state is kept
+
+
+STATUS_NAMES = ("finished", "overturned", "mirror_contact", "jump_cap", "event_cap", "nonfinite")
+
+
+class SimConfig(NamedTuple):
+    """Static configuration (hashable; a change recompiles). Times in s."""
+
+    dt: float
+    n_steps: int
+    max_transitions: int = 16   #: transitions kept per run (later ones are counted, not kept)
+    max_jumps: int = 6          #: jumps at one instant before JUMP_CAP
+    max_events: int = 3         #: localised events per step before EVENT_CAP
+    event_iters: int = 8        #: Illinois iterations before the final Newton step
+    hold: int = 1               #: controller sample period in steps
+    zoh: bool = False           #: hold u between samples (else evaluate the law at each stage)
+    save: bool = True           #: keep the trajectory
+
+
+def make_config(t_final: float, dt: float, **kw) -> SimConfig:
+    """A `SimConfig` for t in [0, t_final] with step dt (t_final rounded to a whole step)."""
+    if not (dt > 0 and t_final > 0):
+        raise ValueError(f"dt and t_final must be > 0, got dt={dt!r}, t_final={t_final!r}")
+    n = int(round(t_final / dt))
+    if n < 1:
+        raise ValueError(f"t_final={t_final!r} is shorter than one step dt={dt!r}")
+    return SimConfig(dt=float(dt), n_steps=n, **kw)
+
+
+class Transitions(NamedTuple):
+    """The first `max_transitions` mode transitions: time [s], from, to; `count` counts all."""
+
+    t: jax.Array
+    q_from: jax.Array
+    q_to: jax.Array
+    count: jax.Array
+
+
+class RunState(NamedTuple):
+    """One run's state between steps (the scan carry, per run)."""
+
+    mode: jax.Array      # () int32, the true mode
+    xi: jax.Array        # (6,) in the mode's coordinates
+    u: jax.Array         # (2,) the input applied since the last sample [N]
+    cstate: Any          # the controller's state
+    status: jax.Array    # () int32, a Status code
+    t_stop: jax.Array    # () time the status was set [s]
+    transitions: Transitions
+
+
+class Trajectory(NamedTuple):
+    """A simulated run. Per-sample arrays have n_steps + 1 rows (t = k dt, k = 0..n_steps),
+    holding the state at the start of each step after the jumps of that instant.
+
+    t (n+1,) [s]; mode (n+1,) int32; xi (n+1, 6) mode coordinates; x_com (n+1, 6) centre of mass
+    (x, ẋ, z, ż, θ, θ̇); u (n+1, 2) applied rotor forces [N]; status () Status code; t_stop () [s];
+    transitions; final: the final RunState.
+    """
+
+    t: jax.Array
+    mode: jax.Array
+    xi: jax.Array
+    x_com: jax.Array
+    u: jax.Array
+    status: jax.Array
+    t_stop: jax.Array
+    transitions: Transitions
+    final: RunState
+
+
+class _Ctx(NamedTuple):
+    """What a run's step functions read: parameters, controller, sensor, this step's key."""
+
+    params: Params
+    controller: Any
+    sensor: Any
+    key: jax.Array
+
+
+# --- Controller and sensor evaluation ------------------------------------------------------
+
+def _clip(u, params):
+    v = params.vehicle
+    return jnp.clip(u, v.f_min, v.f_max)
+
+
+def _sense(ctx, t, mode, xi, u_prev):
+    return ctx.sensor(ctx.key, t, mode, xi, u_prev, ctx.params)
+
+
+def _output(ctx, t, mode, xi, u_prev, cstate):
+    md, meas = _sense(ctx, t, mode, xi, u_prev)
+    return _clip(ctx.controller.output(t, md, meas, cstate, ctx.params), ctx.params)
+
+
+def _sample(ctx, t, mode, xi, u_prev, cstate):
+    """Controller update then output at a sample instant: (u, cstate)."""
+    md, meas = _sense(ctx, t, mode, xi, u_prev)
+    cstate = ctx.controller.update(t, md, meas, cstate, ctx.params)
+    u = _clip(ctx.controller.output(t, md, meas, cstate, ctx.params), ctx.params)
+    return u, cstate
+
+
+# --- Flow -------------------------------------------------------------------------------------
+
+def _project(mode, xi, params):
+    """Put (z, ż) back on the contact constraint in TL and LL (removes RK4 drift)."""
+    v = params.vehicle
+    th, thd = xi[4], xi[5]
+    tl = xi.at[2].set(contact_height(th, params)).at[3].set(
+        v.ell * jnp.cos(th + v.gamma) * thd)
+    ll = xi.at[2].set(contact_height(jnp.zeros_like(th), params)).at[3:].set(0.0)
+    return jnp.where(mode == TL, tl, jnp.where(mode == LL, ll, xi))
+
+
+def _rk4(cfg, ctx, mode, t, xi, h, u, cstate):
+    """One classical RK4 step of length h in `mode`; u is the held input (ZOH) or the input
+    the sensor reads (continuous law)."""
+    p = ctx.params
+
+    def f(tt, x):
+        uu = u if cfg.zoh else _output(ctx, tt, mode, x, u, cstate)
+        return flow(mode, x, uu, p)
+
+    k1 = f(t, xi)
+    k2 = f(t + h / 2, xi + (h / 2) * k1)
+    k3 = f(t + h / 2, xi + (h / 2) * k2)
+    k4 = f(t + h, xi + h * k3)
+    return _project(mode, xi + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4), p)
+
+
+def _input_at(cfg, ctx, t, mode, xi, u, cstate):
+    return u if cfg.zoh else _output(ctx, t, mode, xi, u, cstate)
+
+
+# --- Guards as the engine applies them ---------------------------------------------------------
+
+def _lowest_foot(xi, params):
+    """Height [m], rate and acceleration-side data of the lower foot of an FF state."""
+    (h1, h1d), (h2, h2d) = foot_heights(xi, params)
+    p2 = (h2 < h1) | ((h2 == h1) & (h2d <= h1d))
+    return jnp.where(p2, h2, h1), jnp.where(p2, h2d, h1d), p2
+
+
+def _surfaces(mode, xi, u, params):
+    """Guard surface values (3,) of `mode`; the event is a value becoming >= 0."""
+    th = xi[4]
+    fz = force_z(th, u, params)
+    ft = torque_contact(th, u, params)
+    low, _, _ = _lowest_foot(xi, params)
+    none = -jnp.ones_like(fz)
+    ll = jnp.stack([fz, ft, none])
+    tl = jnp.stack([fz, -th, th - theta_max(params.vehicle)])
+    ff = jnp.stack([-low, none, none])
+    return jnp.where(mode == LL, ll, jnp.where(mode == TL, tl, ff))
+
+
+def _ff_contact_target(xi, params):
+    """Mode after a touchdown from FF, or a status: level -> LL; θ > 0 -> TL; else mirror."""
+    th = xi[4]
+    level = jnp.abs(th) <= params.vehicle.level_tol
+    target = jnp.where(level, LL, TL).astype(jnp.int32)
+    status = jnp.where(~level & (th < 0), Status.MIRROR_CONTACT, Status.FINISHED)
+    return target, status.astype(jnp.int32)
+
+
+def _instant(mode, xi, u, params):
+    """(target mode, status) of the guards that hold at this instant, with the priorities.
+
+    These are the paper's guards G (Sec. II-B.5, via `model.guard`) plus the ground rules of
+    MODEL_NOTES: a foot at the ground moving (or accelerating) into it is an impact whatever
+    F_Z is, and θ <= 0 in TL with the foot P1 moving down is an impact into LL.
+    """
+    v = params.vehicle
+    i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
+    ok = i32(Status.FINISHED)
+    th = xi[4]
+    # LL: FF before TL.
+    ll_target = jnp.where(model._g_ll_ff(xi, u, params), FF,
+                          jnp.where(model._g_ll_tl(xi, u, params), TL, LL))
+    # TL: FF before LL; the impact of P1 also when F_τ >= 0 (then LL -> TL follows).
+    _, thdd = tl_accelerations(xi, u, params)
+    p1_down = (xi[5] < 0) | ((xi[5] <= 0) & (thdd < 0))
+    tl_to_ll = model._g_tl_ll(xi, u, params) | ((th <= 0) & p1_down)
+    tl_target = jnp.where(model._g_tl_ff(xi, u, params), FF, jnp.where(tl_to_ll, LL, TL))
+    tl_status = jnp.where((tl_target == TL) & (th >= theta_max(v)), Status.OVERTURNED, ok)
+    # FF: contact of the lower foot moving into the ground (LL before TL by the level test).
+    low, low_d, p2 = _lowest_foot(xi, params)
+    acc = flow_ff(xi, u, params)
+    low_dd = jnp.where(p2,
+                       acc[3] - v.ell * (jnp.cos(th + v.gamma) * acc[5]
+                                         - jnp.sin(th + v.gamma) * xi[5] ** 2),
+                       acc[3] + v.ell * (jnp.cos(v.gamma - th) * acc[5]
+                                         + jnp.sin(v.gamma - th) * xi[5] ** 2))
+    tol = 64 * jnp.finfo(xi.dtype).eps * (1 + jnp.abs(params.env.beta) + v.ell)
+    into = (low <= tol) & ((low_d < 0) | ((low_d <= 0) & (low_dd < 0)))
+    c_target, c_status = _ff_contact_target(xi, params)
+    ff_target = jnp.where(into & (c_status == ok), c_target, FF)
+    ff_status = jnp.where(into, c_status, ok)
+    target = jnp.where(mode == LL, ll_target, jnp.where(mode == TL, tl_target, ff_target))
+    status = jnp.where(mode == TL, tl_status, jnp.where(mode == FF, ff_status, ok))
+    return i32(target), i32(status)
+
+
+def _event_target(mode, idx, xi, params):
+    """(target, status) for the surface `idx` of `mode` crossed at a localised event."""
+    i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
+    c_target, c_status = _ff_contact_target(xi, params)
+    ll_t = jnp.where(idx == 0, FF, TL)
+    tl_t = jnp.where(idx == 0, FF, jnp.where(idx == 1, LL, TL))
+    tl_s = jnp.where(idx == 2, Status.OVERTURNED, Status.FINISHED)
+    target = jnp.where(mode == LL, ll_t, jnp.where(mode == TL, tl_t,
+                                                   jnp.where(c_status == 0, c_target, FF)))
+    status = jnp.where(mode == TL, tl_s, jnp.where(mode == FF, c_status, Status.FINISHED))
+    return i32(target), i32(status)
+
+
+# --- Jumps ----------------------------------------------------------------------------------
+
+def _record(tr: Transitions, t, q_from, q_to, do):
+    n = tr.count
+    cap = tr.t.shape[0]
+    keep = do & (n < cap)
+    i = jnp.minimum(n, cap - 1)
+    return Transitions(
+        t=tr.t.at[i].set(jnp.where(keep, t, tr.t[i])),
+        q_from=tr.q_from.at[i].set(jnp.where(keep, q_from, tr.q_from[i])),
+        q_to=tr.q_to.at[i].set(jnp.where(keep, q_to, tr.q_to[i])),
+        count=n + do.astype(n.dtype),
+    )
+
+
+def _select(pred, a, b):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(pred, x, y), a, b)
+
+
+def _apply(cfg, ctx, run: RunState, t, xi, target, status, active):
+    """Take the jump to `target` (if it differs and the run is active) or set `status`."""
+    move = active & (target != run.mode) & (status == Status.FINISHED)
+    stop = active & (status != Status.FINISHED)
+    xi_new = reset(run.mode, target, xi, run.u, ctx.params)
+    xi_out = jnp.where(move, xi_new, xi)
+    mode = jnp.where(move, target, run.mode)
+    tr = _record(run.transitions, t, run.mode, target, move)
+    if cfg.zoh:
+        u, cstate = run.u, run.cstate
+    else:
+        u, cstate = _sample(ctx, t, mode, xi_out, run.u, run.cstate)
+        u, cstate = _select(move, (u, cstate), (run.u, run.cstate))
+    run = run._replace(
+        mode=mode, u=u, cstate=cstate, transitions=tr,
+        status=jnp.where(stop, status, run.status),
+        t_stop=jnp.where(stop, t, run.t_stop),
+    )
+    return run, xi_out
+
+
+def _settle(cfg, ctx, run: RunState, t, xi):
+    """Take the jumps that hold at instant t, with priorities, up to max_jumps."""
+    def body(_, carry):
+        run, xi = carry
+        target, status = _instant(run.mode, xi, run.u, ctx.params)
+        return _apply(cfg, ctx, run, t, xi, target, status, run.status == Status.FINISHED)
+
+    run, xi = lax.fori_loop(0, cfg.max_jumps, body, (run, xi))
+    target, status = _instant(run.mode, xi, run.u, ctx.params)
+    pending = (run.status == Status.FINISHED) & ((target != run.mode) | (status != 0))
+    run = run._replace(status=jnp.where(pending, Status.JUMP_CAP, run.status),
+                       t_stop=jnp.where(pending, t, run.t_stop))
+    return run, xi
+
+
+def _needs_settle(run: RunState, xi, params):
+    target, status = _instant(run.mode, xi, run.u, params)
+    return (run.status == Status.FINISHED) & ((target != run.mode) | (status != 0))
+
+
+# --- Event localisation ---------------------------------------------------------------------
+
+def _localize(cfg, ctx, run: RunState, t, xi, h, fb):
+    """Earliest τ in [0, h] where a surface of run.mode crosses 0, and which one.
+
+    `fb` is max(surfaces) at τ = h (already known to be >= 0). Returns (τ, idx). τ is the
+    Newton refinement of the Illinois bracket's right end, written so that
+    dτ/dp = −(∂g/∂p)/ġ (implicit function theorem) while its value moves by less than the
+    bracket width.
+    """
+    mode, u, cs = run.mode, run.u, run.cstate
+
+    def g_vec(tau):
+        x = _rk4(cfg, ctx, mode, t, xi, tau, u, cs)
+        return _surfaces(mode, x, _input_at(cfg, ctx, t + tau, mode, x, u, cs), ctx.params)
+
+    def g(tau):
+        return jnp.max(lax.stop_gradient(g_vec(tau)))
+
+    zero = jnp.zeros_like(h)
+    h_sg = lax.stop_gradient(h)
+    u0 = _input_at(cfg, ctx, t, mode, xi, u, cs)
+    fa = jnp.max(lax.stop_gradient(_surfaces(mode, xi, u0, ctx.params)))
+    fb = lax.stop_gradient(fb)
+
+    def illinois(_, c):
+        a, b, fa, fb, side = c
+        denom = fb - fa
+        c_rf = jnp.where(denom > 0, (a * fb - b * fa) / jnp.where(denom > 0, denom, 1),
+                         0.5 * (a + b))
+        inside = (c_rf > a) & (c_rf < b)
+        cc = jnp.where(inside, c_rf, 0.5 * (a + b))
+        fc = g(cc)
+        right = fc >= 0
+        # Illinois: halve the value kept at the end that did not move twice in a row.
+        fa_new = jnp.where(right, jnp.where(side == 1, fa / 2, fa), fc)
+        fb_new = jnp.where(right, fc, jnp.where(side == -1, fb / 2, fb))
+        a_new = jnp.where(right, a, cc)
+        b_new = jnp.where(right, cc, b)
+        side = jnp.where(right, 1, -1).astype(jnp.int32)
+        return a_new, b_new, fa_new, fb_new, side
+
+    start_active = fa >= 0
+    a, b, _, _, _ = lax.fori_loop(
+        0, cfg.event_iters, illinois, (zero, h_sg, fa, fb, jnp.zeros((), jnp.int32)))
+    b = lax.stop_gradient(jnp.where(start_active, zero, b))
+    a = lax.stop_gradient(jnp.where(start_active, zero, a))
+    # One Newton step on every surface at once (one jvp); keep the first that holds at b.
+    gb, gdot = jax.jvp(g_vec, (b,), (jnp.ones_like(b),))
+    hit = lax.stop_gradient(gb) >= 0
+    idx = jnp.argmax(hit)  # first surface that holds: the priority order of _surfaces
+    gi = gb[idx]
+    gdot = lax.stop_gradient(gdot[idx])
+    good = jnp.isfinite(gdot) & (jnp.abs(gdot) > 0)
+    tau_n = b - gi / jnp.where(good, gdot, 1)
+    width = b - a
+    use = good & (tau_n >= a - width) & (tau_n <= b + width) & ~start_active
+    tau = jnp.clip(jnp.where(use, tau_n, b + 0 * gi), zero, h_sg)
+    return tau, idx
+
+
+def _event_step(cfg, ctx, run: RunState, t, xi):
+    """The full step from (t, xi) with event handling; returns (run, xi at t + dt)."""
+    dt = jnp.asarray(cfg.dt, xi.dtype)
+
+    def body(_, c):
+        run, t_s, xi_s, h, done, xi_end = c
+        active = (~done) & (run.status == Status.FINISHED)
+        cand = _rk4(cfg, ctx, run.mode, t_s, xi_s, h, run.u, run.cstate)
+        s = _surfaces(run.mode, cand,
+                      _input_at(cfg, ctx, t_s + h, run.mode, cand, run.u, run.cstate),
+                      ctx.params)
+        hit = active & jnp.any(s >= 0)
+        finish = active & ~hit
+        tau, idx = _localize(cfg, ctx, run, t_s, xi_s, h, jnp.max(s))
+        xe = _rk4(cfg, ctx, run.mode, t_s, xi_s, tau, run.u, run.cstate)
+        te = t_s + tau
+        target, status = _event_target(run.mode, idx, xe, ctx.params)
+        run_e, xe = _apply(cfg, ctx, run, te, xe, target, status, hit)
+        run_e, xe = _settle(cfg, ctx, run_e, te, xe)
+        run = _select(hit, run_e, run)
+        stopped = hit & (run.status != Status.FINISHED)
+        xi_end = jnp.where(finish, cand, jnp.where(stopped, xe, xi_end))
+        return (run, jnp.where(hit, te, t_s), jnp.where(hit, xe, xi_s),
+                jnp.where(hit, h - tau, h), done | finish | stopped, xi_end)
+
+    init = (run, t, xi, dt, run.status != Status.FINISHED, xi)
+    run, _, xi_s, _, done, xi_end = lax.fori_loop(0, cfg.max_events, body, init)
+    cap = (~done) & (run.status == Status.FINISHED)
+    run = run._replace(status=jnp.where(cap, Status.EVENT_CAP, run.status),
+                       t_stop=jnp.where(cap, t + dt, run.t_stop))
+    return run, jnp.where(cap, xi_s, xi_end)
+
+
+# --- The batched scan -----------------------------------------------------------------------
+
+_CTX_AXES = _Ctx(params=0, controller=None, sensor=None, key=0)
+
+
+def _select_runs(pred_b, a, b):
+    """Per-run select between two batched PyTrees (pred_b has shape (B,))."""
+    return jax.tree_util.tree_map(
+        lambda x, y: jnp.where(pred_b.reshape(pred_b.shape + (1,) * (x.ndim - 1)), x, y), a, b)
+
+
+def _batch_cond(pred_b, true_fn, false_fn, *args):
+    """lax.cond on "any run needs it": a real branch, not a select, outside the vmap."""
+    return lax.cond(jnp.any(pred_b), true_fn, false_fn, *args)
+
+
+def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=None):
+    """Simulate a batch (leading axis B on params leaves, mode0, xi0, keys)."""
+    dtype = xi0.dtype
+    B = xi0.shape[0]
+    M = cfg.max_transitions
+    dt = jnp.asarray(cfg.dt, dtype)
+
+    vm = jax.vmap
+
+    def ctx_at(k):
+        return _Ctx(params, controller, sensor,
+                    vm(lambda key: jax.random.fold_in(key, k))(keys))
+
+    def init_run(p, mode, xi, key):
+        ctx = _Ctx(p, controller, sensor, jax.random.fold_in(key, 0))
+        x_com = to_com(mode, xi, p)
+        cs = controller.init(p, mode, x_com)
+        u = _output(ctx, jnp.zeros((), dtype), mode, xi, jnp.zeros((2,), dtype), cs)
+        tr = Transitions(t=jnp.zeros((M,), dtype), q_from=jnp.zeros((M,), jnp.int32),
+                         q_to=jnp.zeros((M,), jnp.int32), count=jnp.zeros((), jnp.int32))
+        return RunState(mode=jnp.asarray(mode, jnp.int32), xi=_project(mode, xi, p), u=u,
+                        cstate=cs, status=jnp.zeros((), jnp.int32),
+                        t_stop=jnp.asarray(cfg.n_steps * cfg.dt, dtype), transitions=tr)
+
+    runs = vm(init_run)(params, mode0, xi0, keys)
+
+    def step(carry, k):
+        runs, acc = carry
+        t = k.astype(dtype) * dt
+        ctx = ctx_at(k)
+
+        def per_run(fn):  # vmap over runs; ctx's controller and sensor are shared
+            return vm(fn, in_axes=(_CTX_AXES, 0))
+
+        # 1. sample
+        def do_sample(r):
+            return per_run(lambda c, r: _sample(c, t, r.mode, r.xi, r.u, r.cstate))(ctx, r)
+
+        if cfg.hold == 1:
+            u, cs = do_sample(runs)
+        else:
+            u, cs = lax.cond(k % cfg.hold == 0, do_sample, lambda r: (r.u, r.cstate), runs)
+        live = runs.status == Status.FINISHED
+        runs = runs._replace(u=_select_runs(live, u, runs.u),
+                             cstate=_select_runs(live, cs, runs.cstate))
+        # 2. settle the jumps of this instant
+        need = vm(_needs_settle)(runs, runs.xi, params)
+        runs, xi = _batch_cond(
+            need, per_run(lambda c, r: _settle(cfg, c, r, t, r.xi)),
+            lambda c, r: (r, r.xi), ctx, runs)
+        runs = runs._replace(xi=xi)
+        record = (t, runs.mode, runs.xi, runs.u)
+        # 3. flow
+        cand = per_run(lambda c, r: _rk4(cfg, c, r.mode, t, r.xi, dt, r.u, r.cstate))(ctx, runs)
+        u_end = vm(lambda c, r, x: _input_at(cfg, c, t + dt, r.mode, x, r.u, r.cstate),
+                   in_axes=(_CTX_AXES, 0, 0))(ctx, runs, cand)
+        s = vm(_surfaces)(runs.mode, cand, u_end, params)
+        event = jnp.any(s >= 0, axis=-1) & (runs.status == Status.FINISHED)
+        # 4. events
+        new_runs, xi_new = _batch_cond(
+            event, per_run(lambda c, r: _event_step(cfg, c, r, t, r.xi)),
+            lambda c, r: (r, cand), ctx, runs)
+        xi_new = jnp.where(live[:, None], xi_new, runs.xi)
+        finite = jnp.all(jnp.isfinite(xi_new), axis=-1)
+        bad = (~finite) & (new_runs.status == Status.FINISHED)
+        new_runs = new_runs._replace(
+            xi=jnp.where(finite[:, None], xi_new, runs.xi),
+            status=jnp.where(bad, Status.NONFINITE, new_runs.status),
+            t_stop=jnp.where(bad, t + dt, new_runs.t_stop),
+        )
+        if monitor is not None:
+            acc = monitor.update(acc, k, t, runs, new_runs, params)
+        out = record if cfg.save else None
+        return (new_runs, acc), out
+
+    acc0 = monitor.init(runs, params) if monitor is not None else None
+    (runs, acc), rec = lax.scan(step, (runs, acc0), jnp.arange(cfg.n_steps, dtype=jnp.int32))
+    return runs, acc, rec
+
+
+def _finish_trajectory(cfg, params, runs, rec, controller, sensor, keys):
+    """Append the final sample and build Trajectory (batched)."""
+    dtype = runs.xi.dtype
+    t_end = jnp.asarray(cfg.n_steps * cfg.dt, dtype)
+
+    def last_u(p, r, key):
+        ctx = _Ctx(p, controller, sensor, jax.random.fold_in(key, cfg.n_steps))
+        return _input_at(cfg, ctx, t_end, r.mode, r.xi, r.u, r.cstate)
+
+    u_end = jax.vmap(last_u)(params, runs, keys)
+    t, mode, xi, u = rec  # (n, B, ...)
+    B = runs.xi.shape[0]
+    t = jnp.concatenate([t, t_end[None]])
+    t = jnp.broadcast_to(t[None, :], (B, t.shape[0]))
+    mode = jnp.concatenate([mode, runs.mode[None]]).swapaxes(0, 1)
+    xi = jnp.concatenate([xi, runs.xi[None]]).swapaxes(0, 1)
+    u = jnp.concatenate([u, u_end[None]]).swapaxes(0, 1)
+    x_com = jax.vmap(jax.vmap(to_com, in_axes=(0, 0, None)))(mode, xi, params)
+    return Trajectory(t=t, mode=mode, xi=xi, x_com=x_com, u=u, status=runs.status,
+                      t_stop=runs.t_stop, transitions=runs.transitions, final=runs)
+
+
+def _simulate_batch_impl(cfg, params, mode0, xi0, controller, sensor, keys):
+    runs, _, rec = _run(cfg, params, mode0, xi0, controller, sensor, keys)
+    return _finish_trajectory(cfg, params, runs, rec, controller, sensor, keys)
+
+
+_simulate_batch_jit = jax.jit(_simulate_batch_impl, static_argnums=0)
+
+
+def _broadcast(params, mode0, xi0, keys, batch):
+    params = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (batch,)), params)
+    dtype = params.vehicle.m.dtype
+    xi0 = jnp.broadcast_to(jnp.asarray(xi0, dtype), (batch, 6))
+    mode0 = jnp.broadcast_to(jnp.asarray(mode0, jnp.int32), (batch,))
+    return params, mode0, xi0, keys
+
+
+def _batch_size(params, mode0, xi0, keys):
+    sizes = {a.shape[0] for a in jax.tree_util.tree_leaves(params) if jnp.ndim(a) == 1}
+    if jnp.ndim(xi0) == 2:
+        sizes.add(jnp.shape(xi0)[0])
+    if jnp.ndim(mode0) == 1:
+        sizes.add(jnp.shape(mode0)[0])
+    if keys is not None:
+        sizes.add(keys.shape[0])
+    if len(sizes) > 1:
+        raise ValueError(f"inconsistent batch sizes {sorted(sizes)}")
+    return sizes.pop() if sizes else 1
+
+
+def simulate_batch(params: Params, mode0, xi0, controller, t_final: float, dt: float, *,
+                   sensor=None, keys=None, jit: bool = True, **options) -> Trajectory:
+    """Simulate a batch of runs in one compiled call.
+
+    Leaves of `params` are scalars (shared) or shape (B,); `mode0` is () or (B,); `xi0` (6,) or
+    (B, 6) in mode0's coordinates; `keys` (B,) PRNG keys (default: fold_in(key(0), i)). The
+    controller and sensor are shared by the batch. `options` are `SimConfig` fields. Every
+    output has a leading axis B.
+    """
+    cfg = make_config(t_final, dt, **options)
+    batch = _batch_size(params, mode0, xi0, keys)
+    if keys is None:
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(batch))
+    params, mode0, xi0, keys = _broadcast(params, mode0, xi0, keys, batch)
+    sensor = PerfectSensor() if sensor is None else sensor
+    fn = _simulate_batch_jit if jit else _simulate_batch_impl
+    return fn(cfg, params, mode0, xi0, controller, sensor, keys)
+
+
+def simulate(params: Params, mode0, xi0, controller, t_final: float, dt: float, *,
+             sensor=None, key=None, jit: bool = True, **options) -> Trajectory:
+    """Simulate one run of the hybrid automaton from (mode0, xi0) under `controller`.
+
+    `xi0` (6,) is in mode0's coordinates; t_final and dt in s. Returns a `Trajectory` with no
+    batch axis. `jax.vmap` over it works (every guard branch then runs for every run);
+    `simulate_batch` is the faster way to run many.
+    """
+    keys = None if key is None else jnp.asarray(key)[None]
+    if any(jnp.ndim(a) != 0 for a in jax.tree_util.tree_leaves(params)) or jnp.ndim(xi0) != 1:
+        raise ValueError("simulate takes one run: use simulate_batch for batched inputs")
+    traj = simulate_batch(params, mode0, xi0, controller, t_final, dt, sensor=sensor,
+                          keys=keys, jit=jit, **options)
+    return jax.tree_util.tree_map(lambda a: a[0], traj)

@@ -1,0 +1,181 @@
+"""Parameters of the planar quadrotor, its environment and the controller's nominal model.
+
+All three are NamedTuples, hence JAX PyTrees whose every field is a leaf: a scalar array, or a
+batch of them (leading axis) when a sweep varies a parameter across runs. The true environment
+(`Environment`) and the controller's knowledge of it (`Nominal`) are kept apart on purpose:
+sweeps vary the former while the controller keeps the latter.
+
+Units are SI throughout: kg, m, s, rad, N.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["Vehicle", "Environment", "Nominal", "Params", "paper_params", "validate_params"]
+
+
+class Vehicle(NamedTuple):
+    """The rigid planar vehicle (Sec. II; values of Sec. VII in `paper_params`).
+
+    m: mass [kg]; J: pitch inertia [kg m^2]; l_g: thrust lever arm about the contact point,
+    ℓ cos γ [m]; gamma: angle γ of the segment P2→centre of mass with the body axis [rad];
+    r: rotor arm [m]; ell: distance ℓ from P2 to the centre of mass [m]; g: gravity [m/s^2];
+    f_min, f_max: bounds of each rotor force [N]; level_tol: |θ| below which a touchdown is
+    "level" and both feet land at once (the paper's "θ = 0" of G(FF, LL)) [rad].
+    """
+
+    m: jax.Array
+    J: jax.Array
+    l_g: jax.Array
+    gamma: jax.Array
+    r: jax.Array
+    ell: jax.Array
+    g: jax.Array
+    f_min: jax.Array
+    f_max: jax.Array
+    level_tol: jax.Array
+
+
+class Environment(NamedTuple):
+    """The true environment that drives the physics.
+
+    lam_x, lam_z: first-order aerodynamic drag λx, λz [N s/m] (eq. 2); lam_h: ground friction
+    λH [N s/m] (eqs. 3, 7); beta: ground height β [m].
+    """
+
+    lam_x: jax.Array
+    lam_z: jax.Array
+    lam_h: jax.Array
+    beta: jax.Array
+
+
+class Nominal(NamedTuple):
+    """What the controller believes: λx0, λz0, λH0 [N s/m] and the upper bound β̄ of β [m]."""
+
+    lam_x0: jax.Array
+    lam_z0: jax.Array
+    lam_h0: jax.Array
+    beta_bar: jax.Array
+
+
+class Params(NamedTuple):
+    """Everything the model and the controllers read: vehicle, true environment, nominal model."""
+
+    vehicle: Vehicle
+    env: Environment
+    nominal: Nominal
+
+    @property
+    def dtype(self):
+        return jnp.result_type(self.vehicle.m)
+
+    def astype(self, dtype) -> "Params":
+        """The same parameters with every leaf cast to `dtype` (float32 or float64)."""
+        _check_dtype(dtype)
+        return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), self)
+
+    def replace(self, **fields) -> "Params":
+        """A copy with some leaves changed, addressed by field name (`lam_h=12.0`, `m=1.2`)."""
+        parts = {"vehicle": self.vehicle, "env": self.env, "nominal": self.nominal}
+        dtype = self.dtype
+        for name, value in fields.items():
+            for key, part in parts.items():
+                if name in part._fields:
+                    parts[key] = part._replace(**{name: jnp.asarray(value, dtype)})
+                    break
+            else:
+                raise ValueError(f"unknown parameter {name!r}")
+        return Params(**parts)
+
+
+def _check_dtype(dtype) -> None:
+    dtype = jnp.dtype(dtype)
+    if dtype not in (jnp.float32, jnp.float64):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+    if dtype == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError(
+            "dtype float64 needs JAX's 64-bit mode: call "
+            "jax.config.update('jax_enable_x64', True) before creating arrays"
+        )
+
+
+def paper_params(dtype=jnp.float64, **overrides) -> Params:
+    """The parameter set of the paper's Sec. VII, with the project's documented choices.
+
+    The paper gives ℓ_g = 0.3 m but not ℓ: we read ℓ = ℓ_g / cos γ (MODEL_NOTES). It gives no
+    rotor bounds: F_min = 0, F_max = m g per rotor (thrust-to-weight ratio 2). It gives no β̄: we
+    take β̄ = β + 0.02 m. `overrides` replace single fields by name (see `Params.replace`).
+    """
+    _check_dtype(dtype)
+    m, g, l_g, gamma = 1.0, 9.81, 0.3, math.radians(10.0)
+    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    params = Params(
+        vehicle=Vehicle(
+            m=f(m), J=f(0.5), l_g=f(l_g), gamma=f(gamma), r=f(0.5),
+            ell=f(l_g / math.cos(gamma)), g=f(g), f_min=f(0.0), f_max=f(m * g),
+            level_tol=f(1e-3),
+        ),
+        env=Environment(lam_x=f(1.0), lam_z=f(1.0), lam_h=f(10.0), beta=f(1.0)),
+        nominal=Nominal(lam_x0=f(0.5), lam_z0=f(0.5), lam_h0=f(8.0), beta_bar=f(1.02)),
+    )
+    return params.replace(**overrides) if overrides else params
+
+
+# (field, predicate, what it must be); predicates take numpy arrays, possibly batched.
+_RULES = (
+    ("vehicle.m", lambda p: p.vehicle.m > 0, "> 0"),
+    ("vehicle.J", lambda p: p.vehicle.J > 0, "> 0"),
+    ("vehicle.l_g", lambda p: p.vehicle.l_g > 0, "> 0"),
+    ("vehicle.gamma", lambda p: (p.vehicle.gamma > 0) & (p.vehicle.gamma < math.pi / 2),
+     "in (0, pi/2)"),
+    ("vehicle.r", lambda p: p.vehicle.r > 0, "> 0"),
+    ("vehicle.ell", lambda p: p.vehicle.ell > 0, "> 0"),
+    ("vehicle.g", lambda p: p.vehicle.g > 0, "> 0"),
+    ("vehicle.f_min", lambda p: p.vehicle.f_min >= 0, ">= 0"),
+    ("vehicle.f_max", lambda p: p.vehicle.f_max >= p.vehicle.f_min, ">= vehicle.f_min"),
+    ("vehicle.level_tol", lambda p: p.vehicle.level_tol > 0, "> 0"),
+    ("env.lam_x", lambda p: p.env.lam_x >= 0, ">= 0"),
+    ("env.lam_z", lambda p: p.env.lam_z >= 0, ">= 0"),
+    ("env.lam_h", lambda p: p.env.lam_h >= 0, ">= 0"),
+    ("nominal.lam_x0", lambda p: p.nominal.lam_x0 >= 0, ">= 0"),
+    ("nominal.lam_z0", lambda p: p.nominal.lam_z0 >= 0, ">= 0"),
+    ("nominal.lam_h0", lambda p: p.nominal.lam_h0 >= 0, ">= 0"),
+)
+
+
+def validate_params(params: Params) -> Params:
+    """Check concrete parameters; raise `ValueError` naming the first bad field and its value.
+
+    Call it at the edges (CLI, config loading), not inside traced code. Batched leaves are
+    checked element-wise. Returns `params` unchanged so it can be used inline.
+    """
+    if not isinstance(params, Params):
+        raise ValueError(f"expected quadhybrid.Params, got {type(params).__name__}")
+    concrete = jax.tree_util.tree_map(np.asarray, params)
+    for part in ("vehicle", "env", "nominal"):
+        sub = getattr(concrete, part)
+        for name, value in zip(sub._fields, sub):
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"{part}.{name} = {_show(value)}: must be finite")
+    for field, rule, must in _RULES:
+        ok = np.asarray(rule(concrete))
+        if not np.all(ok):
+            part, name = field.split(".")
+            value = np.asarray(getattr(getattr(concrete, part), name))
+            bad = value if value.ndim == 0 else value[~np.broadcast_to(ok, value.shape)][0]
+            raise ValueError(f"{field} = {_show(bad)}: must be {must}")
+    return params
+
+
+def _show(value) -> str:
+    value = np.asarray(value)
+    if value.ndim == 0:
+        return repr(float(value))
+    bad = value[~np.isfinite(value)] if not np.all(np.isfinite(value)) else value
+    return repr(float(bad.flat[0])) + f" (in a batch of shape {value.shape})"

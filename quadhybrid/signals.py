@@ -1,0 +1,81 @@
+"""The interfaces between the engine and what drives it: sensors and controllers.
+
+A controller is a PyTree (its gains and references are leaves, its kind is the type), so the
+compiled simulation is reused whenever only values change. It implements
+
+    init(params, mode0, x_com0)                     -> cstate       (controller state, a PyTree)
+    update(t, mode_detected, meas, cstate, params)  -> cstate       (discrete logic, at sample
+                                                                      instants and after jumps)
+    output(t, mode_detected, meas, cstate, params)  -> u = (F1, F2) (the continuous law, also at
+                                                                      every Runge-Kutta stage)
+
+and calling it, `controller(t, mode_detected, meas, cstate, params) -> (u, cstate)`, does both.
+The engine clips u to [F_min, F_max].
+
+A sensor maps the true hybrid state to what the controller sees:
+
+    sensor(key, t, mode, xi, u_prev, params) -> (mode_detected, Measurement)
+
+`key` is the run's PRNG key folded with the step index, so noise is reproducible per run.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._pytree import pytree_dataclass
+from .model import force_z, to_com
+
+__all__ = ["Measurement", "Controller", "ConstantInput", "constant_input", "PerfectSensor"]
+
+
+class Measurement(NamedTuple):
+    """What the controller measures: the centre-of-mass state (x, ẋ, z, ż, θ, θ̇), shape (6,),
+    and the force-sensor reading F̂_Z [N] (Sec. VI)."""
+
+    x_com: jax.Array
+    f_z: jax.Array
+
+
+class Controller:
+    """Base class of controllers; subclasses are `pytree_dataclass`es."""
+
+    def init(self, params, mode0, x_com0):
+        return ()
+
+    def update(self, t, mode, meas, cstate, params):
+        return cstate
+
+    def output(self, t, mode, meas, cstate, params):
+        raise NotImplementedError
+
+    def __call__(self, t, mode, meas, cstate, params):
+        cstate = self.update(t, mode, meas, cstate, params)
+        return self.output(t, mode, meas, cstate, params), cstate
+
+
+@pytree_dataclass
+class ConstantInput(Controller):
+    """Open-loop constant rotor forces u = (F1, F2) [N], shape (2,)."""
+
+    u: jax.Array
+
+    def output(self, t, mode, meas, cstate, params):
+        return jnp.asarray(self.u, params.dtype) + jnp.zeros_like(t)[None]
+
+
+def constant_input(f1, f2, dtype=None) -> ConstantInput:
+    """The open-loop controller that applies F1, F2 [N] for all time."""
+    return ConstantInput(u=jnp.asarray([f1, f2], dtype))
+
+
+@pytree_dataclass
+class PerfectSensor:
+    """Noise-free sensing: the detected mode is the true mode and F̂_Z = F_Z(θ, u_prev)."""
+
+    def __call__(self, key, t, mode, xi, u_prev, params):
+        x_com = to_com(mode, xi, params)
+        return mode, Measurement(x_com=x_com, f_z=force_z(x_com[4], u_prev, params))

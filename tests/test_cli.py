@@ -1,0 +1,34 @@
+"""The command line, run as a user would (a subprocess), on good and bad input."""
+
+import subprocess
+import sys
+
+import pytest
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "quadhybrid.cli", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_simulate_drop_prints_transitions():
+    r = run("simulate", "drop", "--t-final", "1.0")
+    assert r.returncode == 0, r.stderr
+    assert "FF -> LL" in r.stdout
+    # Touchdown of the default drop: the closed form of test_integrate gives 0.626389 s.
+    line = next(s for s in r.stdout.splitlines() if "FF -> LL" in s)
+    assert abs(float(line.split("=")[1].split("s")[0]) - 0.626389) < 1e-5
+    assert "status: finished" in r.stdout
+
+
+@pytest.mark.parametrize("args,needle", [
+    (("simulate", "drop", "--dt", "-1"), "--dt must be finite and > 0"),
+    (("simulate", "drop", "--thrust", "nan"), "--thrust must be finite"),
+    (("simulate", "drop", "--height", "0.5"), "--height 0.5 must be above"),
+    (("simulate", "fly"), "invalid choice"),
+])
+def test_bad_input_is_a_clear_error_exit_2(args, needle):
+    r = run(*args)
+    assert r.returncode == 2
+    assert needle in r.stderr
+    assert r.stdout == ""

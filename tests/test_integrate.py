@@ -1,0 +1,263 @@
+"""The event-accurate integrator against closed forms, convergence order, gradients and batching.
+
+Compiles are the cost here (a few seconds each): tests share one configuration (DT, T) and the
+open-loop controller type, so most calls reuse a compiled simulation.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import quadhybrid as qh
+from quadhybrid import model
+
+DT, T = 1e-3, 1.2
+P = qh.paper_params(jnp.float64)
+V, E = P.vehicle, P.env
+M, G, ELL, GAM = float(V.m), float(V.g), float(V.ell), float(V.gamma)
+Z_LANDED = float(E.beta) + ELL * math.sin(GAM)
+THRUST = 0.4 * M * G  # total, below the weight: the vehicle falls and stays landed
+
+
+def drop_closed_form(z0, vx0, thrust=THRUST, lam_x=1.0, lam_z=1.0, lam_h=10.0, beta=1.0):
+    """Exact solution of the level drop: FF (eq. 2 with θ = 0), touchdown, then LL (eq. 7)."""
+    v_inf = (thrust - M * G) / lam_z
+    z = lambda t: z0 + v_inf * t + (0 - v_inf) * (M / lam_z) * (1 - math.exp(-lam_z * t / M))  # noqa
+    x = lambda t: vx0 * (M / lam_x) * (1 - math.exp(-lam_x * t / M))  # noqa: E731
+    xd = lambda t: vx0 * math.exp(-lam_x * t / M)  # noqa: E731
+    z_landed = beta + ELL * math.sin(GAM)
+    t_c = brentq(lambda t: z(t) - z_landed, 0.0, 10.0, xtol=1e-15, rtol=1e-15)
+    a_c, ad_c = x(t_c) + ELL * math.cos(GAM), xd(t_c)
+
+    def alpha(t):
+        return a_c + ad_c * (M / lam_h) * (1 - math.exp(-lam_h * (t - t_c) / M))
+
+    return t_c, z, x, alpha
+
+
+def _drop(params=P, z0=2.0, vx0=0.5, dt=DT, t_final=T, theta0=0.0, thrust=THRUST, **kw):
+    xi0 = jnp.asarray([0.0, vx0, z0, 0.0, theta0, 0.0], params.dtype)
+    ctrl = qh.constant_input(thrust / 2, thrust / 2, params.dtype)
+    return qh.simulate(params, qh.FF, xi0, ctrl, t_final, dt, **kw)
+
+
+@pytest.fixture(scope="module")
+def drop64():
+    return _drop()
+
+
+def test_level_drop_matches_closed_form(drop64):
+    tr = drop64
+    t_c, z, x, alpha = drop_closed_form(2.0, 0.5)
+    assert int(tr.status) == qh.Status.FINISHED
+    assert int(tr.transitions.count) == 1
+    assert (int(tr.transitions.q_from[0]), int(tr.transitions.q_to[0])) == (qh.FF, qh.LL)
+    # Event localisation: the issue asks <= 1e-9 s in float64; RK4's own error on this smooth,
+    # slow (λ/m = 1 s^-1) motion is ~1e-13 at dt = 1e-3, so the bound is the localisation's.
+    assert abs(float(tr.transitions.t[0]) - t_c) < 1e-9
+    k = int(0.5 / DT)  # before touchdown: FF closed form, RK4 global error O(dt^4) ~ 1e-13
+    np.testing.assert_allclose(tr.x_com[k, [0, 2]], [x(0.5), z(0.5)], atol=1e-10)
+    # After it: LL at rest vertically, sliding with friction (eq. 7).
+    final = np.asarray(tr.xi[-1])
+    np.testing.assert_allclose(final[2:], [Z_LANDED, 0, 0, 0], atol=1e-12)
+    # α error: velocity ~0.3 m/s times event-time error 1e-9, plus RK4 at λH dt = 1e-2.
+    assert final[0] == pytest.approx(alpha(T), abs=1e-8)
+    # The ground is never passed through.
+    assert float(np.min(tr.x_com[:, 2])) >= Z_LANDED - 1e-12
+
+
+def test_sliding_in_ll_matches_closed_form():
+    xi0 = jnp.asarray([0.2, 1.5, Z_LANDED, 0, 0, 0])
+    ctrl = qh.constant_input(THRUST / 2, THRUST / 2)
+    tr = qh.simulate(P, qh.LL, xi0, ctrl, T, DT)
+    assert int(tr.transitions.count) == 0
+    t = np.asarray(tr.t)
+    lam = float(E.lam_h)
+    want = 0.2 + 1.5 * (M / lam) * (1 - np.exp(-lam * t / M))
+    # RK4 with λH dt / m = 1e-2: global error ~ (1e-2)^4 / 120 per unit ~ 1e-10.
+    np.testing.assert_allclose(tr.xi[:, 0], want, atol=1e-9)
+
+
+def test_lateral_drag_decay_in_ff():
+    # Hover thrust at θ = 0: z constant, ẋ decays with λx (eq. 2).
+    tr = _drop(vx0=1.0, thrust=M * G)
+    assert int(tr.transitions.count) == 0
+    t = np.asarray(tr.t)
+    np.testing.assert_allclose(tr.x_com[:, 1], np.exp(-float(E.lam_x) * t / M), atol=1e-12)
+    np.testing.assert_allclose(tr.x_com[:, 2], 2.0, atol=1e-12)
+
+
+def test_convergence_order_four_between_and_across_events():
+    dts = (0.04, 0.02, 0.01)
+    t_final = 1.2
+    lam = dict(lam_x=3.0, lam_z=3.0, lam_h=10.0)  # faster dynamics: errors well above roundoff
+    p = P.replace(**lam)
+    t_c, z, x, alpha = drop_closed_form(2.0, 0.5, **lam)
+    assert t_c < 0.8
+    err_ff, err_ev = [], []
+    for dt in dts:
+        tr = _drop(params=p, dt=dt, t_final=t_final)
+        k = int(round(0.4 / dt))  # t = 0.4 s, before touchdown
+        err_ff.append(abs(float(tr.x_com[k, 2]) - z(0.4)))
+        err_ev.append(abs(float(tr.xi[-1, 0]) - alpha(t_final)))
+    slope_ff = np.polyfit(np.log(dts), np.log(err_ff), 1)[0]
+    slope_ev = np.polyfit(np.log(dts), np.log(err_ev), 1)[0]
+    # Classical RK4: order 4. A fit over a factor 4 in dt: ±0.5 covers the pre-asymptotic terms.
+    assert 3.5 < slope_ff < 4.5, (err_ff, slope_ff)
+    assert 3.5 < slope_ev < 4.5, (err_ev, slope_ev)
+
+
+def test_touchdown_time_and_final_state_gradients_match_finite_differences():
+    def outputs(theta):  # theta = (λz, β) -> (touchdown time, final α)
+        p = P.replace(lam_z=theta[0], beta=theta[1])
+        tr = _drop(params=p)
+        return jnp.stack([tr.transitions.t[0], tr.xi[-1, 0]])
+
+    theta = jnp.asarray([1.0, 1.0])
+    jac = np.asarray(jax.jit(jax.jacrev(outputs))(theta))  # reverse mode: rows are jax.grad's
+    f = jax.jit(outputs)
+    h = 1e-5
+    for i in range(2):
+        d = jnp.zeros(2).at[i].set(h)
+        fd = (np.asarray(f(theta + d)) - np.asarray(f(theta - d))) / (2 * h)
+        # Central differences: truncation O(h^2) ~ 1e-10, roundoff ~ 1e-16 / h ~ 1e-11, and the
+        # event time's residual ~1e-12 / h: 1e-6 relative is a conservative bound.
+        np.testing.assert_allclose(jac[:, i], fd, rtol=1e-6, atol=1e-9)
+    # And physics: a higher ground is met sooner; exactly dt_c/dβ = 1 / ż(t_c) (ż < 0).
+    t_c, z, _, _ = drop_closed_form(2.0, 0.5)
+    zd = (z(t_c + 1e-7) - z(t_c - 1e-7)) / 2e-7
+    assert jac[0, 1] == pytest.approx(1 / zd, rel=1e-6)
+    assert jac[0, 0] > 0  # more drag, slower fall, later touchdown
+
+
+def test_vmap_equals_loop_and_batch_equals_loop():
+    lam_z = jnp.asarray([0.5, 1.0, 2.0])
+    z0 = jnp.asarray([1.5, 2.0, 2.5])
+
+    def one(lz, z):
+        return _drop(params=P.replace(lam_z=lz), z0=z, t_final=T)
+
+    loop = [one(lz, z) for lz, z in zip(lam_z, z0)]
+    vm = jax.vmap(one)(lam_z, z0)
+    xi0 = jnp.stack([jnp.asarray([0.0, 0.5, z, 0.0, 0.0, 0.0]) for z in z0])
+    pb = P._replace(env=P.env._replace(lam_z=lam_z))
+    ctrl = qh.constant_input(THRUST / 2, THRUST / 2)
+    batch = qh.simulate_batch(pb, qh.FF, xi0, ctrl, T, DT)
+    for i, ref in enumerate(loop):
+        # Same arithmetic in a different program layout: XLA may fuse differently; 1e-12.
+        np.testing.assert_allclose(vm.xi[i], ref.xi, atol=1e-12)
+        np.testing.assert_allclose(batch.xi[i], ref.xi, atol=1e-12)
+        np.testing.assert_allclose(batch.transitions.t[i], ref.transitions.t, atol=1e-12)
+
+
+def test_jit_equals_eager():
+    args = dict(t_final=0.01, z0=Z_LANDED + 2e-4, vx0=0.5)  # touches down within 10 steps
+    a = _drop(**args)
+    b = _drop(jit=False, **args)
+    assert int(a.transitions.count) == int(b.transitions.count) == 1
+    np.testing.assert_allclose(a.xi, b.xi, atol=1e-13)
+
+
+def test_float32_agrees_with_float64(drop64):
+    tr = _drop(params=qh.paper_params(jnp.float32))
+    assert tr.xi.dtype == jnp.float32
+    assert int(tr.transitions.count) == 1
+    # float32 resolves t ~ 1 s to 6e-8 s; the localisation and 1200 RK4 steps add rounding of
+    # a few ulp each: 1e-5 s and 1e-5 m.
+    assert float(tr.transitions.t[0]) == pytest.approx(float(drop64.transitions.t[0]), abs=1e-5)
+    np.testing.assert_allclose(tr.x_com, drop64.x_com, atol=1e-4)
+
+
+def test_no_retrace_when_only_values_change(drop64):
+    from quadhybrid.integrate import _simulate_batch_jit
+
+    before = _simulate_batch_jit._cache_size()
+    _drop(params=P.replace(lam_z=1.3, beta=0.9), z0=2.2, vx0=-0.1)
+    _drop(params=P.replace(lam_h=3.0), thrust=0.3 * M * G)
+    assert _simulate_batch_jit._cache_size() == before
+
+
+# --- Guard priorities, tolerances and status codes --------------------------------------------
+
+def _transitions(tr):
+    n = int(tr.transitions.count)
+    return [(int(a), int(b)) for a, b in zip(tr.transitions.q_from[:n], tr.transitions.q_to[:n])]
+
+
+def test_priority_from_ll_ff_before_tl():
+    # F1 = F2 > m g / 2: F_Z > 0 and F_τ = ℓ_g F_Z > 0 hold together; FF wins (MODEL_NOTES).
+    xi0 = jnp.asarray([0.0, 0.0, Z_LANDED, 0, 0, 0])
+    tr = qh.simulate(P, qh.LL, xi0, qh.constant_input(5.5, 5.5), 0.05, DT)
+    assert _transitions(tr) == [(qh.LL, qh.FF)]
+    assert float(tr.transitions.t[0]) == 0.0
+
+
+def test_tilt_with_f1_above_f2():
+    # F1 > F2 with F_Z < 0 and F_τ > 0: LL -> TL, and it stays in TL (F_Z only falls with θ).
+    # (Going on to FF needs rising thrust: the closed loop's take-off, tested in test_control.)
+    xi0 = jnp.asarray([0.0, 0.0, Z_LANDED, 0, 0, 0])
+    tr = qh.simulate(P, qh.LL, xi0, qh.constant_input(6.0, 3.0), 0.05, DT)
+    assert _transitions(tr) == [(qh.LL, qh.TL)]
+    assert int(tr.mode[-1]) == qh.TL and float(tr.xi[-1, 4]) > 0
+
+
+def test_level_tolerance_decides_ll_or_tl():
+    tol = float(V.level_tol)
+    inside = _drop(theta0=0.5 * tol, t_final=T)
+    assert _transitions(inside) == [(qh.FF, qh.LL)]
+    outside = _drop(theta0=3 * tol, t_final=T)
+    tr = _transitions(outside)
+    # P2 lands first, the impact's spin θ̇⁺ = ż/(ℓ cos) < 0 brings P1 down: TL then LL.
+    assert tr[:2] == [(qh.FF, qh.TL), (qh.TL, qh.LL)]
+    assert int(outside.mode[-1]) == qh.LL
+
+
+def test_mirror_contact_is_flagged():
+    tr = _drop(theta0=-0.05, t_final=T)
+    assert int(tr.status) == qh.Status.MIRROR_CONTACT
+    assert 0.5 < float(tr.t_stop) < 0.8
+    assert np.all(np.isfinite(tr.xi))
+
+
+def test_touch_and_go_is_an_impact_then_lift_off():
+    # Falling at 2 m/s with thrust above the weight: at the ground F_Z >= 0, but the ground is
+    # not passed through: FF -> LL (impact) and LL -> FF at once (MODEL_NOTES).
+    xi0 = jnp.asarray([0.0, 0.0, Z_LANDED + 0.02, -2.0, 0.0, 0.0])
+    tr = qh.simulate(P, qh.FF, xi0, qh.constant_input(5.5, 5.5), 0.05, DT)
+    assert _transitions(tr)[:2] == [(qh.FF, qh.LL), (qh.LL, qh.FF)]
+    t = np.asarray(tr.transitions.t[:2])
+    assert t[0] == t[1]
+    assert float(np.min(tr.x_com[:, 2])) >= Z_LANDED - 1e-12
+    assert float(tr.x_com[-1, 2]) > Z_LANDED  # it lifts off again
+
+
+def test_overturn_is_flagged():
+    xi0 = jnp.asarray([0.0, 0.0, Z_LANDED, 0, 0, 0])
+    tr = qh.simulate(P, qh.LL, xi0, qh.constant_input(9.0, 0.0), 1.2, DT)
+    assert int(tr.status) == qh.Status.OVERTURNED
+    n = np.searchsorted(np.asarray(tr.t), float(tr.t_stop))
+    # The TL flow is singular at θ_max (1/cos(θ+γ) -> inf, θ̇ large): localisation there is
+    # coarser than elsewhere; 1e-4 rad still places the stop at the domain's edge.
+    assert float(tr.xi[n, 4]) == pytest.approx(float(model.theta_max(V)), abs=1e-4)
+
+
+def test_jump_cap_on_endless_chain():
+    # LL sliding backwards with F_τ just >= 0: LL -> TL, but in TL the friction coupling gives
+    # θ̈ = (F_τ + λH ℓ sin γ α̇)/(m ℓ² cos² γ) < 0 at θ = 0: P1 strikes again, LL, TL, ...
+    f_sum = 9.0
+    diff = (M * G * ELL * math.cos(GAM) - f_sum * float(V.l_g)) / float(V.r) + 1e-6
+    xi0 = jnp.asarray([0.0, -2.0, Z_LANDED, 0, 0, 0])
+    tr = qh.simulate(P, qh.LL, xi0, qh.constant_input((f_sum + diff) / 2, (f_sum - diff) / 2),
+                     0.05, DT)
+    assert int(tr.status) == qh.Status.JUMP_CAP
+    assert float(tr.t_stop) == 0.0
+
+
+def test_nonfinite_input_is_flagged_not_returned():
+    tr = _drop(thrust=float("nan"), t_final=T)
+    assert int(tr.status) == qh.Status.NONFINITE
+    assert np.all(np.isfinite(tr.xi))

@@ -1,0 +1,213 @@
+"""The automaton's maps against independent derivations: the Lagrangian (3), eq. (10), Sec. II-B."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import quadhybrid as qh
+from quadhybrid import model
+
+P64 = qh.paper_params(jnp.float64)
+V = P64.vehicle
+N = 256  # states per hypothesis example: one vmapped call each
+
+
+def _random_tl_states(seed, n=N):
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(-0.2, float(model.theta_max(V)) - 0.05, n)
+    thd = rng.uniform(-3, 3, n)
+    ad = rng.uniform(-2, 2, n)
+    a = rng.uniform(-1, 1, n)
+    u = rng.uniform(0, 15, (n, 2))
+    z = 1.0 + float(V.ell) * np.sin(th + float(V.gamma))
+    zd = thd * float(V.ell) * np.cos(th + float(V.gamma))
+    xi = np.stack([a, ad, z, zd, th, thd], axis=1)
+    return xi, u
+
+
+def _lagrangian_solve(xi, u, lam_h):
+    """Solve the 2x2 system (3) for (α̈, θ̈) with numpy: independent of eqs. (4)-(6)."""
+    m, g, ell, lg, r, gam = (float(V.m), float(V.g), float(V.ell), float(V.l_g),
+                             float(V.r), float(V.gamma))
+    out = []
+    for (a, ad, z, zd, th, thd), (f1, f2) in zip(xi, u):
+        s, c = math.sin(th + gam), math.cos(th + gam)
+        M = np.array([[m, m * ell * s], [m * ell * s, m * ell**2]])
+        rhs = np.array([(f1 + f2) * math.sin(th) - lam_h * ad - m * ell * thd**2 * c,
+                        (f1 + f2) * lg + (f1 - f2) * r - m * g * ell * c])
+        out.append(np.linalg.solve(M, rhs))
+    return np.array(out)
+
+
+flow_b = jax.jit(jax.vmap(qh.flow, in_axes=(None, 0, 0, None)))
+
+
+@given(seed=st.integers(0, 2**32 - 1))
+def test_tl_flow_equals_lagrangian_solve(seed):
+    xi, u = _random_tl_states(seed)
+    got = np.asarray(flow_b(qh.TL, jnp.asarray(xi), jnp.asarray(u), P64))
+    want = _lagrangian_solve(xi, u, float(P64.env.lam_h))
+    # Both are O(1e1) double-precision evaluations of the same algebra: 1e-9 relative.
+    np.testing.assert_allclose(got[:, 1], want[:, 0], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got[:, 5], want[:, 1], rtol=1e-9, atol=1e-9)
+    # ż follows the contact constraint z = β + ℓ sin(θ+γ).
+    np.testing.assert_allclose(got[:, 2], xi[:, 5] * float(V.ell) * np.cos(xi[:, 4] + float(V.gamma)),
+                               rtol=1e-12, atol=1e-12)
+
+
+@given(seed=st.integers(0, 2**32 - 1))
+def test_inversion_10_round_trips(seed):
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(0.05, 1.2, N)  # away from θ = 0, where G(θ) is singular
+    u = rng.uniform(0, 15, (N, 2))
+    fa, ft = jax.vmap(model.virtual_forces, in_axes=(0, 0, None))(th, u, V)
+    back = jax.vmap(model.rotor_forces, in_axes=(0, 0, 0, None))(th, fa, ft, V)
+    # Conditioning of G ~ 1/sin θ >= 1/sin 0.05 = 20: 1e-10 absolute in N.
+    np.testing.assert_allclose(np.asarray(back).T if np.ndim(back) == 2 and np.shape(back)[0] == 2
+                               else np.asarray(back), u, atol=1e-10)
+    # And (F_α, F_θ) = L⁻¹ G u, checked with numpy's matrix algebra.
+    for i in range(0, N, 37):
+        G = np.asarray(model.g_matrix(th[i], V))
+        L = np.asarray(model.l_matrix(th[i], V))
+        np.testing.assert_allclose([fa[i], ft[i]], np.linalg.solve(L, G @ u[i]), rtol=1e-10)
+
+
+def test_f_theta_matches_eq11_and_ll_flow():
+    th, u = 0.3, jnp.asarray([7.0, 4.0])
+    fs, fd = 11.0, 3.0
+    c = math.cos(0.3 + float(V.gamma))
+    want = (fs * (float(V.l_g) - float(V.ell) * math.sin(0.3) * math.sin(0.3 + float(V.gamma)))
+            + fd * float(V.r)) / (float(V.m) * float(V.ell) ** 2 * c**2)
+    assert float(model.virtual_forces(th, u, V)[1]) == pytest.approx(want, rel=1e-12)
+    d = qh.flow(qh.LL, jnp.asarray([0.0, 2.0, 1.05, 0, 0, 0]), u, P64)
+    np.testing.assert_allclose(d, [2.0, -10.0 * 2.0 / 1.0, 0, 0, 0, 0])
+
+
+def test_ff_flow_eq2(dtype):
+    p = qh.paper_params(dtype)
+    xi = jnp.asarray([0.0, 1.0, 2.0, -1.0, 0.2, 0.5], dtype)
+    u = jnp.asarray([6.0, 5.0], dtype)
+    d = np.asarray(jax.jit(qh.flow)(qh.FF, xi, u, p))
+    want = [1.0, (11 * math.sin(0.2) - 1.0) / 1.0, -1.0, 11 * math.cos(0.2) - 9.81 + 1.0, 0.5,
+            1.0 * 0.5 / 0.5]
+    tol = 1e-5 if dtype == jnp.float32 else 1e-12
+    np.testing.assert_allclose(d, want, rtol=tol, atol=tol)
+    assert d.dtype == dtype
+
+
+# --- Guards: truth table from Sec. II-B.5 (as read in MODEL_NOTES) ------------------------------
+
+def _fz_zero_u(theta, extra_diff=0.0):
+    """Inputs with F_Z = 0 at θ, F1 − F2 = extra_diff."""
+    s = float(V.m * V.g) / math.cos(theta)
+    return jnp.asarray([(s + extra_diff) / 2, (s - extra_diff) / 2])
+
+
+@pytest.mark.parametrize("q_from,q_to,xi,u,expected", [
+    # LL -> FF: F_Z >= 0
+    (qh.LL, qh.FF, [0, 0, 1.0529, 0, 0, 0], [5.0, 5.0], True),
+    (qh.LL, qh.FF, [0, 0, 1.0529, 0, 0, 0], [4.0, 4.0], False),
+    # LL -> TL: F_τ >= 0; with F1 = F2, F_τ = ℓ_g F_Z (MODEL_NOTES): 0.3 * 0.19 > 0
+    (qh.LL, qh.TL, [0, 0, 1.0529, 0, 0, 0], [5.0, 5.0], True),
+    (qh.LL, qh.TL, [0, 0, 1.0529, 0, 0, 0], [4.0, 4.0], False),
+    (qh.LL, qh.TL, [0, 0, 1.0529, 0, 0, 0], [4.0, 1.0], True),   # F_τ = 1.5 + 1.5 - 2.943 > 0
+    # TL -> LL: θ <= 0 and F_τ < 0
+    (qh.TL, qh.LL, [0, 0, 1.0529, 0, 0.0, 0], [1.0, 1.0], True),
+    (qh.TL, qh.LL, [0, 0, 1.0529, 0, 0.1, 0], [1.0, 1.0], False),
+    (qh.TL, qh.LL, [0, 0, 1.0529, 0, 0.0, 0], [6.0, 2.0], False),  # F_τ > 0
+    # TL -> FF: F_Z >= 0
+    (qh.TL, qh.FF, [0, 0, 1.1, 0, 0.2, 0], [5.2, 5.2], True),   # 10.4 cos 0.2 = 10.19 > 9.81
+    (qh.TL, qh.FF, [0, 0, 1.1, 0, 0.2, 0], [4.9, 4.9], False),  # 9.8 cos 0.2 < 9.81
+    # FF -> LL: θ = 0 (|θ| <= level_tol), z <= β + ℓ sin γ, F_Z < 0
+    (qh.FF, qh.LL, [0, 0, 1.05, -1, 0.0, 0], [1.0, 1.0], True),
+    (qh.FF, qh.LL, [0, 0, 1.05, -1, 0.01, 0], [1.0, 1.0], False),
+    (qh.FF, qh.LL, [0, 0, 1.20, -1, 0.0, 0], [1.0, 1.0], False),
+    (qh.FF, qh.LL, [0, 0, 1.05, -1, 0.0, 0], [6.0, 6.0], False),
+    # FF -> TL: z <= β + ℓ sin(θ+γ), F_Z < 0
+    (qh.FF, qh.TL, [0, 0, 1.0, -1, 0.1, 0], [1.0, 1.0], True),  # z set 1 µm below contact
+    (qh.FF, qh.TL, [0, 0, 1.20, -1, 0.1, 0], [1.0, 1.0], False),
+    (qh.FF, qh.TL, [0, 0, 1.05, -1, 0.1, 0], [6.0, 6.0], False),
+    # diagonal: never
+    (qh.TL, qh.TL, [0, 0, 1.1, 0, 0.2, 0], [5.2, 5.2], False),
+])
+def test_guard_truth_table(q_from, q_to, xi, u, expected):
+    xi, u = jnp.asarray(xi, jnp.float64), jnp.asarray(u, jnp.float64)
+    if (q_from, q_to) == (qh.FF, qh.TL) and expected:
+        xi = xi.at[2].set(float(model.contact_height(0.1, P64)) - 1e-6)
+    assert bool(jax.jit(qh.guard)(q_from, q_to, xi, u, P64)) is expected
+
+
+def test_guard_vmaps_over_traced_modes():
+    q_from = jnp.asarray([qh.LL, qh.LL, qh.TL, qh.FF])
+    q_to = jnp.asarray([qh.FF, qh.TL, qh.FF, qh.LL])
+    xi = jnp.asarray([[0, 0, 1.0529, 0, 0, 0]] * 4, jnp.float64)
+    u = jnp.asarray([[5.0, 5.0]] * 4)
+    got = jax.vmap(qh.guard, in_axes=(0, 0, 0, 0, None))(q_from, q_to, xi, u, P64)
+    np.testing.assert_array_equal(got, [True, True, True, False])  # FF->LL needs F_Z < 0
+
+
+# --- Resets (Sec. II-B.6) ------------------------------------------------------------------------
+
+def _ff_energy(x_com, p):
+    """Kinetic + potential energy with FF's inertia: m(ẋ²+ż²)/2 + Jθ̇²/2 + m g z."""
+    v = p.vehicle
+    return (0.5 * v.m * (x_com[1] ** 2 + x_com[3] ** 2) + 0.5 * v.J * x_com[5] ** 2
+            + v.m * v.g * x_com[2])
+
+
+def test_reset_ff_tl_keeps_contact_point_and_com():
+    th = 0.15
+    z = float(model.contact_height(th, P64))
+    xi_ff = jnp.asarray([0.4, 0.7, z, -0.8, th, 0.3])
+    xi_tl = qh.reset(qh.FF, qh.TL, xi_ff, jnp.zeros(2), P64)
+    com = qh.to_com(qh.TL, xi_tl, P64)
+    # Centre of mass and contact point in place (eq. 1): x = α − ℓ cos(θ+γ).
+    np.testing.assert_allclose(np.asarray(com)[[0, 2, 4]], np.asarray(xi_ff)[[0, 2, 4]], atol=1e-12)
+    assert float(xi_tl[0]) == pytest.approx(0.4 + float(V.ell) * math.cos(th + float(V.gamma)))
+    # ż kept, θ̇⁺ = ż/(ℓ cos(θ+γ)), foot velocity α̇ continuous.
+    assert float(xi_tl[3]) == pytest.approx(-0.8)
+    assert float(xi_tl[5]) == pytest.approx(-0.8 / (float(V.ell) * math.cos(th + float(V.gamma))))
+    foot_v = 0.7 - float(V.ell) * math.sin(th + float(V.gamma)) * 0.3
+    assert float(xi_tl[1]) == pytest.approx(foot_v)
+    # Energy change, measured with FF's energy: documented, not assumed to be a loss. Here θ̇
+    # jumps from 0.3 to -2.7 rad/s, so the rotational energy Jθ̇²/2 grows by 0.5·0.5·(2.7²−0.3²).
+    e0 = _ff_energy(xi_ff, P64)
+    e1 = _ff_energy(com, P64)
+    thd1 = float(xi_tl[5])
+    dxd = float(com[1]) ** 2 - 0.7**2
+    want = 0.5 * float(V.J) * (thd1**2 - 0.3**2) + 0.5 * float(V.m) * dxd
+    assert float(e1 - e0) == pytest.approx(want, rel=1e-9)
+    assert float(e1 - e0) > 0  # this touchdown *gains* FF energy (the paper's reset, MODEL_NOTES)
+
+
+def test_reset_to_ll_and_to_ff_keep_points():
+    th = 0.2
+    z = float(model.contact_height(th, P64))
+    xi_tl = jnp.asarray([0.5, 0.3, z, 0.1, th, 0.1 / (float(V.ell) * math.cos(th + float(V.gamma)))])
+    # TL -> FF: centre of mass and its velocity unchanged (a change of coordinates only).
+    xi_ff = qh.reset(qh.TL, qh.FF, xi_tl, jnp.zeros(2), P64)
+    np.testing.assert_allclose(xi_ff, qh.to_com(qh.TL, xi_tl, P64), atol=1e-14)
+    # TL -> LL: contact point P2 in place, z to the landed height, rates zero.
+    xi_ll = qh.reset(qh.TL, qh.LL, xi_tl, jnp.zeros(2), P64)
+    np.testing.assert_allclose(xi_ll, [0.5, 0.3, 1 + float(V.ell) * math.sin(float(V.gamma)), 0, 0, 0],
+                               atol=1e-14)
+    # FF -> LL at θ = 0: α = x + ℓ cos γ, α̇ = ẋ, the impact removes ż (inelastic).
+    xi = jnp.asarray([0.1, 0.4, 1.05, -1.0, 0.0, 0.0])
+    ll = qh.reset(qh.FF, qh.LL, xi, jnp.zeros(2), P64)
+    np.testing.assert_allclose(ll[:2], [0.1 + float(V.ell) * math.cos(float(V.gamma)), 0.4])
+    # LL -> TL identity.
+    np.testing.assert_array_equal(qh.reset(qh.LL, qh.TL, ll, jnp.zeros(2), P64), ll)
+
+
+def test_tl_flow_nan_safe_outside_domain():
+    # Under vmap every branch runs: TL's branch must stay finite (and so its gradient) at a FF
+    # state far outside D(TL).
+    xi = jnp.asarray([0, 0, 3.0, 0, 2.0, 0])
+    g = jax.grad(lambda x: jnp.sum(qh.flow(qh.FF, x, jnp.asarray([5.0, 5.0]), P64)))(xi)
+    assert np.all(np.isfinite(g))
+    assert np.all(np.isfinite(qh.flow(qh.TL, xi, jnp.asarray([5.0, 5.0]), P64)))

@@ -1,0 +1,57 @@
+"""Parameter PyTrees: the paper's values and validation errors that name the field."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadhybrid as qh
+
+
+def test_paper_values_sec_vii():
+    p = qh.paper_params()
+    v, e, n = p.vehicle, p.env, p.nominal
+    assert (float(v.m), float(v.J), float(v.l_g), float(v.r)) == (1.0, 0.5, 0.3, 0.5)
+    assert float(v.gamma) == pytest.approx(math.radians(10))
+    assert float(v.ell) == pytest.approx(0.3 / math.cos(math.radians(10)))  # MODEL_NOTES
+    assert (float(e.lam_x), float(e.lam_z), float(e.lam_h), float(e.beta)) == (1, 1, 10, 1)
+    assert (float(n.lam_x0), float(n.lam_z0), float(n.lam_h0)) == (0.5, 0.5, 8.0)
+    assert float(n.beta_bar) >= float(e.beta)
+
+
+def test_dtypes_and_replace():
+    p32 = qh.paper_params(jnp.float32)
+    assert all(a.dtype == jnp.float32 for a in (p32.vehicle.m, p32.env.beta, p32.nominal.lam_h0))
+    p = qh.paper_params().replace(lam_h=12.0, m=1.5)
+    assert float(p.env.lam_h) == 12.0 and float(p.vehicle.m) == 1.5
+    with pytest.raises(ValueError, match="unknown parameter 'mass'"):
+        qh.paper_params().replace(mass=1.0)
+    with pytest.raises(ValueError, match="float32 or float64"):
+        qh.paper_params(jnp.int32)
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("m", -1.0, r"vehicle\.m = -1\.0: must be > 0"),
+    ("J", 0.0, r"vehicle\.J = 0\.0: must be > 0"),
+    ("gamma", 2.0, r"vehicle\.gamma = 2\.0: must be in \(0, pi/2\)"),
+    ("gamma", 0.0, r"vehicle\.gamma = 0\.0"),
+    ("f_min", 20.0, r"vehicle\.f_max = 9\.81: must be >= vehicle\.f_min"),
+    ("lam_h", -0.1, r"env\.lam_h = -0\.1: must be >= 0"),
+    ("lam_z0", -2.0, r"nominal\.lam_z0 = -2\.0"),
+    ("beta", float("nan"), r"env\.beta = nan: must be finite"),
+    ("r", float("inf"), r"vehicle\.r = inf: must be finite"),
+])
+def test_validation_names_field_and_value(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        qh.validate_params(qh.paper_params().replace(**{field: value}))
+
+
+def test_validation_of_batched_leaves():
+    p = qh.paper_params()
+    p = p._replace(env=p.env._replace(lam_x=jnp.asarray([1.0, -3.0, 2.0])))
+    with pytest.raises(ValueError, match=r"env\.lam_x = -3\.0"):
+        qh.validate_params(p)
+    ok = p._replace(env=p.env._replace(lam_x=jnp.asarray([1.0, 3.0])))
+    assert qh.validate_params(ok) is ok
+    assert np.asarray(ok.env.lam_x).shape == (2,)
