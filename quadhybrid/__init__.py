@@ -5,6 +5,15 @@ vehicle" (equation numbers in the code refer to it). Everything exported here is
 `jit`/`vmap`-able unless it says otherwise; float64 needs `jax_enable_x64`.
 """
 
+from .control import FFGains as FFGains
+from .control import Landing as Landing
+from .control import LandingDesign as LandingDesign
+from .control import Takeoff as Takeoff
+from .control import TakeoffDesign as TakeoffDesign
+from .control import TLGains as TLGains
+from .control import landing_robustness as landing_robustness
+from .control import takeoff_robustness as takeoff_robustness
+from .control import tracking_errors as tracking_errors
 from .integrate import STATUS_NAMES as STATUS_NAMES
 from .integrate import SimConfig as SimConfig
 from .integrate import Status as Status
@@ -31,6 +40,7 @@ from .params import validate_params as validate_params
 from .signals import ConstantInput as ConstantInput
 from .signals import Controller as Controller
 from .signals import Measurement as Measurement
+from .signals import NoisySensor as NoisySensor
 from .signals import PerfectSensor as PerfectSensor
 from .signals import constant_input as constant_input
 

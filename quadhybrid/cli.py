@@ -93,6 +93,188 @@ def _cmd_drop(args) -> int:
     return 0
 
 
+def _finite_nonneg(name):
+    parse_f = _finite(name)
+
+    def parse(text):
+        value = parse_f(text)
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {text!r}")
+        return value
+    return parse
+
+
+def _cmd_maneuver(args) -> int:
+    dtype = _setup_jax(args.precision)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import quadhybrid as qh
+    from . import control as C
+    from . import io
+    from .signals import NoisySensor
+
+    if args.out is not None:
+        io.check_output_dir(args.out, force=args.force)
+    params = qh.paper_params(dtype)
+    overrides = {k: getattr(args, k) for k in ("lam_x", "lam_z", "lam_h", "beta")
+                 if getattr(args, k) is not None}
+    params = qh.validate_params(params.replace(**overrides))
+    sensor = NoisySensor(uniform=args.noise_uniform, gaussian=args.noise_gaussian,
+                         bias=args.noise_bias)
+    if args.maneuver == "takeoff":
+        ctrl = C.Takeoff(design=C.TakeoffDesign(sigma2=args.sigma2))
+        mode0, z0 = qh.LL, float(qh.model.contact_height(0.0, params))
+    else:
+        ctrl = C.Landing(design=C.LandingDesign(sigma2=args.sigma2))
+        mode0, z0 = qh.FF, args.height
+        floor = float(params.env.beta + params.vehicle.ell * np.sin(float(params.vehicle.gamma)))
+        if z0 <= floor:
+            raise UsageError(f"--height {z0!r} must be above the landed height {floor:.4f} m")
+    xi0 = jnp.asarray([0.0, 0.0, z0, 0.0, 0.0, 0.0], dtype)
+    traj = qh.simulate(params, mode0, xi0, ctrl, args.t_final, args.dt, sensor=sensor,
+                       key=jax.random.key(args.seed), hold=args.hold, zoh=args.hold > 1)
+    err, x_ref, u_ref = C.tracking_errors(ctrl, traj, params)
+    print(f"{args.maneuver}: paper parameters, true lam_x={float(params.env.lam_x):g} "
+          f"lam_z={float(params.env.lam_z):g} lam_h={float(params.env.lam_h):g} "
+          f"beta={float(params.env.beta):g}; noise uniform={args.noise_uniform:g} "
+          f"gaussian={args.noise_gaussian:g} bias={args.noise_bias:g} N; seed {args.seed}; "
+          f"dt={args.dt} s; {args.precision}")
+    print("mode transitions:")
+    print("\n".join(format_transitions(traj)))
+    print("controller switches:")
+    for t, a, b in io.phase_switches(traj):
+        print(f"  t = {t:.3f} s  {C.PHASE_NAMES[a]} -> {C.PHASE_NAMES[b]}")
+    peak = np.abs(np.asarray(err)).max(axis=0)
+    print(f"peak tracking errors: x {peak[0]:.4f} m, z {peak[2]:.4f} m, theta {peak[4]:.4f} rad")
+    if args.out is not None:
+        io.save_trajectory(args.out, traj, x_ref, u_ref, vars(args))
+        print(f"trajectory written to {args.out}/trajectory.csv (see README, 'Trajectory files')")
+    if args.plot is not None:
+        from .plots import plot_fig2
+        plot_fig2(traj, x_ref, u_ref, args.plot, title=args.maneuver)
+        print(f"figure written to {args.plot}")
+    return 0
+
+
+def _positive_int(name):
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}")
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
+        return value
+    return parse
+
+
+def _load_sweep_config(args):
+    from .config import load_config
+
+    cfg = load_config(args.config)
+    over = {k: getattr(args, k) for k in ("runs", "chunk", "seed", "precision")
+            if getattr(args, k, None) is not None}
+    return cfg.replace(**over) if over else cfg
+
+
+def _cmd_sweep(args) -> int:
+    cfg = _load_sweep_config(args)  # validated before anything is created
+    if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
+        raise UsageError(f"--process-id {args.process_id} must be in [0, --num-processes = "
+                         f"{args.num_processes})")
+    _setup_jax(cfg.precision)
+    if args.coordinator:
+        import jax
+
+        jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
+                                   process_id=args.process_id)
+    from . import report, runner
+
+    ran, n_chunks = runner.run_sweep(cfg, args.out, force=args.force,
+                                     process_id=args.process_id,
+                                     num_processes=args.num_processes, n_devices=args.devices)
+    print(f"{ran} chunk(s) run, {n_chunks - ran} already done or left to other processes "
+          f"({n_chunks} in all) in {args.out}")
+    if runner.all_parts_present(args.out, cfg):
+        summary = report.write_report(cfg, args.out, runner.read_dataset(args.out))
+        print(report.summary_table(summary))
+        print(f"report: {args.out}/report.md, data: {args.out}/parts/*.parquet")
+    else:
+        print("other chunks are still missing: run `quadhybrid report DIR` once all are done")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    _setup_jax("float64")
+    from . import report, runner
+
+    cfg = runner.load_output_config(args.dir)
+    summary = report.write_report(cfg, args.dir, runner.read_dataset(args.dir))
+    print(report.summary_table(summary))
+    print(f"report: {args.dir}/report.md")
+    return 0
+
+
+def _cmd_replay(args) -> int:
+    import math
+
+    from . import runner
+
+    cfg = runner.load_output_config(args.dir)
+    _setup_jax(cfg.precision)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import quadhybrid as qh
+    from . import control as C
+    from .sweep import build_run_inputs, make_chunk_fn, qmc_table
+
+    if not 0 <= args.run < cfg.total_runs:
+        raise UsageError(f"--run {args.run} is not a run of this sweep (0..{cfg.total_runs - 1})")
+    table = runner.read_dataset(args.dir)
+    runs = table.column("run").to_numpy()
+    hit = np.nonzero(runs == args.run)[0]
+    if hit.size == 0:
+        raise UsageError(f"--run {args.run}: its chunk has not been run yet")
+    stored = {k: v[0] for k, v in table.slice(int(hit[0]), 1).to_pydict().items()}
+    qt = qmc_table(cfg)
+    u = np.zeros((1, 0)) if qt is None else qt[[args.run % cfg.runs]]
+    dtype = np.float64 if cfg.precision == "float64" else np.float32
+    fn, _ = make_chunk_fn(cfg)
+    out = jax.device_get(fn(jnp.asarray([args.run], jnp.int32), jnp.asarray(u.astype(dtype))))
+    again = {k: v[0] for k, v in runner.chunk_rows(cfg, np.asarray([args.run]), out).items()}
+    diff = []
+    for k, v in stored.items():
+        w = again[k]
+        same = (v == w) or (isinstance(v, float) and isinstance(w, float)
+                            and math.isnan(v) and math.isnan(w))
+        if not same:
+            diff.append(f"{k}: stored {v!r}, replayed {w!r}")
+    print(f"run {args.run} (cell {stored['cell']}): " + ", ".join(
+        f"{k}={stored[k]:.6g}" for k in ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform")))
+    print(f"  mode sequence {stored['mode_sequence']}, spurious {stored['spurious']}, "
+          f"violation {stored['violation']}, err x/z/theta {stored['err_x']:.4g} "
+          f"{stored['err_z']:.4g} {stored['err_theta']:.4g}")
+    if diff:
+        print("replayed metrics differ:\n  " + "\n  ".join(diff))
+        return 1
+    print("replayed metrics identical to the stored ones (bit for bit)")
+    if args.plot:
+        params, ctrl, sensor, mode0, xi0, key, _ = build_run_inputs(
+            cfg, jnp.asarray(args.run, jnp.int32), None if qt is None else jnp.asarray(u[0]))
+        traj = qh.simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,
+                           key=key, hold=cfg.hold, zoh=cfg.hold > 1)
+        _, x_ref, u_ref = C.tracking_errors(ctrl, traj, params)
+        from .plots import plot_fig2
+
+        plot_fig2(traj, x_ref, u_ref, args.plot, title=f"run {args.run}")
+        print(f"figure written to {args.plot}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadhybrid",
@@ -115,6 +297,61 @@ def build_parser() -> argparse.ArgumentParser:
     drop.add_argument("--dt", type=_positive("--dt"), default=1e-3, help="step [s]")
     drop.add_argument("--precision", choices=("float32", "float64"), default="float64")
     drop.set_defaults(func=_cmd_drop)
+    for name, helptext in (("takeoff", "closed-loop take-off LL -> TL -> FF (Sec. VII)"),
+                           ("landing", "closed-loop landing FF -> TL -> LL (or FF -> LL)")):
+        m = simsub.add_parser(name, help=helptext)
+        m.add_argument("--lam-x", type=_finite_nonneg("--lam-x"), help="true λx [N s/m] (1)")
+        m.add_argument("--lam-z", type=_finite_nonneg("--lam-z"), help="true λz [N s/m] (1)")
+        m.add_argument("--lam-h", type=_finite_nonneg("--lam-h"), help="true λH [N s/m] (10)")
+        m.add_argument("--beta", type=_finite("--beta"), help="true ground height β [m] (1)")
+        m.add_argument("--noise-uniform", type=_finite_nonneg("--noise-uniform"), default=0.0,
+                       help="σ1 of the bounded uniform F_Z noise [N]")
+        m.add_argument("--noise-gaussian", type=_finite_nonneg("--noise-gaussian"),
+                       default=0.0, help="standard deviation of Gaussian F_Z noise [N]")
+        m.add_argument("--noise-bias", type=_finite("--noise-bias"), default=0.0,
+                       help="constant F_Z sensor bias [N]")
+        m.add_argument("--sigma2", type=_positive("--sigma2"), default=1.0,
+                       help="supervisor threshold σ2 [N] (1)")
+        m.add_argument("--seed", type=int, default=0, help="PRNG seed of the noise")
+        m.add_argument("--t-final", type=_positive("--t-final"),
+                       default=2.0 if name == "takeoff" else 3.0, help="[s]")
+        m.add_argument("--dt", type=_positive("--dt"), default=1e-3, help="step [s]")
+        m.add_argument("--hold", type=int, default=1,
+                       help="controller sample period in steps (zero-order hold if > 1)")
+        if name == "landing":
+            m.add_argument("--height", type=_positive("--height"), default=1.5,
+                           help="initial hover height of the centre of mass [m]")
+        m.add_argument("--precision", choices=("float32", "float64"), default="float64")
+        m.add_argument("--plot", metavar="FILE", help="draw Fig. 2 (x, z and F1, F2) to FILE")
+        m.add_argument("--out", metavar="DIR", help="save the trajectory in DIR")
+        m.add_argument("--force", action="store_true", help="overwrite DIR's trajectory")
+        m.set_defaults(func=_cmd_maneuver, maneuver=name)
+
+    sw = sub.add_parser("sweep", help="run a Monte-Carlo sweep from a TOML config")
+    sw.add_argument("config", help="sweep config (TOML), e.g. sweeps/quickstart.toml")
+    sw.add_argument("--out", required=True, help="output directory (resumed if it exists)")
+    sw.add_argument("--runs", type=_positive_int("--runs"), help="runs per cell")
+    sw.add_argument("--chunk", type=_positive_int("--chunk"), help="runs per compiled call")
+    sw.add_argument("--seed", type=int, help="PRNG seed")
+    sw.add_argument("--precision", choices=("float32", "float64"))
+    sw.add_argument("--devices", type=_positive_int("--devices"),
+                    help="local devices to shard each chunk over (default: all)")
+    sw.add_argument("--process-id", type=int, default=0, help="this process's share")
+    sw.add_argument("--num-processes", type=int, default=1, help="processes sharing --out")
+    sw.add_argument("--coordinator", help="host:port of jax.distributed (several hosts)")
+    sw.add_argument("--force", action="store_true",
+                    help="discard results of a different config in --out")
+    sw.set_defaults(func=_cmd_sweep)
+
+    rep = sub.add_parser("report", help="rebuild a sweep's report and figures from its data")
+    rep.add_argument("dir")
+    rep.set_defaults(func=_cmd_report)
+
+    rp = sub.add_parser("replay", help="re-simulate one run of a sweep exactly")
+    rp.add_argument("dir")
+    rp.add_argument("--run", type=int, required=True, help="global run index")
+    rp.add_argument("--plot", metavar="FILE", help="draw the run (Fig. 2 style)")
+    rp.set_defaults(func=_cmd_replay)
     return parser
 
 

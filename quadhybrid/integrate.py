@@ -121,7 +121,8 @@ class Trajectory(NamedTuple):
 
     t (n+1,) [s]; mode (n+1,) int32; xi (n+1, 6) mode coordinates; x_com (n+1, 6) centre of mass
     (x, ẋ, z, ż, θ, θ̇); u (n+1, 2) applied rotor forces [N]; status () Status code; t_stop () [s];
-    transitions; final: the final RunState.
+    cstate: the controller state per sample (a PyTree, leading axis n+1); transitions; final:
+    the final RunState.
     """
 
     t: jax.Array
@@ -129,6 +130,7 @@ class Trajectory(NamedTuple):
     xi: jax.Array
     x_com: jax.Array
     u: jax.Array
+    cstate: Any
     status: jax.Array
     t_stop: jax.Array
     transitions: Transitions
@@ -180,15 +182,31 @@ def _project(mode, xi, params):
     return jnp.where(mode == TL, tl, jnp.where(mode == LL, ll, xi))
 
 
-def _rk4(cfg, ctx, mode, t, xi, h, u, cstate):
+def _rk4(cfg, ctx, mode, t, xi, h, u, cstate, compact=False):
     """One classical RK4 step of length h in `mode`; u is the held input (ZOH) or the input
-    the sensor reads (continuous law)."""
+    the sensor reads (continuous law).
+
+    compact=True runs the four stages in a loop: the same arithmetic, but the controller is
+    traced once instead of four times (the event path has many RK4 calls; compile time
+    scales with program size). The hot path keeps the stages unrolled.
+    """
     p = ctx.params
 
     def f(tt, x):
         uu = u if cfg.zoh else _output(ctx, tt, mode, x, u, cstate)
         return flow(mode, x, uu, p)
 
+    if compact:
+        c = jnp.asarray([0.0, 0.5, 0.5, 1.0], xi.dtype)
+        b = jnp.asarray([1.0, 2.0, 2.0, 1.0], xi.dtype) / 6
+
+        def stage(i, carry):
+            k, acc = carry
+            k = f(t + c[i] * h, xi + (c[i] * h) * k)
+            return k, acc + b[i] * k
+
+        _, acc = lax.fori_loop(0, 4, stage, (jnp.zeros_like(xi), jnp.zeros_like(xi)))
+        return _project(mode, xi + h * acc, p)
     k1 = f(t, xi)
     k2 = f(t + h / 2, xi + (h / 2) * k1)
     k3 = f(t + h / 2, xi + (h / 2) * k2)
@@ -209,11 +227,17 @@ def _lowest_foot(xi, params):
     return jnp.where(p2, h2, h1), jnp.where(p2, h2d, h1d), p2
 
 
+def _torque_tol(xi, params):
+    """Rounding scale of F_τ [N m]: a torque within it is zero and does not lift a foot."""
+    v = params.vehicle
+    return 64 * jnp.finfo(xi.dtype).eps * v.m * v.g * v.ell
+
+
 def _surfaces(mode, xi, u, params):
     """Guard surface values (3,) of `mode`; the event is a value becoming >= 0."""
     th = xi[4]
     fz = force_z(th, u, params)
-    ft = torque_contact(th, u, params)
+    ft = torque_contact(th, u, params) - _torque_tol(xi, params)
     low, _, _ = _lowest_foot(xi, params)
     none = -jnp.ones_like(fz)
     ll = jnp.stack([fz, ft, none])
@@ -243,8 +267,10 @@ def _instant(mode, xi, u, params):
     ok = i32(Status.FINISHED)
     th = xi[4]
     # LL: FF before TL.
-    ll_target = jnp.where(model._g_ll_ff(xi, u, params), FF,
-                          jnp.where(model._g_ll_tl(xi, u, params), TL, LL))
+    # LL -> TL as G(LL, TL), with F_τ >= 0 read beyond rounding (a held zero torque, e.g. a
+    # sampled law at t = 0, must not chatter LL <-> TL on round-off).
+    ll_tl = (torque_contact(th, u, params) > _torque_tol(xi, params)) | (th > 0)
+    ll_target = jnp.where(model._g_ll_ff(xi, u, params), FF, jnp.where(ll_tl, TL, LL))
     # TL: FF before LL; the impact of P1 also when F_τ >= 0 (then LL -> TL follows).
     _, thdd = tl_accelerations(xi, u, params)
     p1_down = (xi[5] < 0) | ((xi[5] <= 0) & (thdd < 0))
@@ -259,8 +285,12 @@ def _instant(mode, xi, u, params):
                                          - jnp.sin(th + v.gamma) * xi[5] ** 2),
                        acc[3] + v.ell * (jnp.cos(v.gamma - th) * acc[5]
                                          + jnp.sin(v.gamma - th) * xi[5] ** 2))
-    tol = 64 * jnp.finfo(xi.dtype).eps * (1 + jnp.abs(params.env.beta) + v.ell)
-    into = (low <= tol) & ((low_d < 0) | ((low_d <= 0) & (low_dd < 0)))
+    # Tolerances at rounding scale: right after a jump into FF the foot is on the ground with
+    # zero vertical velocity in exact arithmetic, and rounding must not read as an impact.
+    eps = 64 * jnp.finfo(xi.dtype).eps
+    tol = eps * (1 + jnp.abs(params.env.beta) + v.ell)
+    v_tol = eps * (1 + jnp.abs(xi[3]) + v.ell * jnp.abs(xi[5]))
+    into = (low <= tol) & ((low_d < -v_tol) | ((low_d <= v_tol) & (low_dd < 0)))
     c_target, c_status = _ff_contact_target(xi, params)
     ff_target = jnp.where(into & (c_status == ok), c_target, FF)
     ff_status = jnp.where(into, c_status, ok)
@@ -355,7 +385,7 @@ def _localize(cfg, ctx, run: RunState, t, xi, h, fb):
     mode, u, cs = run.mode, run.u, run.cstate
 
     def g_vec(tau):
-        x = _rk4(cfg, ctx, mode, t, xi, tau, u, cs)
+        x = _rk4(cfg, ctx, mode, t, xi, tau, u, cs, compact=True)
         return _surfaces(mode, x, _input_at(cfg, ctx, t + tau, mode, x, u, cs), ctx.params)
 
     def g(tau):
@@ -410,14 +440,14 @@ def _event_step(cfg, ctx, run: RunState, t, xi):
     def body(_, c):
         run, t_s, xi_s, h, done, xi_end = c
         active = (~done) & (run.status == Status.FINISHED)
-        cand = _rk4(cfg, ctx, run.mode, t_s, xi_s, h, run.u, run.cstate)
+        cand = _rk4(cfg, ctx, run.mode, t_s, xi_s, h, run.u, run.cstate, compact=True)
         s = _surfaces(run.mode, cand,
                       _input_at(cfg, ctx, t_s + h, run.mode, cand, run.u, run.cstate),
                       ctx.params)
         hit = active & jnp.any(s >= 0)
         finish = active & ~hit
         tau, idx = _localize(cfg, ctx, run, t_s, xi_s, h, jnp.max(s))
-        xe = _rk4(cfg, ctx, run.mode, t_s, xi_s, tau, run.u, run.cstate)
+        xe = _rk4(cfg, ctx, run.mode, t_s, xi_s, tau, run.u, run.cstate, compact=True)
         te = t_s + tau
         target, status = _event_target(run.mode, idx, xe, ctx.params)
         run_e, xe = _apply(cfg, ctx, run, te, xe, target, status, hit)
@@ -438,7 +468,7 @@ def _event_step(cfg, ctx, run: RunState, t, xi):
 
 # --- The batched scan -----------------------------------------------------------------------
 
-_CTX_AXES = _Ctx(params=0, controller=None, sensor=None, key=0)
+_CTX_AXES = _Ctx(params=0, controller=0, sensor=0, key=0)
 
 
 def _select_runs(pred_b, a, b):
@@ -453,7 +483,8 @@ def _batch_cond(pred_b, true_fn, false_fn, *args):
 
 
 def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=None):
-    """Simulate a batch (leading axis B on params leaves, mode0, xi0, keys)."""
+    """Simulate a batch: every leaf of params, controller and sensor, and mode0, xi0, keys
+    carry a leading axis B (one entry per run)."""
     dtype = xi0.dtype
     B = xi0.shape[0]
     M = cfg.max_transitions
@@ -465,10 +496,10 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         return _Ctx(params, controller, sensor,
                     vm(lambda key: jax.random.fold_in(key, k))(keys))
 
-    def init_run(p, mode, xi, key):
-        ctx = _Ctx(p, controller, sensor, jax.random.fold_in(key, 0))
+    def init_run(p, ctrl, sens, mode, xi, key):
+        ctx = _Ctx(p, ctrl, sens, jax.random.fold_in(key, 0))
         x_com = to_com(mode, xi, p)
-        cs = controller.init(p, mode, x_com)
+        cs = ctrl.init(p, mode, x_com)
         u = _output(ctx, jnp.zeros((), dtype), mode, xi, jnp.zeros((2,), dtype), cs)
         tr = Transitions(t=jnp.zeros((M,), dtype), q_from=jnp.zeros((M,), jnp.int32),
                          q_to=jnp.zeros((M,), jnp.int32), count=jnp.zeros((), jnp.int32))
@@ -476,7 +507,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                         cstate=cs, status=jnp.zeros((), jnp.int32),
                         t_stop=jnp.asarray(cfg.n_steps * cfg.dt, dtype), transitions=tr)
 
-    runs = vm(init_run)(params, mode0, xi0, keys)
+    runs = vm(init_run)(params, controller, sensor, mode0, xi0, keys)
 
     def step(carry, k):
         runs, acc = carry
@@ -499,11 +530,13 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                              cstate=_select_runs(live, cs, runs.cstate))
         # 2. settle the jumps of this instant
         need = vm(_needs_settle)(runs, runs.xi, params)
-        runs, xi = _batch_cond(
-            need, per_run(lambda c, r: _settle(cfg, c, r, t, r.xi)),
-            lambda c, r: (r, r.xi), ctx, runs)
+        def settle_all(c, r):
+            settled, xi_s = per_run(lambda c, r: _settle(cfg, c, r, t, r.xi))(c, r)
+            return _select_runs(need, settled, r), jnp.where(need[:, None], xi_s, r.xi)
+
+        runs, xi = _batch_cond(need, settle_all, lambda c, r: (r, r.xi), ctx, runs)
         runs = runs._replace(xi=xi)
-        record = (t, runs.mode, runs.xi, runs.u)
+        record = (t, runs.mode, runs.xi, runs.u, runs.cstate)
         # 3. flow
         cand = per_run(lambda c, r: _rk4(cfg, c, r.mode, t, r.xi, dt, r.u, r.cstate))(ctx, runs)
         u_end = vm(lambda c, r, x: _input_at(cfg, c, t + dt, r.mode, x, r.u, r.cstate),
@@ -511,9 +544,13 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         s = vm(_surfaces)(runs.mode, cand, u_end, params)
         event = jnp.any(s >= 0, axis=-1) & (runs.status == Status.FINISHED)
         # 4. events
-        new_runs, xi_new = _batch_cond(
-            event, per_run(lambda c, r: _event_step(cfg, c, r, t, r.xi)),
-            lambda c, r: (r, cand), ctx, runs)
+        # Runs without an event keep exactly the main path's result (bit for bit), so a run
+        # never depends on whether another run of its chunk crossed a guard.
+        def events_all(c, r):
+            ev_runs, ev_xi = per_run(lambda c, r: _event_step(cfg, c, r, t, r.xi))(c, r)
+            return _select_runs(event, ev_runs, r), jnp.where(event[:, None], ev_xi, cand)
+
+        new_runs, xi_new = _batch_cond(event, events_all, lambda c, r: (r, cand), ctx, runs)
         xi_new = jnp.where(live[:, None], xi_new, runs.xi)
         finite = jnp.all(jnp.isfinite(xi_new), axis=-1)
         bad = (~finite) & (new_runs.status == Status.FINISHED)
@@ -537,20 +574,22 @@ def _finish_trajectory(cfg, params, runs, rec, controller, sensor, keys):
     dtype = runs.xi.dtype
     t_end = jnp.asarray(cfg.n_steps * cfg.dt, dtype)
 
-    def last_u(p, r, key):
-        ctx = _Ctx(p, controller, sensor, jax.random.fold_in(key, cfg.n_steps))
+    def last_u(p, ctrl, sens, r, key):
+        ctx = _Ctx(p, ctrl, sens, jax.random.fold_in(key, cfg.n_steps))
         return _input_at(cfg, ctx, t_end, r.mode, r.xi, r.u, r.cstate)
 
-    u_end = jax.vmap(last_u)(params, runs, keys)
-    t, mode, xi, u = rec  # (n, B, ...)
+    u_end = jax.vmap(last_u)(params, controller, sensor, runs, keys)
+    t, mode, xi, u, cs = rec  # (n, B, ...)
     B = runs.xi.shape[0]
     t = jnp.concatenate([t, t_end[None]])
     t = jnp.broadcast_to(t[None, :], (B, t.shape[0]))
     mode = jnp.concatenate([mode, runs.mode[None]]).swapaxes(0, 1)
     xi = jnp.concatenate([xi, runs.xi[None]]).swapaxes(0, 1)
     u = jnp.concatenate([u, u_end[None]]).swapaxes(0, 1)
+    cs = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b[None]]).swapaxes(0, 1),
+                                cs, runs.cstate)
     x_com = jax.vmap(jax.vmap(to_com, in_axes=(0, 0, None)))(mode, xi, params)
-    return Trajectory(t=t, mode=mode, xi=xi, x_com=x_com, u=u, status=runs.status,
+    return Trajectory(t=t, mode=mode, xi=xi, x_com=x_com, u=u, cstate=cs, status=runs.status,
                       t_stop=runs.t_stop, transitions=runs.transitions, final=runs)
 
 
@@ -560,6 +599,18 @@ def _simulate_batch_impl(cfg, params, mode0, xi0, controller, sensor, keys):
 
 
 _simulate_batch_jit = jax.jit(_simulate_batch_impl, static_argnums=0)
+
+
+def batch_tree(tree, batch, dtype):
+    """Give every leaf of a shared PyTree (a controller, a sensor) a leading axis `batch`;
+    floating leaves (Python floats included) take the simulation's dtype."""
+    def leaf(a):
+        a = jnp.asarray(a)
+        if jnp.issubdtype(a.dtype, jnp.floating):
+            a = a.astype(dtype)
+        return jnp.broadcast_to(a, (batch,) + a.shape)
+
+    return jax.tree_util.tree_map(leaf, tree)
 
 
 def _broadcast(params, mode0, xi0, keys, batch):
@@ -599,7 +650,9 @@ def simulate_batch(params: Params, mode0, xi0, controller, t_final: float, dt: f
     params, mode0, xi0, keys = _broadcast(params, mode0, xi0, keys, batch)
     sensor = PerfectSensor() if sensor is None else sensor
     fn = _simulate_batch_jit if jit else _simulate_batch_impl
-    return fn(cfg, params, mode0, xi0, controller, sensor, keys)
+    dtype = params.vehicle.m.dtype
+    return fn(cfg, params, mode0, xi0, batch_tree(controller, batch, dtype),
+              batch_tree(sensor, batch, dtype), keys)
 
 
 def simulate(params: Params, mode0, xi0, controller, t_final: float, dt: float, *,

@@ -27,9 +27,10 @@ import jax
 import jax.numpy as jnp
 
 from ._pytree import pytree_dataclass
-from .model import force_z, to_com
+from .model import FF, LL, TL, foot_heights, force_z, to_com
 
-__all__ = ["Measurement", "Controller", "ConstantInput", "constant_input", "PerfectSensor"]
+__all__ = ["Measurement", "Controller", "ConstantInput", "constant_input", "PerfectSensor",
+           "NoisySensor", "contact_mode"]
 
 
 class Measurement(NamedTuple):
@@ -79,3 +80,38 @@ class PerfectSensor:
     def __call__(self, key, t, mode, xi, u_prev, params):
         x_com = to_com(mode, xi, params)
         return mode, Measurement(x_com=x_com, f_z=force_z(x_com[4], u_prev, params))
+
+
+def contact_mode(x_com, params, tol):
+    """The mode the foot contact switches report: both feet within `tol` [m] of the ground ->
+    LL, one -> TL, none -> FF."""
+    (h1, _), (h2, _) = foot_heights(x_com, params)
+    n = (h1 <= tol).astype(jnp.int32) + (h2 <= tol).astype(jnp.int32)
+    return jnp.where(n == 2, LL, jnp.where(n == 1, TL, FF)).astype(jnp.int32)
+
+
+@pytree_dataclass
+class NoisySensor:
+    """Force sensor with noise and foot contact switches (Sec. VI).
+
+    F̂_Z = F_Z(θ, u_prev) + n, n = bias + uniform·U(−1, 1) + gaussian·N(0, 1) [N], drawn afresh
+    at every sample from the run's key (the paper's assumption is |n| <= σ1: uniform = σ1,
+    gaussian = bias = 0). The detected mode comes from the contact switches (`contact_mode`,
+    noise-free, threshold contact_tol [m]); the true mode is never shown to the controller.
+    All amplitudes are leaves: changing the noise kind does not recompile.
+    """
+
+    uniform: float = 0.0
+    gaussian: float = 0.0
+    bias: float = 0.0
+    contact_tol: float = 1e-3
+
+    def noise(self, key, dtype):
+        ku, kg = jax.random.split(key)
+        return (self.bias + self.uniform * jax.random.uniform(ku, (), dtype, -1.0, 1.0)
+                + self.gaussian * jax.random.normal(kg, (), dtype))
+
+    def __call__(self, key, t, mode, xi, u_prev, params):
+        x_com = to_com(mode, xi, params)
+        f_z = force_z(x_com[4], u_prev, params) + self.noise(key, x_com.dtype)
+        return contact_mode(x_com, params, self.contact_tol), Measurement(x_com=x_com, f_z=f_z)

@@ -32,3 +32,30 @@ def test_bad_input_is_a_clear_error_exit_2(args, needle):
     assert r.returncode == 2
     assert needle in r.stderr
     assert r.stdout == ""
+
+
+def test_simulate_takeoff_writes_figure_and_trajectory_and_refuses_overwrite(tmp_path):
+    out, fig = tmp_path / "run", tmp_path / "fig2.png"
+    r = run("simulate", "takeoff", "--out", str(out), "--plot", str(fig))
+    assert r.returncode == 0, r.stderr
+    assert "LL -> TL" in r.stdout and "TL -> FF" in r.stdout
+    assert "TL theta-only -> TL (alpha, theta)" in r.stdout
+    assert "peak tracking errors" in r.stdout
+    assert fig.stat().st_size > 10_000
+    import csv
+    import json
+
+    rows = list(csv.DictReader(open(out / "trajectory.csv")))
+    assert len(rows) == 2001 and float(rows[-1]["t"]) == 2.0
+    meta = json.load(open(out / "run.json"))
+    assert [(tr["from"], tr["to"]) for tr in meta["transitions"]] == [("LL", "TL"), ("TL", "FF")]
+    # Existing results are never overwritten silently.
+    before = (out / "trajectory.csv").read_bytes()
+    r2 = run("simulate", "takeoff", "--out", str(out))
+    assert r2.returncode == 2 and "--force" in r2.stderr
+    assert (out / "trajectory.csv").read_bytes() == before
+
+
+def test_simulate_landing_bad_height():
+    r = run("simulate", "landing", "--height", "1.0")
+    assert r.returncode == 2 and "--height 1.0 must be above the landed height" in r.stderr

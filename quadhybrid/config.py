@@ -1,0 +1,305 @@
+"""Sweep configuration files (TOML, read with the standard library's `tomllib`).
+
+A config is validated completely before anything runs or is written: an unknown key, a wrong
+type, NaN, an inverted range or an impossible design raises `ConfigError` naming the key path
+and the value. The schema (every section but [sweep] is optional):
+
+    [sweep]       maneuver = "takeoff" | "landing"; runs (per grid cell); chunk; seed;
+                  precision = "float32" | "float64"; t_final [s]; dt [s]; hold (steps);
+                  worst (runs to replay for the report's tube plots); sampling =
+                  "random" | "sobol" | "lhs" (how distributions are sampled)
+    [tube]        x, z, theta: per-component tolerances [m, m, rad]; t_start [s]: the tube is
+                  checked for t >= t_start. A run leaves the tube when max_i |e_i| / tol_i > 1
+                  (the weighted max-norm) on a component its controller tracks.
+    [vehicle]     overrides of quadhybrid.Vehicle fields (paper values by default)
+    [nominal]     overrides of lam_x0, lam_z0, lam_h0, beta_bar
+    [design]      overrides of the maneuver's design (TakeoffDesign / LandingDesign fields),
+                  plus sigma1: the noise bound of Sec. VI the design assumes (σ2 > σ1 > 0 is
+                  required; the noise actually applied may exceed it, on purpose)
+    [initial]     height [m] (landing: the hover height the approach starts from)
+    [uncertainty] lam_x, lam_z, lam_h, beta, noise_uniform, noise_gaussian, noise_bias: each a
+                  number (fixed), {values = [...]} or {linspace = [a, b, n]} (a grid axis),
+                  or {dist = "uniform", low, high} | {dist = "normal", mean, std} |
+                  {dist = "truncnormal", mean, std, low, high} (sampled per run).
+
+Grid axes form a Cartesian product of cells (in the order above); each cell gets `runs`
+Monte-Carlo runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from typing import Any
+
+__all__ = ["ConfigError", "SweepConfig", "Axis", "load_config", "parse_config", "AXES"]
+
+AXES = ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform", "noise_gaussian", "noise_bias")
+_NONNEG_AXES = {"lam_x", "lam_z", "lam_h", "noise_uniform", "noise_gaussian"}
+_MANEUVERS = ("takeoff", "landing")
+_DEFAULT_AXIS = {"lam_x": 1.0, "lam_z": 1.0, "lam_h": 10.0, "beta": 1.0,
+                 "noise_uniform": 0.0, "noise_gaussian": 0.0, "noise_bias": 0.0}
+
+
+class ConfigError(ValueError):
+    """A bad sweep config: the message names the key path and the value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Axis:
+    """One uncertain quantity: kind "fixed" (value), "grid" (values) or "dist" (dist, args)."""
+
+    name: str
+    kind: str
+    values: tuple = ()
+    dist: str = ""
+    args: tuple = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    maneuver: str
+    runs: int
+    chunk: int
+    seed: int
+    precision: str
+    t_final: float
+    dt: float
+    hold: int
+    worst: int
+    sampling: str
+    tube: tuple          # (x, z, theta) tolerances
+    tube_t_start: float
+    vehicle: tuple       # ((field, value), ...)
+    nominal: tuple
+    design: tuple
+    sigma1: float
+    height: float
+    axes: tuple          # Axis per AXES entry
+    source: str = ""     # the TOML text, kept for the output directory
+
+    @property
+    def grid_axes(self):
+        return tuple(a for a in self.axes if a.kind == "grid")
+
+    @property
+    def n_cells(self) -> int:
+        return math.prod(len(a.values) for a in self.grid_axes)
+
+    @property
+    def total_runs(self) -> int:
+        return self.n_cells * self.runs
+
+    def normalized(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+    def digest(self) -> str:
+        """SHA-256 of the normalized config: two configs with the same digest give the same
+        results (chunk size included, since part files are per chunk)."""
+        text = json.dumps(self.normalized(), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+    def replace(self, **kw) -> "SweepConfig":
+        out = dataclasses.replace(self, **kw)
+        _check_sweep_numbers(out)
+        return out
+
+
+def _err(path, value, must):
+    return ConfigError(f"{path} = {value!r}: {must}")
+
+
+def _number(path, value, *, positive=False, nonneg=False, integer=False):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _err(path, value, "must be a number" if not integer else "must be an integer")
+    if integer and not isinstance(value, int):
+        raise _err(path, value, "must be an integer")
+    if not math.isfinite(value):
+        raise _err(path, value, "must be finite")
+    if positive and value <= 0:
+        raise _err(path, value, "must be > 0")
+    if nonneg and value < 0:
+        raise _err(path, value, "must be >= 0")
+    return value
+
+
+def _table(path, value):
+    if not isinstance(value, dict):
+        raise _err(path, value, "must be a table")
+    return value
+
+
+def _known(path, table, allowed):
+    for key in table:
+        if key not in allowed:
+            raise ConfigError(f"{path}.{key}: unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _axis(name, value) -> Axis:
+    path = f"uncertainty.{name}"
+    nonneg = name in _NONNEG_AXES
+    if not isinstance(value, dict):
+        v = _number(path, value, nonneg=nonneg)
+        return Axis(name, "fixed", values=(float(v),))
+    if "values" in value:
+        _known(path, value, {"values"})
+        vals = value["values"]
+        if not isinstance(vals, list) or not vals:
+            raise _err(f"{path}.values", vals, "must be a non-empty list of numbers")
+        out = tuple(float(_number(f"{path}.values[{i}]", v, nonneg=nonneg))
+                    for i, v in enumerate(vals))
+        return Axis(name, "grid", values=out)
+    if "linspace" in value:
+        _known(path, value, {"linspace"})
+        ls = value["linspace"]
+        if not isinstance(ls, list) or len(ls) != 3:
+            raise _err(f"{path}.linspace", ls, "must be [start, stop, count]")
+        a = _number(f"{path}.linspace[0]", ls[0], nonneg=nonneg)
+        b = _number(f"{path}.linspace[1]", ls[1], nonneg=nonneg)
+        n = _number(f"{path}.linspace[2]", ls[2], positive=True, integer=True)
+        if b < a:
+            raise _err(f"{path}.linspace", ls, "is an inverted range (stop < start)")
+        vals = (a,) if n == 1 else tuple(a + (b - a) * i / (n - 1) for i in range(n))
+        return Axis(name, "grid", values=tuple(float(v) for v in vals))
+    if "dist" in value:
+        dist = value["dist"]
+        keys = {"uniform": ("low", "high"), "normal": ("mean", "std"),
+                "truncnormal": ("mean", "std", "low", "high")}
+        if dist not in keys:
+            raise _err(f"{path}.dist", dist, f"must be one of {', '.join(keys)}")
+        _known(path, value, {"dist", *keys[dist]})
+        args = {}
+        for k in keys[dist]:
+            if k not in value:
+                raise ConfigError(f"{path}.{k}: missing (dist = {dist!r} needs "
+                                  f"{', '.join(keys[dist])})")
+            args[k] = float(_number(f"{path}.{k}", value[k]))
+        if "std" in args and args["std"] <= 0:
+            raise _err(f"{path}.std", args["std"], "must be > 0")
+        if "low" in args and not args["low"] < args["high"]:
+            raise _err(f"{path}.low", args["low"], f"must be < high = {args['high']!r} "
+                       "(inverted range)")
+        if nonneg and "low" in args and args["low"] < 0:
+            raise _err(f"{path}.low", args["low"], "must be >= 0")
+        if nonneg and dist == "normal":
+            raise ConfigError(f"{path}.dist = 'normal': {name} must be >= 0; use truncnormal")
+        return Axis(name, "dist", dist=dist, args=tuple(args[k] for k in keys[dist]))
+    raise _err(path, value, "must be a number, {values=[...]}, {linspace=[a, b, n]} or "
+               "{dist=...}")
+
+
+def _check_sweep_numbers(cfg: "SweepConfig"):
+    if cfg.t_final < cfg.dt:
+        raise _err("sweep.t_final", cfg.t_final, f"must be >= sweep.dt = {cfg.dt!r}")
+    if cfg.chunk < 1:
+        raise _err("sweep.chunk", cfg.chunk, "must be >= 1")
+    if cfg.runs < 1:
+        raise _err("sweep.runs", cfg.runs, "must be >= 1")
+
+
+def parse_config(text: str, source_name: str = "config") -> SweepConfig:
+    """Parse and validate a sweep config from TOML text."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{source_name}: not valid TOML: {e}") from None
+    _known("config", raw, {"sweep", "tube", "vehicle", "nominal", "design", "initial",
+                           "uncertainty"})
+    if "sweep" not in raw:
+        raise ConfigError("sweep: missing section [sweep]")
+    sw = _table("sweep", raw["sweep"])
+    _known("sweep", sw, {"maneuver", "runs", "chunk", "seed", "precision", "t_final", "dt",
+                         "hold", "worst", "sampling", "name"})
+    maneuver = sw.get("maneuver", "takeoff")
+    if maneuver not in _MANEUVERS:
+        raise _err("sweep.maneuver", maneuver, f"must be one of {', '.join(_MANEUVERS)}")
+    precision = sw.get("precision", "float32")
+    if precision not in ("float32", "float64"):
+        raise _err("sweep.precision", precision, "must be 'float32' or 'float64'")
+    sampling = sw.get("sampling", "random")
+    if sampling not in ("random", "sobol", "lhs"):
+        raise _err("sweep.sampling", sampling, "must be 'random', 'sobol' or 'lhs'")
+    runs = _number("sweep.runs", sw.get("runs", 1000), positive=True, integer=True)
+    chunk = _number("sweep.chunk", sw.get("chunk", 1024), positive=True, integer=True)
+    seed = _number("sweep.seed", sw.get("seed", 0), nonneg=True, integer=True)
+    t_final = _number("sweep.t_final", sw.get("t_final", 2.0 if maneuver == "takeoff" else 3.0),
+                      positive=True)
+    dt = _number("sweep.dt", sw.get("dt", 1e-3), positive=True)
+    hold = _number("sweep.hold", sw.get("hold", 1), positive=True, integer=True)
+    worst = _number("sweep.worst", sw.get("worst", 3), nonneg=True, integer=True)
+
+    tube = _table("tube", raw.get("tube", {}))
+    _known("tube", tube, {"x", "z", "theta", "t_start"})
+    tol = tuple(float(_number(f"tube.{k}", tube.get(k, d), positive=True))
+                for k, d in (("x", 0.15), ("z", 0.05), ("theta", 0.15)))
+    t_start = float(_number("tube.t_start", tube.get("t_start", 0.0), nonneg=True))
+
+    from .control import LandingDesign, TakeoffDesign
+    from .params import Nominal, Vehicle
+
+    def overrides(section, fields):
+        tab = _table(section, raw.get(section, {}))
+        _known(section, tab, set(fields))
+        return tuple((k, float(_number(f"{section}.{k}", v))) for k, v in sorted(tab.items()))
+
+    vehicle = overrides("vehicle", Vehicle._fields)
+    nominal = overrides("nominal", Nominal._fields)
+    design_cls = TakeoffDesign if maneuver == "takeoff" else LandingDesign
+    design_fields = [f.name for f in dataclasses.fields(design_cls)]
+    dtab = dict(_table("design", raw.get("design", {})))
+    sigma1 = float(_number("design.sigma1", dtab.pop("sigma1", 0.5), positive=True))
+    design = overrides_from(dtab, "design", design_fields)
+    sigma2 = dict(design).get("sigma2", design_cls().sigma2)
+    if not sigma2 > sigma1:
+        raise ConfigError(f"design.sigma2 = {sigma2!r}: must be > design.sigma1 = {sigma1!r} "
+                          "(Sec. VI: σ2 > σ1 > 0)")
+    init = _table("initial", raw.get("initial", {}))
+    _known("initial", init, {"height"})
+    height = float(_number("initial.height", init.get("height", 1.5), positive=True))
+
+    unc = _table("uncertainty", raw.get("uncertainty", {}))
+    _known("uncertainty", unc, set(AXES))
+    axes = tuple(_axis(n, unc.get(n, _DEFAULT_AXIS[n])) for n in AXES)
+
+    cfg = SweepConfig(maneuver=maneuver, runs=runs, chunk=chunk, seed=seed, precision=precision,
+                      t_final=float(t_final), dt=float(dt), hold=hold, worst=worst,
+                      sampling=sampling, tube=tol, tube_t_start=t_start, vehicle=vehicle,
+                      nominal=nominal, design=design, sigma1=sigma1, height=height, axes=axes,
+                      source=text)
+    _check_sweep_numbers(cfg)
+    # The physical parameters themselves (negative mass, γ outside (0, π/2), ...).
+    from .params import paper_params, validate_params
+    import jax.numpy as jnp
+
+    try:
+        p = paper_params(jnp.float32, **dict(vehicle), **dict(nominal))
+        validate_params(p)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    return cfg
+
+
+def overrides_from(table: dict, section: str, fields) -> tuple:
+    _known(section, table, set(fields))
+    return tuple((k, float(_number(f"{section}.{k}", v))) for k, v in sorted(table.items()))
+
+
+def load_config(path: str) -> SweepConfig:
+    """Read and validate a sweep config file; a missing file is a ConfigError naming it."""
+    try:
+        with open(path, "rb") as f:
+            text = f.read().decode()
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path!r} not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"config file {path!r} is a directory") from None
+    return parse_config(text, path)
+
+
+def _unused(x: Any) -> Any:  # pragma: no cover - keeps the import list honest
+    return x

@@ -1,0 +1,524 @@
+"""Per-mode control laws (Sec. V), the supervisor (Sec. VI) and the transition maneuvers.
+
+Laws (pure functions of the measured centre-of-mass state and a reference):
+- `tl_theta_law`: the TL θ-controller (Sec. V-B): F_θ = F_θ* − K_Pθ(θ̃ + K_Dθ θ̃̇) (eqs. 13, 15),
+  F1 − F2 from eq. (11) at the measured θ, F1 + F2 the design input.
+- `tl_alpha_theta_law`: the TL (α, θ)-controller (eqs. 13-15), (F1, F2) = G⁻¹L(F_α, F_θ)
+  at the measured θ (eq. 10).
+- `ff_law`: the FF controller of eq. (17) with nested saturations σ = clip to [−1, 1].
+
+Controllers (PyTrees, see `signals.py` for the interface):
+- `Takeoff`: LL→TL→FF. θ-only TL law while θ < θ_on, (α, θ) law above it (hysteresis: back
+  below θ_off), and the FF law once F̂_Z >= −σ2 (latched: Sec. VI). Anchors: when the (α, θ)
+  law is entered, α* starts at the measured (α, α̇) and α̈* ramps (C⁴) from the value that keeps
+  F1 + F2 continuous to the one that puts F_Z* at `fz_target` > 0 (the TL→FF approach,
+  Sec. IV-C); when the FF law is latched, x*, z* start at the measured (x, ẋ, z, ż) with
+  constant accelerations: a_z the design's, a_x the one that makes θ* equal the measured θ.
+- `Landing`: FF→TL→LL (or FF→LL). FF law on the FF→TL approach of Sec. IV-D (θ* = 0, x* = x̄,
+  ż* ramped to −v̄z); once a foot contact is detected and F̂_Z < −σ2 (latched), the TL→LL
+  approach of Sec. IV-E: θ* driven down with θ̈* < 0 by the θ-only law in TL, and the thrust
+  ramped to zero (F1 = F2 in LL, so F_τ = ℓ_g F_Z < 0: no re-tilt).
+
+Phase codes (the controller switch the supervisor reports): 0 TL θ-only, 1 TL (α, θ), 2 FF,
+3 touchdown (landing's TL/LL phase).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._pytree import pytree_dataclass
+from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion, polynomial_jet,
+                        ramp_jet, robustness_margins, smoothstep, tl_inversion,
+                        tl_theta_only_inversion)
+from .model import FF, LL, TL, rotor_forces
+from .params import Params
+from .signals import Controller
+
+__all__ = [
+    "TLGains", "FFGains", "tl_theta_law", "tl_alpha_theta_law", "ff_law",
+    "TakeoffDesign", "Takeoff", "TakeoffState", "LandingDesign", "Landing", "LandingState",
+    "THETA_ONLY", "ALPHA_THETA", "FREE_FLIGHT", "TOUCHDOWN", "PHASE_NAMES",
+    "Robustness", "takeoff_robustness", "landing_robustness", "tracking_errors",
+]
+
+THETA_ONLY, ALPHA_THETA, FREE_FLIGHT, TOUCHDOWN = 0, 1, 2, 3
+PHASE_NAMES = ("TL theta-only", "TL (alpha, theta)", "FF", "touchdown")
+
+
+def _f(x, like):
+    return jnp.asarray(x, jnp.result_type(like))
+
+
+@pytree_dataclass
+class TLGains:
+    """TL gains (Sec. VII: K_P = 40, K_D = 2 for both α and θ)."""
+
+    kp_alpha: float = 40.0
+    kd_alpha: float = 2.0
+    kp_theta: float = 40.0
+    kd_theta: float = 2.0
+
+
+@pytree_dataclass
+class FFGains:
+    """FF gains of eq. (17) (Sec. VII)."""
+
+    K1: float = 2.0
+    K2: float = 1.0
+    lam1: float = 0.2
+    lam2: float = 3.0
+    KP: float = 70.0
+    KD: float = 1.0
+    k1: float = 10.0
+    k2: float = 10.0
+
+
+def _sat(s):
+    """The saturation σ of eq. (17): clip to [−1, 1]."""
+    return jnp.clip(s, -1.0, 1.0)
+
+
+def contact_coordinates(x_com, params: Params):
+    """(α, α̇) of the foot P2 from the centre-of-mass state (eq. 1)."""
+    v = params.vehicle
+    x, xd, _, _, th, thd = x_com
+    return x + v.ell * jnp.cos(th + v.gamma), xd - v.ell * jnp.sin(th + v.gamma) * thd
+
+
+def tl_theta_law(x_com, ref: TLRef, f_sum, gains: TLGains, params: Params):
+    """TL θ-controller (Sec. V-B): u = (F1, F2) [N]."""
+    th, thd = x_com[4], x_com[5]
+    f_theta = ref.f_theta - gains.kp_theta * ((th - ref.theta[0])
+                                              + gains.kd_theta * (thd - ref.theta[1]))  # (15)
+    f_diff = f_diff_for_f_theta(th, f_sum, f_theta, params)  # eq. (11) at the real θ
+    return jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2])
+
+
+def tl_alpha_theta_law(x_com, ref: TLRef, gains: TLGains, params: Params):
+    """TL (α, θ)-controller (eqs. 13-15): u = (F1, F2) [N]."""
+    a, ad = contact_coordinates(x_com, params)
+    th, thd = x_com[4], x_com[5]
+    f_alpha = ref.f_alpha - gains.kp_alpha * ((a - ref.alpha[0])
+                                              + gains.kd_alpha * (ad - ref.alpha[1]))  # (15)
+    f_theta = ref.f_theta - gains.kp_theta * ((th - ref.theta[0])
+                                              + gains.kd_theta * (thd - ref.theta[1]))  # (15)
+    th_safe = jnp.where(jnp.abs(th) > 1e-6, th, 1e-6)  # G(θ) singular at 0 (double where)
+    return rotor_forces(th_safe, f_alpha, f_theta, params.vehicle)  # eq. (10)
+
+
+def ff_law(x_com, ref: FFRef, gains: FFGains, params: Params):
+    """FF controller of eq. (17): u = (F1, F2) [N]."""
+    x, xd, z, zd, th, thd = x_com
+    xs, xds, zs, zds, ths, thds = ref.xi
+    u_star = (ref.u[0] + ref.u[1]) * jnp.cos(ths)
+    v_star = ref.u[0] - ref.u[1]
+    u_tilde = -gains.k1 * (z - zs) - gains.k2 * (zd - zds)                     # eq. (17)
+    xi2 = (xd - xds) + gains.lam1 * _sat(gains.K1 / gains.lam1 * (x - xs))    # eq. (17)
+    theta_out = gains.lam2 * _sat(gains.K2 / gains.lam2 * xi2)                # eq. (17)
+    v_tilde = -gains.KP * (gains.KD * (thd - thds) + jnp.tan(th) - jnp.tan(ths)
+                           + theta_out)                                        # eq. (17)
+    u_cmd, v_cmd = u_star + u_tilde, v_star + v_tilde
+    f_sum = u_cmd / jnp.cos(th)            # u = (F1 + F2) cos θ, v = F1 − F2 (Sec. V-C)
+    return jnp.stack([(f_sum + v_cmd) / 2, (f_sum - v_cmd) / 2])
+
+
+def _ff_anchored(anchor, t, params):
+    """FF reference from anchor = (t0, x, ẋ, z, ż, a_x, a_z, j_x, T_j):
+    z* = z0 + ż0 τ + a_z τ²/2 and x* with ẍ*(τ) = a_x + j_x T_j (1 − e^{−τ/T_j}), so the
+    initial jerk j_x fades over T_j (C∞; τ = t − t0)."""
+    t0, x0, xd0, z0, zd0, ax, az, jx, tj = anchor
+    tau = t - t0
+    e = jnp.exp(-tau / tj)
+    fade = jnp.stack([tj * (0.5 * tau**2 - tj * tau + tj**2 * (1 - e)),  # ∫∫ T(1 − e^{−τ/T})
+                      tj * (tau - tj * (1 - e)), tj * (1 - e), e, -e / tj])
+    x_jet = polynomial_jet((x0, xd0, 0.5 * ax), tau) + jx * fade
+    return ff_inversion(x_jet, polynomial_jet((z0, zd0, 0.5 * az), tau), params)
+
+
+def _ff_anchor(t, x_com, az, t_fade, params):
+    """Anchor an FF reference at the measured state with θ*(t0) = θ and θ̇*(t0) = θ̇.
+
+    θ* = atan2(N, D) (Sec. IV-B): a_x sets N/D = tan θ; the initial jerk sets
+    θ̇* = (Ṅ D − N Ḋ)/(N² + D²) to the measured θ̇ (Ḋ = λz0 a_z for quadratic z*).
+    """
+    v, n = params.vehicle, params.nominal
+    x, xd, z, zd, th, thd = x_com
+    D = v.m * v.g + v.m * az + n.lam_z0 * zd
+    N = jnp.tan(th) * D
+    ax = (N - n.lam_x0 * xd) / v.m
+    Dd = n.lam_z0 * az
+    Nd = (thd * (N**2 + D**2) + N * Dd) / D
+    jx = (Nd - n.lam_x0 * ax) / v.m
+    one = jnp.ones_like(t)
+    return jnp.stack([t, x, xd, z, zd, ax, az * one, jx, t_fade * one])
+
+
+def _com_of_tl_ref(ref: TLRef, params: Params):
+    """The centre-of-mass state of a TL reference (eq. 1; z on the true ground, for plots)."""
+    v = params.vehicle
+    a, ad = ref.alpha[0], ref.alpha[1]
+    th, thd = ref.theta[0], ref.theta[1]
+    c, s = jnp.cos(th + v.gamma), jnp.sin(th + v.gamma)
+    return jnp.stack([a - v.ell * c, ad + v.ell * s * thd, params.env.beta + v.ell * s,
+                      v.ell * c * thd, th, thd])
+
+
+# --- Take-off ------------------------------------------------------------------------------
+
+@pytree_dataclass
+class TakeoffDesign:
+    """Design of the take-off transition maneuver (defaults reproduce Sec. VII's landmarks).
+
+    theta_bar [rad]: the tilt θ* is driven to (C⁴ rise over t_tilt [s]);
+    f_sum_tilt [N]: (F1 + F2)* while tilting (θ-only law's design input);
+    theta_on, theta_off [rad]: hysteresis of the θ-only ↔ (α, θ) switch;
+    t_ramp [s]: duration of the α̈* ramp of the TL→FF approach;
+    fz_target [N]: F_Z* the approach ends at (entry into G(TL, FF) with that margin);
+    az_ff [m/s^2]: vertical acceleration of the FF reference; t_fade [s]: time over which the
+    FF reference's initial pitch rate (anchored to the measured θ̇) fades; sigma2 [N]: the
+    supervisor threshold σ2.
+    """
+
+    theta_bar: float = 0.3
+    t_tilt: float = 1.4
+    f_sum_tilt: float = 5.0
+    theta_on: float = 0.2
+    theta_off: float = 0.12
+    t_ramp: float = 1.2
+    fz_target: float = 2.0
+    az_ff: float = 1.0
+    t_fade: float = 0.3
+    sigma2: float = 1.0
+
+
+class TakeoffState(NamedTuple):
+    phase: jax.Array        # () int32: THETA_ONLY, ALPHA_THETA or FREE_FLIGHT
+    alpha_anchor: jax.Array  # (4,) t0, α, α̇, α̈*(t0) at the (α, θ) switch
+    ff_anchor: jax.Array    # (9,) t0, x, ẋ, z, ż, a_x, a_z, j_x, T_j at the FF latch
+    switches: jax.Array     # () int32 controller switches so far
+    chatter: jax.Array      # () int32 flips of the raw supervisor test F̂_Z >= −σ2 after the latch
+    raw: jax.Array          # () bool the last raw supervisor test
+    t_latch: jax.Array      # () time of the FF latch [s] (inf before)
+
+
+@pytree_dataclass
+class Takeoff(Controller):
+    """The take-off controller (LL→TL→FF) with the Sec. VI supervisor."""
+
+    design: TakeoffDesign = TakeoffDesign()
+    tl_gains: TLGains = TLGains()
+    ff_gains: FFGains = FFGains()
+
+    def theta_jet(self, t):
+        d = self.design
+        return d.theta_bar * ramp_jet(t, d.t_tilt, 0)
+
+    def _acc_final(self, params):
+        v = params.vehicle
+        d = self.design
+        # θ* = θ̄ constant: (F1 + F2)* sin θ̄ = m α̈* + λH0 α̇*, so α̈* = (m g + F_Z*) tan θ̄ / m
+        # reaches F_Z* >= fz_target (friction only adds).
+        return (v.m * v.g + d.fz_target) * jnp.tan(d.theta_bar) / v.m
+
+    def alpha_jet(self, anchor, t, params):
+        t0, a0, ad0, acc0 = anchor
+        tau = t - t0
+        acc1 = self._acc_final(params)
+        return (polynomial_jet((a0, ad0, 0.5 * acc0), tau)
+                + (acc1 - acc0) * ramp_jet(tau, self.design.t_ramp, 2))
+
+    def references(self, t, cs: TakeoffState, x_com, params: Params):
+        """(θ-only ref, (α, θ) ref, FF ref) at time t for controller state cs."""
+        _, ad = contact_coordinates(x_com, params)
+        f_sum = _f(self.design.f_sum_tilt, t)
+        th = self.theta_jet(t)
+        r0 = tl_theta_only_inversion(th, f_sum, ad, params)
+        r1 = tl_inversion(self.alpha_jet(cs.alpha_anchor, t, params), th, params)
+        r2 = _ff_anchored(cs.ff_anchor, t, params)
+        return r0, r1, r2
+
+    def init(self, params, mode0, x_com0):
+        z = jnp.zeros_like(x_com0[0])
+        i0 = jnp.zeros((), jnp.int32)
+        return TakeoffState(phase=i0, alpha_anchor=jnp.stack([z, z, z, z]),
+                            ff_anchor=_ff_anchor(z, x_com0, _f(self.design.az_ff, z),
+                                                 _f(self.design.t_fade, z), params),
+                            switches=i0, chatter=i0, raw=jnp.zeros((), bool),
+                            t_latch=z + jnp.inf)
+
+    def update(self, t, mode, meas, cs: TakeoffState, params):
+        d = self.design
+        x_com = meas.x_com
+        th = x_com[4]
+        raw = meas.f_z >= -d.sigma2                   # Sec. VI supervisor test
+        latch = (cs.phase != FREE_FLIGHT) & raw
+        to_at = (cs.phase == THETA_ONLY) & (th >= d.theta_on) & ~latch
+        to_th = (cs.phase == ALPHA_THETA) & (th <= d.theta_off) & ~latch
+        phase = jnp.where(latch, FREE_FLIGHT, jnp.where(
+            to_at, ALPHA_THETA, jnp.where(to_th, THETA_ONLY, cs.phase))).astype(jnp.int32)
+        # (α, θ) anchor: start at the measured foot state, α̈*(t0) keeping F1 + F2 continuous.
+        a, ad = contact_coordinates(x_com, params)
+        v, n = params.vehicle, params.nominal
+        acc0 = (d.f_sum_tilt * jnp.sin(th) - n.lam_h0 * ad) / v.m
+        alpha_anchor = jnp.where(to_at, jnp.stack([t, a, ad, acc0]), cs.alpha_anchor)
+        ff_anchor = jnp.where(latch, _ff_anchor(t, x_com, _f(d.az_ff, t), _f(d.t_fade, t), params),
+                              cs.ff_anchor)
+        latched = cs.phase == FREE_FLIGHT
+        return TakeoffState(
+            phase=phase, alpha_anchor=alpha_anchor, ff_anchor=ff_anchor,
+            switches=cs.switches + (phase != cs.phase).astype(jnp.int32),
+            chatter=cs.chatter + (latched & (raw != cs.raw)).astype(jnp.int32),
+            raw=raw, t_latch=jnp.where(latch, t, cs.t_latch))
+
+    def output(self, t, mode, meas, cs: TakeoffState, params):
+        r0, r1, r2 = self.references(t, cs, meas.x_com, params)
+        u0 = tl_theta_law(meas.x_com, r0, _f(self.design.f_sum_tilt, t), self.tl_gains, params)
+        u1 = tl_alpha_theta_law(meas.x_com, r1, self.tl_gains, params)
+        u2 = ff_law(meas.x_com, r2, self.ff_gains, params)
+        return jnp.where(cs.phase == FREE_FLIGHT, u2, jnp.where(cs.phase == ALPHA_THETA, u1, u0))
+
+    def reference(self, t, cs: TakeoffState, x_com, params):
+        """(x_com* (6,), u* (2,), tracked (6,) bool) of the active phase, for plots and tubes.
+
+        In the θ-only phase α is not tracked: x*, ẋ* are reported as the measured ones.
+        """
+        r0, r1, r2 = self.references(t, cs, x_com, params)
+        c0 = _com_of_tl_ref(r0, params).at[0].set(x_com[0]).at[1].set(x_com[1])
+        c1 = _com_of_tl_ref(r1, params)
+        ph = cs.phase
+        xi = jnp.where(ph == FREE_FLIGHT, r2.xi, jnp.where(ph == ALPHA_THETA, c1, c0))
+        u = jnp.where(ph == FREE_FLIGHT, r2.u, jnp.where(ph == ALPHA_THETA, r1.u, r0.u))
+        tracked = jnp.where(ph == THETA_ONLY,
+                            jnp.asarray([False, False, True, True, True, True]),
+                            jnp.ones(6, bool))
+        return xi, u, tracked
+
+
+# --- Landing -------------------------------------------------------------------------------
+
+@pytree_dataclass
+class LandingDesign:
+    """Design of the landing maneuver (FF→TL→LL, or FF→LL when θ* = 0).
+
+    v_descent [m/s]: v̄z of Sec. IV-D, reached by a C⁴ ramp over t_accel [s];
+    sigma2 [N]: F̂_Z must read below −σ2 (with a detected contact) to confirm touchdown;
+    theta_acc [rad/s^2]: θ̈* < 0 of the TL→LL approach (Sec. IV-E); t_unload [s]: thrust ramp
+    to zero after touchdown.
+    """
+
+    v_descent: float = 0.5
+    t_accel: float = 0.5
+    sigma2: float = 1.0
+    theta_acc: float = 4.0
+    t_unload: float = 0.4
+
+
+class LandingState(NamedTuple):
+    phase: jax.Array         # () int32: FREE_FLIGHT or TOUCHDOWN
+    start: jax.Array         # (3,) t0, x̄, z0 of the approach
+    touchdown: jax.Array     # (5,) t_c, θ, θ̇, F1 + F2 at touchdown, unused
+    switches: jax.Array
+    chatter: jax.Array
+    raw: jax.Array
+    t_latch: jax.Array
+
+
+@pytree_dataclass
+class Landing(Controller):
+    """The landing controller: FF→TL approach (Sec. IV-D), then TL→LL (Sec. IV-E) and unload."""
+
+    design: LandingDesign = LandingDesign()
+    tl_gains: TLGains = TLGains()
+    ff_gains: FFGains = FFGains()
+
+    def approach(self, start, t, params):
+        d = self.design
+        t0, xbar, z0 = start
+        tau = t - t0
+        z_jet = polynomial_jet((z0,), tau) - d.v_descent * ramp_jet(tau, d.t_accel, 1)
+        return ff_inversion(polynomial_jet((xbar,), tau), z_jet, params)
+
+    def init(self, params, mode0, x_com0):
+        z = jnp.zeros_like(x_com0[0])
+        i0 = jnp.zeros((), jnp.int32)
+        return LandingState(phase=jnp.asarray(FREE_FLIGHT, jnp.int32),
+                            start=jnp.stack([z, x_com0[0], x_com0[2]]),
+                            touchdown=jnp.zeros(5, z.dtype), switches=i0, chatter=i0,
+                            raw=jnp.zeros((), bool), t_latch=z + jnp.inf)
+
+    def update(self, t, mode, meas, cs: LandingState, params):
+        d = self.design
+        raw = (mode != FF) & (meas.f_z < -d.sigma2)
+        latch = (cs.phase == FREE_FLIGHT) & raw
+        ref = self.approach(cs.start, t, params)
+        f_sum = ref.u[0] + ref.u[1]
+        x_com = meas.x_com
+        td = jnp.stack([t, x_com[4], x_com[5], f_sum, jnp.zeros_like(t)])
+        phase = jnp.where(latch, TOUCHDOWN, cs.phase).astype(jnp.int32)
+        latched = cs.phase == TOUCHDOWN
+        return LandingState(
+            phase=phase, start=cs.start, touchdown=jnp.where(latch, td, cs.touchdown),
+            switches=cs.switches + latch.astype(jnp.int32),
+            chatter=cs.chatter + (latched & (raw != cs.raw)).astype(jnp.int32),
+            raw=raw, t_latch=jnp.where(latch, t, cs.t_latch))
+
+    def _touchdown_refs(self, t, cs: LandingState, x_com, params):
+        d = self.design
+        t_c, th_c, thd_c, f_c, _ = cs.touchdown
+        tau = jnp.maximum(t - t_c, 0.0)
+        f_sum = f_c * (1.0 - smoothstep(tau, d.t_unload))
+        theta_jet = polynomial_jet((th_c, thd_c, -0.5 * d.theta_acc), t - t_c)
+        _, ad = contact_coordinates(x_com, params)
+        return tl_theta_only_inversion(theta_jet, f_sum, ad, params), f_sum
+
+    def output(self, t, mode, meas, cs: LandingState, params):
+        x_com = meas.x_com
+        u_ff = ff_law(x_com, self.approach(cs.start, t, params), self.ff_gains, params)
+        r_tl, f_sum = self._touchdown_refs(t, cs, x_com, params)
+        u_tl = tl_theta_law(x_com, r_tl, f_sum, self.tl_gains, params)
+        u_ll = jnp.stack([f_sum / 2, f_sum / 2])
+        u_td = jnp.where(mode == TL, u_tl, u_ll)
+        return jnp.where(cs.phase == FREE_FLIGHT, u_ff, u_td)
+
+    def reference(self, t, cs: LandingState, x_com, params):
+        """(x_com* (6,), u* (2,), tracked (6,) bool): the approach until touchdown, then the
+        landed state (x not tracked)."""
+        ref = self.approach(cs.start, t, params)
+        r_tl, f_sum = self._touchdown_refs(t, cs, x_com, params)
+        landed = _com_of_tl_ref(r_tl, params).at[0].set(x_com[0]).at[1].set(x_com[1])
+        ff = cs.phase == FREE_FLIGHT
+        xi = jnp.where(ff, ref.xi, landed)
+        u = jnp.where(ff, ref.u, jnp.stack([f_sum / 2, f_sum / 2]))
+        tracked = jnp.where(ff, jnp.ones(6, bool),
+                            jnp.asarray([False, False, False, False, True, True]))
+        return xi, u, tracked
+
+
+# --- ε-robustness of the designed maneuvers (Sec. IV) ----------------------------------------
+
+class Robustness(NamedTuple):
+    """Margins (> 0 is robust) of a maneuver's nominal reference, per guard, over time.
+
+    t: (n,) times [s]; margins: name -> (n,) (inf where the guard does not apply); reach: the
+    margin of the approach's entry into its target guard at its end; ok: all margins > 0.
+    """
+
+    t: jax.Array
+    margins: dict
+    reach: jax.Array
+    ok: jax.Array
+
+
+def _margins_along(mode, theta, u, z, eps, params):
+    return jax.vmap(lambda th, uu, zz: robustness_margins(mode, th, uu, zz, eps, params))(
+        theta, u, z)
+
+
+def _verdict(t, margins, reach):
+    ok = jnp.asarray(reach > 0)
+    for m in margins.values():
+        ok = ok & jnp.all(m > 0)
+    return Robustness(t=t, margins=margins, reach=reach, ok=ok)
+
+
+def _cat(*parts):
+    return {k: jnp.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n=200):
+    """ε-robustness of the take-off's nominal reference (α̇ = 0 at the (α, θ) anchor).
+
+    TL part (θ-only tilt, then the (α, θ) approach): actuator limits, no lift-off before the
+    approach (−F_Z over the ε-ball), no return to LL once θ* > ε_θ; `reach`: the ε-ball around
+    the approach's end inside G(TL, FF) (min F_Z). FF part (1 s after): stays airborne.
+    eps = (ε_z [m], ε_θ [rad], ε_F [N]).
+    """
+    d = ctrl.design
+    dtype = params.dtype
+    grid = jnp.linspace(0.0, 1.0, n, dtype=dtype)
+    t_tilt = jnp.asarray(d.t_tilt, dtype)
+    # θ*(t_on) = θ_on: the (α, θ) law takes over there.
+    tt = grid * t_tilt
+    t_on = tt[jnp.argmax(d.theta_bar * jax.vmap(lambda s: ramp_jet(s, t_tilt, 0)[0])(tt)
+                         >= d.theta_on)]
+    zero = jnp.zeros((), dtype)
+    tA = grid * t_on
+    refA = jax.vmap(lambda s: tl_theta_only_inversion(ctrl.theta_jet(s), _f(d.f_sum_tilt, s),
+                                                      zero, params))(tA)
+    th_on = ctrl.theta_jet(t_on)[0]
+    acc0 = d.f_sum_tilt * jnp.sin(th_on) / params.vehicle.m
+    anchor = jnp.stack([t_on, zero, zero, acc0])
+    tB = t_on + grid * d.t_ramp
+    refB = jax.vmap(lambda s: tl_inversion(ctrl.alpha_jet(anchor, s, params),
+                                           ctrl.theta_jet(s), params))(tB)
+    zA = contact_height_nominal(refA.theta[:, 0], params)
+    zB = contact_height_nominal(refB.theta[:, 0], params)
+    mA = _margins_along(TL, refA.theta[:, 0], refA.u, zA, eps, params)
+    mB = _margins_along(TL, refB.theta[:, 0], refB.u, zB, eps, params)
+    mB["stay_on_ground"] = jnp.full_like(tB, jnp.inf)  # the approach is meant to leave
+    tilted = refA.theta[:, 0] > eps[1]
+    mA["stay_tilted"] = jnp.where(tilted, mA["stay_tilted"], jnp.inf)
+    # Entry into G(TL, FF): the first time the whole ε-ball has F_Z >= 0 (min over the ball);
+    # the approach (and its limits) ends there. reach < 0: it never enters within t_ramp.
+    fz_min = -jax.vmap(lambda th, uu, zz: robustness_margins(TL, th, uu, zz, eps, params)[
+        "stay_on_ground"])(refB.theta[:, 0], refB.u, zB)
+    entered = fz_min >= 0
+    reach = jnp.max(fz_min)
+    k_end = jnp.where(jnp.any(entered), jnp.argmax(entered), n - 1)
+    after = jnp.arange(n) > k_end
+    mB = {k: jnp.where(after, jnp.inf, m) for k, m in mB.items()}
+    endB = jax.tree_util.tree_map(lambda a: a[k_end], refB)
+    t_end = tB[k_end]
+    # FF part: anchored at the approach's end (COM state of the reference there).
+    com = _com_of_tl_ref(endB, params)
+    ff_anchor = _ff_anchor(t_end, com, _f(d.az_ff, t_end), _f(d.t_fade, t_end), params)
+    tC = t_end + grid
+    refC = jax.vmap(lambda s: _ff_anchored(ff_anchor, s, params))(tC)
+    mC = _margins_along(FF, refC.xi[:, 4], refC.u, refC.xi[:, 2], eps, params)
+    return _verdict(jnp.concatenate([tA, tB, tC]), _cat(mA, mB, mC), reach)
+
+
+def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05, 0.1), n=200):
+    """ε-robustness of the landing approach from hover at z0 [m] (Sec. IV-D).
+
+    Until the reference reaches the highest possible ground (β̄): stays airborne and within
+    actuator limits; `reach`: at touchdown the ε-ball lies in {F_Z < 0} (−max F_Z), so the
+    contact is a landing and not a touch-and-go.
+    """
+    v = params.vehicle
+    dtype = params.dtype
+    start = jnp.asarray([0.0, 0.0, z0], dtype)
+    z_contact = params.nominal.beta_bar + v.ell * jnp.sin(v.gamma)
+    t_end = ctrl.design.t_accel + (z0 - z_contact) / ctrl.design.v_descent
+    t = jnp.linspace(0.0, 1.0, n, dtype=dtype) * t_end
+    ref = jax.vmap(lambda s: ctrl.approach(start, s, params))(t)
+    m = _margins_along(FF, ref.xi[:, 4], ref.u, ref.xi[:, 2], eps, params)
+    # Airborne is required until the ε-ball can touch the highest ground: z* > contact + ε_z.
+    m["stay_airborne"] = jnp.where(ref.xi[:, 2] > z_contact + 2 * eps[0], m["stay_airborne"],
+                                   jnp.inf)
+    end = jax.tree_util.tree_map(lambda a: a[-1], ref)
+    reach = robustness_margins(TL, end.xi[4], end.u, end.xi[2], eps, params)["stay_on_ground"]
+    return _verdict(t, m, reach)
+
+
+def contact_height_nominal(theta, params: Params):
+    """β̄ + ℓ sin(θ + γ): the contact height the controller must assume (β <= β̄)."""
+    v = params.vehicle
+    return params.nominal.beta_bar + v.ell * jnp.sin(theta + v.gamma)
+
+
+def tracking_errors(ctrl, traj, params: Params):
+    """Tracking errors of a simulated single run: (err (n+1, 6), x_ref (n+1, 6), u_ref (n+1, 2)).
+
+    err = x_com − x_com* on the components the active phase tracks, 0 elsewhere (see the
+    controllers' `reference`).
+    """
+    ref = jax.vmap(lambda t, cs, x: ctrl.reference(t, cs, x, params))(
+        traj.t, traj.cstate, traj.x_com)
+    x_ref, u_ref, tracked = ref
+    err = jnp.where(tracked, traj.x_com - x_ref, 0.0)
+    return err, x_ref, u_ref

@@ -1,0 +1,68 @@
+"""Files at the edge: trajectory files and output-directory safety (no numerical code here)."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+import numpy as np
+
+__all__ = ["check_output_dir", "save_trajectory", "phase_switches", "TRAJECTORY_COLUMNS"]
+
+#: Columns of trajectory.csv, one row per sample t = k dt.
+TRAJECTORY_COLUMNS = ("t", "mode", "phase", "x", "xdot", "z", "zdot", "theta", "thetadot",
+                      "F1", "F2", "x_ref", "z_ref", "theta_ref", "F1_ref", "F2_ref")
+
+
+def check_output_dir(path: str, force: bool = False) -> None:
+    """Refuse to write into a directory that already holds results, unless `force`."""
+    target = os.path.join(path, "trajectory.csv")
+    if os.path.exists(target) and not force:
+        raise ValueError(f"--out {path!r} already holds trajectory.csv: pass --force to "
+                         "overwrite it")
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise ValueError(f"--out {path!r} exists and is not a directory")
+
+
+def _atomic_write(path: str, text: str) -> None:
+    d = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=os.path.basename(path))
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def phase_switches(traj):
+    """[(t, from_phase, to_phase)] of a single run's controller (needs a `phase` field)."""
+    ph = np.asarray(traj.cstate.phase)
+    t = np.asarray(traj.t)
+    return [(float(t[i]), int(ph[i - 1]), int(ph[i])) for i in range(1, len(ph))
+            if ph[i] != ph[i - 1]]
+
+
+def save_trajectory(path: str, traj, x_ref, u_ref, options: dict) -> None:
+    """Write trajectory.csv (TRAJECTORY_COLUMNS) and run.json (options, transitions, status)."""
+    from .integrate import STATUS_NAMES
+    from .model import MODE_NAMES
+
+    os.makedirs(path, exist_ok=True)
+    x = np.asarray(traj.x_com)
+    cols = [np.asarray(traj.t), np.asarray(traj.mode), np.asarray(traj.cstate.phase),
+            *x.T, *np.asarray(traj.u).T, np.asarray(x_ref)[:, 0], np.asarray(x_ref)[:, 2],
+            np.asarray(x_ref)[:, 4], *np.asarray(u_ref).T]
+    data = np.column_stack(cols)
+    lines = [",".join(TRAJECTORY_COLUMNS)]
+    lines += [",".join(f"{v:.10g}" for v in row) for row in data]
+    tr = traj.transitions
+    n = min(int(tr.count), tr.t.shape[0])
+    meta = {
+        "options": {k: v for k, v in options.items() if k != "func"},
+        "status": STATUS_NAMES[int(traj.status)],
+        "t_stop": float(traj.t_stop),
+        "transitions": [{"t": float(tr.t[i]), "from": MODE_NAMES[int(tr.q_from[i])],
+                         "to": MODE_NAMES[int(tr.q_to[i])]} for i in range(n)],
+        "columns": list(TRAJECTORY_COLUMNS),
+    }
+    _atomic_write(os.path.join(path, "run.json"), json.dumps(meta, indent=2) + "\n")
+    _atomic_write(os.path.join(path, "trajectory.csv"), "\n".join(lines) + "\n")

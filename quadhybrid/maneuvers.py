@@ -1,0 +1,219 @@
+"""Reference maneuvers by model inversion (Sec. IV).
+
+Each reference is a pure function of time (and of the anchor it was started from), carried as a
+*jet*: the value and its time derivatives up to order 4 (shape (5,)), in closed form for the
+C⁴ smoothstep and polynomial profiles used here. (Nested `jax.jvp` gives the same numbers —
+`derivatives`, used by the tests — but its program doubles with each order, and the controller
+is traced at every Runge-Kutta stage.) Single maneuvers here:
+
+- FF-single (Sec. IV-B): from x*(t), z*(t) to θ*, F1* + F2*, F1* − F2* (λz0 in the
+  denominator: the paper's λx0 there is a typo, MODEL_NOTES).
+- TL-single (eqs. 8-10): from θ*(t), α*(t) to F_α*, F_θ*, then (F1*, F2*) by G⁻¹L; and the
+  θ-only variant (eq. 11) with (F1 + F2)* a design input, for θ near 0 where G is singular.
+
+The transition maneuvers (take-off, landing) are built in `control.py` from these, the
+approach designs (`TakeoffDesign`, `LandingDesign`) and anchors taken at each switch.
+Times in s, angles in rad, forces in N; every function takes scalars (vmap for batches).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .model import FF, TL, f_theta_tl, force_z, h_alpha, h_theta, rotor_forces, torque_contact
+from .params import Params
+
+__all__ = [
+    "ramp_jet", "smoothstep", "polynomial_jet", "derivatives",
+    "FFRef", "ff_inversion", "TLRef", "tl_inversion", "tl_theta_only_inversion",
+    "f_diff_for_f_theta",
+    "robustness_margins",
+]
+
+# 9th-order smoothstep S(s), s in [0, 1]: S(0) = 0, S(1) = 1, derivatives 1-4 vanish at both
+# ends, so profiles built from it are C⁴ (Sec. IV-B asks C⁴ x*, z*).
+_S = np.polynomial.Polynomial([0, 0, 0, 0, 0, 126, -420, 540, -315, 70])
+_S_INT = (_S, _S.integ(), _S.integ(2))  # S, ∫S, ∫∫S (from 0)
+ORDER = 4  # derivatives carried by a jet
+
+
+def _polyval(poly, s):
+    return jnp.polyval(jnp.asarray(poly.coef[::-1], dtype=jnp.result_type(s)), s)
+
+
+def ramp_jet(tau, T, k: int = 0):
+    """Jet (value and derivatives 1..4 in τ, shape (5,)) of the k-th integral of S(τ/T).
+
+    k = 0: the C⁴ step from 0 (τ <= 0) to 1 (τ >= T); k = 1: a unit velocity ramped in;
+    k = 2: a unit acceleration ramped in. Beyond T the k-th integral continues as the
+    polynomial of degree k that the vanishing derivatives of S at 1 leave.
+    """
+    s = jnp.clip(tau / T, 0.0, 1.0)
+    poly = _S_INT[k]
+    jet = [T ** (k - j) * _polyval(poly.deriv(j) if j else poly, s) for j in range(ORDER + 1)]
+    e = jnp.maximum(tau - T, 0.0)
+    if k >= 1:
+        c1 = T ** (k - 1) * float(_S_INT[k].deriv(1)(1.0))  # the (k-1)-th integral at T
+        jet[0] = jet[0] + (c1 * e if k == 1 else float(_S_INT[1](1.0)) * T * e + 0.5 * e**2)
+        if k == 2:
+            jet[1] = jet[1] + e
+    return jnp.stack(jet)
+
+
+def smoothstep(tau, T):
+    """S(τ/T) clipped to [0, 1]: the C⁴ step from 0 (τ <= 0) to 1 (τ >= T)."""
+    return ramp_jet(tau, T, 0)[0]
+
+
+def polynomial_jet(coefs, tau):
+    """Jet (5,) of Σ c_i τ^i for a short tuple of coefficients (low order first)."""
+    out = []
+    for j in range(ORDER + 1):
+        val = jnp.zeros_like(tau)
+        for i, c in enumerate(coefs):
+            if i >= j:
+                val = val + c * math.perm(i, j) * tau ** (i - j)
+        out.append(val)
+    return jnp.stack(out)
+
+
+def derivatives(f, t, order: int):
+    """(f(t), f'(t), ..., f^(order)(t)) of a scalar function by nested jvp.
+
+    Exact but costly to trace (the program doubles per order): the engine uses jets, and the
+    tests use this as the independent check of them.
+    """
+    fns = [f]
+    for _ in range(order):
+        prev = fns[-1]
+        fns.append(lambda tt, prev=prev: jax.jvp(prev, (tt,), (jnp.ones_like(tt),))[1])
+    return tuple(fn(t) for fn in fns)
+
+
+# --- FF-single (Sec. IV-B) ---------------------------------------------------------------------
+
+class FFRef(NamedTuple):
+    """FF reference at one time: state ξ* = (x, ẋ, z, ż, θ, θ̇)* (6,), θ̈* and u* = (F1*, F2*)."""
+
+    xi: jax.Array
+    theta_dd: jax.Array
+    u: jax.Array
+
+
+def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
+    """Invert eq. (2) along C⁴ x*(t), z*(t) given as jets (5,) (Sec. IV-B), nominal λx0, λz0.
+
+    θ* = atan2(N, D), N = m ẍ* + λx0 ẋ*, D = m g + m z̈* + λz0 ż*;  F1* + F2* = D / cos θ*;
+    F1* − F2* = (J / r) θ̈*, with θ̇*, θ̈* by the chain rule of atan2.
+    """
+    v, n = params.vehicle, params.nominal
+    x, xd, xdd, x3, x4 = x_jet
+    z, zd, zdd, z3, z4 = z_jet
+    N = v.m * xdd + n.lam_x0 * xd                     # Sec. IV-B numerator
+    D = v.m * v.g + v.m * zdd + n.lam_z0 * zd         # Sec. IV-B denominator (λz0: typo fixed)
+    Nd, Ndd = v.m * x3 + n.lam_x0 * xdd, v.m * x4 + n.lam_x0 * x3
+    Dd, Ddd = v.m * z3 + n.lam_z0 * zdd, v.m * z4 + n.lam_z0 * z3
+    th = jnp.arctan2(N, D)                            # Sec. IV-B, θ*
+    R = N**2 + D**2
+    num = Nd * D - N * Dd
+    thd = num / R
+    thdd = ((Ndd * D - N * Ddd) * R - num * 2 * (N * Nd + D * Dd)) / R**2
+    f_sum = D / jnp.cos(th)                           # Sec. IV-B, F1* + F2*
+    f_diff = v.J / v.r * thdd                         # Sec. IV-B, F1* − F2*
+    return FFRef(xi=jnp.stack([x, xd, z, zd, th, thd]), theta_dd=thdd,
+                 u=jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2]))
+
+
+# --- TL-single (Sec. IV-A) -----------------------------------------------------------------
+
+class TLRef(NamedTuple):
+    """TL reference at one time: (α, α̇, α̈)*, (θ, θ̇, θ̈)*, virtual inputs and u* = (F1*, F2*)."""
+
+    alpha: jax.Array      # (3,) α*, α̇*, α̈*
+    theta: jax.Array      # (3,) θ*, θ̇*, θ̈*
+    f_alpha: jax.Array
+    f_theta: jax.Array
+    u: jax.Array
+
+
+def tl_inversion(alpha_jet, theta_jet, params: Params) -> TLRef:
+    """Eqs. (8)-(10) along α*, θ* given as jets (at least 3 entries; θ* ≠ 0), with λH0."""
+    v, lam = params.vehicle, params.nominal.lam_h0
+    a, th = alpha_jet[:3], theta_jet[:3]
+    f_alpha = a[2] - h_alpha(th[0], th[1], a[1], lam, v)  # eq. (8)
+    f_theta = th[2] - h_theta(th[0], th[1], a[1], lam, v)  # eq. (9)
+    u = rotor_forces(th[0], f_alpha, f_theta, v)           # eq. (10)
+    return TLRef(alpha=a, theta=th, f_alpha=f_alpha, f_theta=f_theta, u=u)
+
+
+def tl_theta_only_inversion(theta_jet, f_sum, alpha_dot, params: Params) -> TLRef:
+    """The θ-only TL reference (Sec. IV-A, eq. 11): (F1 + F2)* = f_sum is a design input.
+
+    F_θ* from eq. (9) needs α̇*, which the paper leaves "dependent on (F1 + F2)*": we use the
+    α̇ given (the controller passes the measured one), which makes the θ inversion exact on
+    the nominal plant. (F1 − F2)* then solves eq. (11).
+    """
+    v, lam = params.vehicle, params.nominal.lam_h0
+    th = theta_jet[:3]
+    f_theta = th[2] - h_theta(th[0], th[1], alpha_dot, lam, v)  # eq. (9)
+    f_diff = f_diff_for_f_theta(th[0], f_sum, f_theta, params)
+    u = jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2])
+    zero = jnp.zeros_like(f_theta)
+    return TLRef(alpha=jnp.stack([zero, alpha_dot, zero]), theta=th, f_alpha=zero,
+                 f_theta=f_theta, u=u)
+
+
+def f_diff_for_f_theta(theta, f_sum, f_theta, params: Params):
+    """F1 − F2 that gives F_θ at angle θ with F1 + F2 = f_sum: eq. (11) solved for F1 − F2."""
+    v = params.vehicle
+    per_sum = f_theta_tl(theta, jnp.ones_like(f_sum), jnp.zeros_like(f_sum), v)
+    per_diff = f_theta_tl(theta, jnp.zeros_like(f_sum), jnp.ones_like(f_sum), v)
+    return (f_theta - per_sum * f_sum) / per_diff  # eq. (11) is linear in (F1+F2, F1−F2)
+
+
+# --- ε-robustness check (Sec. IV) ----------------------------------------------------------
+
+def robustness_margins(mode, theta, u, z, eps, params: Params, spans=None):
+    """Margins of the ε-ball around a reference point against the guards that must not fire.
+
+    For the reference (z*, θ*, F1*, F2*) at one time in `mode`, the worst value over the ball
+    |δθ|, |δF1|, |δF2| <= eps[θ, F], |δz| <= eps[z] and over the uncertainty span (β in
+    [β_min, β̄]) of each guard function that must keep its sign (> 0 is robust):
+
+      TL-single:  −F_Z (no lift-off), and θ − 0 or −F_τ on the ground side (no TL -> LL);
+      FF-single:  height above the contact height for β̄, or F_Z (either keeps FF);
+      all:        F_max − F_i and F_i − F_min (actuator limits).
+
+    eps = (eps_z [m], eps_theta [rad], eps_f [N]); spans = dict(beta_min=...) (default β̄).
+    Returns a dict name -> margin (scalar; vmap over time for a profile). F_Z and F_τ are affine
+    in (F1, F2) and monotone in θ over small balls, so the worst case is at a corner; the corners
+    are enumerated.
+    """
+    v, nom = params.vehicle, params.nominal
+    eps_z, eps_th, eps_f = eps
+    corners = jnp.asarray(np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T,
+                          dtype=jnp.result_type(theta))
+    th_c = theta + eps_th * corners[:, 0]
+    u_c = u[None, :] + eps_f * corners[:, 1:]
+    fz = jax.vmap(force_z, in_axes=(0, 0, None))(th_c, u_c, params)
+    ft = jax.vmap(torque_contact, in_axes=(0, 0, None))(th_c, u_c, params)
+    beta_hi = nom.beta_bar
+    clearance = (z - eps_z) - (beta_hi + v.ell * jnp.sin(th_c + v.gamma))
+    out = {
+        "f_min": jnp.min(u) - eps_f - v.f_min,
+        "f_max": v.f_max - (jnp.max(u) + eps_f),
+    }
+    tl = {"stay_on_ground": -jnp.max(fz),
+          # complement of G(TL, LL) = {θ <= 0 ∧ F_τ < 0}: θ > 0 ∨ F_τ >= 0
+          "stay_tilted": jnp.maximum(theta - eps_th, jnp.min(ft))}
+    ff = {"stay_airborne": jnp.min(jnp.maximum(clearance, fz))}
+    for name in ("stay_on_ground", "stay_tilted", "stay_airborne"):
+        val = tl.get(name, ff.get(name))
+        applies = (mode == TL) if name in tl else (mode == FF)
+        out[name] = jnp.where(applies, val, jnp.inf)
+    return out

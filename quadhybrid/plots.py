@@ -1,0 +1,55 @@
+"""Figures (matplotlib, at the edge)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["plot_fig2"]
+
+
+def plot_fig2(traj, x_ref, u_ref, path: str, title: str = "") -> None:
+    """The paper's Fig. 2 for one run: (a) x, z against the references, (b) F1, F2 against
+    theirs; dashed lines at mode transitions, dotted at controller switches."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import phase_switches
+    from .model import MODE_NAMES
+
+    t = np.asarray(traj.t)
+    x = np.asarray(traj.x_com)
+    xr = np.asarray(x_ref)
+    u = np.asarray(traj.u)
+    ur = np.asarray(u_ref)
+    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True)
+    a.plot(t, x[:, 0], "C0", label="x")
+    a.plot(t, xr[:, 0], "C0--", lw=1, label="x*")
+    a.plot(t, x[:, 2], "C1", label="z")
+    a.plot(t, xr[:, 2], "C1--", lw=1, label="z*")
+    a.set_ylabel("position [m]")
+    a.set_title(f"(a) centre of mass {title}")
+    b.plot(t, u[:, 0], "C2", label="F1")
+    b.plot(t, ur[:, 0], "C2--", lw=1, label="F1*")
+    b.plot(t, u[:, 1], "C3", label="F2")
+    b.plot(t, ur[:, 1], "C3--", lw=1, label="F2*")
+    b.set_ylabel("rotor force [N]")
+    b.set_xlabel("t [s]")
+    b.set_title("(b) actuations")
+    tr = traj.transitions
+    for i in range(min(int(tr.count), tr.t.shape[0])):
+        ti = float(tr.t[i])
+        for ax in (a, b):
+            ax.axvline(ti, color="k", ls="--", lw=0.8)
+        a.annotate(f"{MODE_NAMES[int(tr.q_from[i])]}→{MODE_NAMES[int(tr.q_to[i])]}",
+                   (ti, 1.0), xycoords=("data", "axes fraction"), fontsize=8,
+                   ha="left", va="top")
+    for ts, _, _ in phase_switches(traj):
+        for ax in (a, b):
+            ax.axvline(ts, color="0.5", ls=":", lw=1)
+    a.legend(loc="upper left", fontsize=8, ncol=2)
+    b.legend(loc="upper left", fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

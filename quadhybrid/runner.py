@@ -1,0 +1,251 @@
+"""Running a sweep into an output directory: chunks, Parquet parts, resume, progress.
+
+Layout of an output directory:
+
+    config.toml      the config as given          manifest.json  digest, versions, devices
+    parts/part-NNNNNN.parquet   one per chunk of `chunk` runs (written atomically)
+    summary.json, report.md, *.png               (rebuilt by `quadhybrid report DIR`)
+
+A part file exists only once its chunk is complete (write to a temporary name, then rename),
+so a run killed at any moment loses at most the chunk in flight, and re-running the same
+config on the directory skips the chunks that exist. A different config is refused unless
+`force`. Several processes (`process_id` of `num_processes`) may share a directory: each takes
+the chunks c with c % num_processes == process_id.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from .config import AXES, ConfigError, SweepConfig, parse_config
+
+__all__ = ["run_sweep", "prepare_output", "chunk_rows", "read_dataset", "part_path"]
+
+
+def part_path(out_dir: str, c: int) -> str:
+    return os.path.join(out_dir, "parts", f"part-{c:06d}.parquet")
+
+
+def _atomic_bytes(path: str, data: bytes) -> None:
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _versions() -> dict:
+    import jax
+
+    from . import __version__
+
+    return {"quadhybrid": __version__, "jax": jax.__version__, "numpy": np.__version__,
+            "devices": [str(d) for d in jax.devices()],
+            "process_count": jax.process_count()}
+
+
+def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
+    """Create or reopen `out_dir` for `cfg`; refuse a directory holding another config."""
+    manifest = os.path.join(out_dir, "manifest.json")
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise ConfigError(f"--out {out_dir!r} exists and is not a directory")
+    if os.path.exists(manifest):
+        with open(manifest) as f:
+            old = json.load(f).get("digest")
+        if old != cfg.digest():
+            if not force:
+                raise ConfigError(
+                    f"--out {out_dir!r} holds results of a different config (digest "
+                    f"{old[:12]}..., this one {cfg.digest()[:12]}...): pass --force to "
+                    "discard them, or choose another directory")
+            shutil.rmtree(out_dir)
+    elif os.path.isdir(out_dir) and os.listdir(out_dir) and not force:
+        raise ConfigError(f"--out {out_dir!r} is not empty and holds no sweep: pass --force "
+                          "or choose another directory")
+    os.makedirs(os.path.join(out_dir, "parts"), exist_ok=True)
+    _atomic_bytes(os.path.join(out_dir, "config.toml"), cfg.source.encode())
+    if not os.path.exists(manifest):
+        meta = {"digest": cfg.digest(), "config": cfg.normalized(), "versions": _versions()}
+        _atomic_bytes(manifest, (json.dumps(meta, indent=2, default=str) + "\n").encode())
+
+
+def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:
+    """Per-run records (columns of sweep.METRIC_COLUMNS) from a chunk's device output."""
+    from .integrate import Status
+    from .model import FF, LL, TL
+    from .sweep import analyse_transitions, first_time
+
+    n = len(indices)
+    err = np.asarray(out["err_max"])[:n]
+    fin = np.asarray(out["err_final"])[:n]
+    status = np.asarray(out["status"])[:n]
+    t_violate = np.asarray(out["t_violate"])[:n]
+    tr_t, tr_f, tr_to, tr_n = (np.asarray(out[k])[:n] for k in
+                               ("tr_t", "tr_from", "tr_to", "tr_count"))
+    seqs, spur, t_spur, kinds, t_to, t_td, t_ld = [], [], [], [], [], [], []
+    for i in range(n):
+        s, k, ts, kd = analyse_transitions(cfg.maneuver, tr_t[i], tr_f[i], tr_to[i], tr_n[i])
+        seqs.append(s)
+        spur.append(k)
+        t_spur.append(ts)
+        kinds.append(kd)
+        t_to.append(first_time(tr_t[i], tr_f[i], tr_to[i], tr_n[i], lambda a, b: b == FF))
+        t_td.append(first_time(tr_t[i], tr_f[i], tr_to[i], tr_n[i],
+                               lambda a, b: a == FF and b in (TL, LL)))
+        t_ld.append(first_time(tr_t[i], tr_f[i], tr_to[i], tr_n[i], lambda a, b: b == LL))
+    n_steps = int(round(cfg.t_final / cfg.dt))
+    finished = status == Status.FINISHED
+    rows = {
+        "run": indices.astype(np.int64),
+        "cell": (indices // cfg.runs).astype(np.int64),
+        "sample": (indices % cfg.runs).astype(np.int64),
+    }
+    for name in AXES:
+        rows[name] = np.asarray(out["sampled"][name], np.float64)[:n]
+    rows.update({
+        "status": status.astype(np.int32),
+        "t_stop": np.asarray(out["t_stop"], np.float64)[:n],
+        # Diverged or stopped runs are flagged: their errors are NaN, never averaged in.
+        "err_x": np.where(finished, err[:, 0], np.nan),
+        "err_z": np.where(finished, err[:, 1], np.nan),
+        "err_theta": np.where(finished, err[:, 2], np.nan),
+        "t_violate": np.where(np.isfinite(t_violate), t_violate, np.nan),
+        "violation": np.isfinite(t_violate) | ~finished,
+        "final_err_x": np.where(finished, fin[:, 0], np.nan),
+        "final_err_z": np.where(finished, fin[:, 1], np.nan),
+        "final_err_theta": np.where(finished, fin[:, 2], np.nan),
+        "n_transitions": tr_n.astype(np.int32),
+        "mode_sequence": np.asarray(seqs, dtype=object),
+        "spurious": np.asarray(spur, np.int32),
+        "t_first_spurious": np.where(np.isfinite(t_spur), t_spur, np.nan),
+        "spurious_kinds": np.asarray(kinds, dtype=object),
+        "t_takeoff": np.where(np.isfinite(t_to), t_to, np.nan),
+        "t_touchdown": np.where(np.isfinite(t_td), t_td, np.nan),
+        "t_landed": np.where(np.isfinite(t_ld), t_ld, np.nan),
+        "controller_switches": np.asarray(out["switches"])[:n].astype(np.int32),
+        "supervisor_chatter": np.asarray(out["chatter"])[:n].astype(np.int32),
+        "saturation_fraction": np.asarray(out["sat_steps"])[:n] / n_steps,
+        "min_fz_margin_ground": np.asarray(out["min_fz_ground"], np.float64)[:n],
+        "min_clearance_air": np.asarray(out["min_clearance"], np.float64)[:n],
+    })
+    for k in ("min_fz_margin_ground", "min_clearance_air"):
+        rows[k] = np.where(np.isfinite(rows[k]), rows[k], np.nan)
+    return rows
+
+
+def _write_part(path: str, rows: dict) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({k: (pa.array(list(v), pa.string()) if v.dtype == object else v)
+                      for k, v in rows.items()})
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    _atomic_bytes(path, sink.getvalue().to_pybytes())
+
+
+def read_dataset(out_dir: str):
+    """All part files of a sweep as one pyarrow Table, sorted by run."""
+    import pyarrow.parquet as pq
+
+    parts = os.path.join(out_dir, "parts")
+    files = sorted(f for f in os.listdir(parts) if f.endswith(".parquet"))
+    if not files:
+        raise ConfigError(f"{out_dir!r} holds no results (parts/*.parquet)")
+    import pyarrow as pa
+
+    table = pa.concat_tables([pq.read_table(os.path.join(parts, f)) for f in files])
+    return table.sort_by("run")
+
+
+class _Progress:
+    def __init__(self, total, done, stream=sys.stderr):
+        self.total, self.start_done, self.t0 = total, done, time.time()
+        self.done = done
+        self.bar = None
+        if stream.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, unit="run", unit_scale=True,
+                            file=stream, smoothing=0.1)
+        self.stream = stream
+
+    def update(self, n):
+        self.done += n
+        if self.bar is not None:
+            self.bar.update(n)
+            return
+        el = time.time() - self.t0
+        rate = (self.done - self.start_done) / el if el > 0 else float("nan")
+        eta = (self.total - self.done) / rate if rate > 0 else float("nan")
+        print(f"[sweep] {self.done}/{self.total} runs, {rate:.0f} runs/s, ETA {eta:.0f} s",
+              file=self.stream, flush=True)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id: int = 0,
+              num_processes: int = 1, n_devices: int | None = None, quiet: bool = False):
+    """Run (or resume) the sweep into out_dir. Returns (chunks run now, chunks total)."""
+    import jax
+
+    from .sweep import make_chunk_fn, qmc_table
+
+    prepare_output(out_dir, cfg, force=force)
+    devices = jax.local_devices()
+    n_dev = n_devices or len(devices)
+    n_dev = max(1, min(n_dev, len(devices)))
+    total = cfg.total_runs
+    n_chunks = math.ceil(total / cfg.chunk)
+    width = math.ceil(cfg.chunk / n_dev) * n_dev  # padded so every device gets equal shares
+    mine = [c for c in range(n_chunks) if c % num_processes == process_id]
+    todo = [c for c in mine if not os.path.exists(part_path(out_dir, c))]
+    done_runs = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine if c not in todo)
+    my_total = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine)
+    if not todo:
+        return 0, n_chunks
+    fn, _ = make_chunk_fn(cfg, n_dev)
+    table = qmc_table(cfg)
+    d = 0 if table is None else table.shape[1]
+    progress = None if quiet else _Progress(my_total, done_runs)
+    try:
+        for c in todo:
+            idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
+            pad = np.concatenate([idx, np.full(width - len(idx), idx[-1])])
+            u = (np.zeros((width, 0)) if table is None else table[pad % cfg.runs])
+            dtype = np.float64 if cfg.precision == "float64" else np.float32
+            out = jax.device_get(fn(jax.numpy.asarray(pad, jax.numpy.int32),
+                                    jax.numpy.asarray(u.astype(dtype))))
+            _write_part(part_path(out_dir, c), chunk_rows(cfg, idx, out))
+            if progress is not None:
+                progress.update(len(idx))
+    finally:
+        if progress is not None:
+            progress.close()
+    return len(todo), n_chunks
+
+
+def all_parts_present(out_dir: str, cfg: SweepConfig) -> bool:
+    n_chunks = math.ceil(cfg.total_runs / cfg.chunk)
+    return all(os.path.exists(part_path(out_dir, c)) for c in range(n_chunks))
+
+
+def load_output_config(out_dir: str) -> SweepConfig:
+    path = os.path.join(out_dir, "config.toml")
+    if not os.path.exists(path):
+        raise ConfigError(f"{out_dir!r} is not a sweep output directory (no config.toml)")
+    with open(path) as f:
+        return parse_config(f.read(), path)

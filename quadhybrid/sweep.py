@@ -1,0 +1,287 @@
+"""The Monte-Carlo sweep engine: sampling, per-run metrics, and one compiled chunk function.
+
+Pure numerical core (no files): `make_chunk_fn(cfg)` returns a jitted function of the global
+run indices of one chunk (shape (B,)) and, for quasi-random sampling, their unit-cube points
+(B, d), returning per-run metric arrays. Each run's PRNG key is fold_in(key(seed), run index)
+and everything about a run is computed from it and its index alone, so results do not depend
+on the chunk size, the position in the chunk or the number of devices. No trajectory is kept.
+
+Runs are laid out cell-major: run i belongs to grid cell i // runs and is the (i % runs)-th
+Monte-Carlo sample of that cell.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.special import ndtr, ndtri
+
+from .config import AXES, SweepConfig
+from .control import Landing, LandingDesign, Takeoff, TakeoffDesign
+from .integrate import SimConfig, Status, _broadcast, _run, batch_tree
+from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
+from .params import paper_params
+from .signals import NoisySensor
+
+__all__ = ["Metrics", "make_chunk_fn", "sample_parameters", "build_run_inputs", "qmc_table",
+           "intended_sequences", "analyse_transitions", "METRIC_COLUMNS"]
+
+
+def _dtype(cfg: SweepConfig):
+    return jnp.float64 if cfg.precision == "float64" else jnp.float32
+
+
+def qmc_table(cfg: SweepConfig) -> np.ndarray | None:
+    """Unit-cube points (runs, d) for the distribution axes, shared by every cell (Sobol or LHS
+    from scipy.stats.qmc, scrambled with the seed); None for plain random sampling."""
+    d = sum(a.kind == "dist" for a in cfg.axes)
+    if cfg.sampling == "random" or d == 0:
+        return None
+    from scipy.stats import qmc
+
+    if cfg.sampling == "sobol":
+        m = max(0, math.ceil(math.log2(cfg.runs)))
+        pts = qmc.Sobol(d, scramble=True, seed=cfg.seed).random_base2(m)[: cfg.runs]
+    else:
+        pts = qmc.LatinHypercube(d, seed=cfg.seed).random(cfg.runs)
+    return np.asarray(pts)
+
+
+def _transform(axis, u):
+    """Inverse CDF of an axis' distribution at u in (0, 1)."""
+    if axis.dist == "uniform":
+        lo, hi = axis.args
+        return lo + (hi - lo) * u
+    if axis.dist == "normal":
+        mean, std = axis.args
+        return mean + std * ndtri(u)
+    mean, std, lo, hi = axis.args  # truncnormal
+    a, b = ndtr((lo - mean) / std), ndtr((hi - mean) / std)
+    return jnp.clip(mean + std * ndtri(a + u * (b - a)), lo, hi)
+
+
+def sample_parameters(cfg: SweepConfig, index, u_qmc=None):
+    """The uncertain quantities of run `index` (a scalar int): dict axis name -> value."""
+    dtype = _dtype(cfg)
+    key = jax.random.fold_in(jax.random.key(cfg.seed), index)
+    cell = index // cfg.runs
+    j = index % cfg.runs
+    out = {}
+    # Grid axes: row-major multi-index of the cell, in AXES order.
+    sizes = [len(a.values) for a in cfg.grid_axes]
+    strides = [math.prod(sizes[i + 1:]) for i in range(len(sizes))]
+    g = 0
+    d = 0
+    eps = jnp.finfo(dtype).eps
+    for k, axis in enumerate(cfg.axes):
+        if axis.kind == "fixed":
+            out[axis.name] = jnp.asarray(axis.values[0], dtype)
+        elif axis.kind == "grid":
+            pos = (cell // strides[g]) % sizes[g]
+            out[axis.name] = jnp.asarray(axis.values, dtype)[pos]
+            g += 1
+        else:
+            if u_qmc is None:
+                u = jax.random.uniform(jax.random.fold_in(key, 1000 + k), (), dtype)
+            else:
+                u = u_qmc[d].astype(dtype)
+            out[axis.name] = _transform(axis, jnp.clip(u, eps, 1 - eps))
+            d += 1
+    del j
+    return out
+
+
+def build_run_inputs(cfg: SweepConfig, index, u_qmc=None):
+    """(params, controller, sensor, mode0, xi0, sim key, sampled dict) of run `index`."""
+    dtype = _dtype(cfg)
+    s = sample_parameters(cfg, index, u_qmc)
+    base = paper_params(dtype, **dict(cfg.vehicle), **dict(cfg.nominal))
+    params = base.replace(lam_x=s["lam_x"], lam_z=s["lam_z"], lam_h=s["lam_h"], beta=s["beta"])
+    sensor = NoisySensor(uniform=s["noise_uniform"], gaussian=s["noise_gaussian"],
+                         bias=s["noise_bias"])
+    design = dict(cfg.design)
+    if cfg.maneuver == "takeoff":
+        ctrl = Takeoff(design=TakeoffDesign(**design))
+        mode0 = LL
+        z0 = contact_height(jnp.zeros((), dtype), params)
+    else:
+        ctrl = Landing(design=LandingDesign(**design))
+        mode0 = FF
+        z0 = jnp.asarray(cfg.height, dtype)
+    ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), ctrl)
+    zero = jnp.zeros((), dtype)
+    xi0 = jnp.stack([zero, zero, z0, zero, zero, zero])
+    sim_key = jax.random.fold_in(jax.random.fold_in(jax.random.key(cfg.seed), index), 0)
+    return params, ctrl, sensor, mode0, xi0, sim_key, s
+
+
+class _Acc(NamedTuple):
+    err_max: jax.Array     # (3,) max |e| of x, z, θ on tracked components, t >= t_start
+    err_final: jax.Array   # (3,)
+    t_violate: jax.Array   # first time max_i |e_i|/tol_i > 1 (inf if never)
+    sat_steps: jax.Array   # steps with a rotor at F_min or F_max
+    min_fz_ground: jax.Array   # min over ground steps (LL/TL) of −F_Z [N]: margin to lift-off
+    min_clearance: jax.Array   # min over FF steps of the lowest foot's height [m]
+
+
+class Metrics:
+    """The per-run monitor the engine updates every step (batched)."""
+
+    def __init__(self, controller, tube, t_start):
+        self.controller = controller
+        self.tol = tube
+        self.t_start = t_start
+
+    def init(self, runs, params):
+        B = runs.xi.shape[0]
+        dt = runs.xi.dtype
+        inf = jnp.full((B,), jnp.inf, dt)
+        return _Acc(err_max=jnp.zeros((B, 3), dt), err_final=jnp.zeros((B, 3), dt),
+                    t_violate=inf, sat_steps=jnp.zeros((B,), jnp.int32), min_fz_ground=inf,
+                    min_clearance=inf)
+
+    def update(self, acc: _Acc, k, t, before, after, params):
+        dtype = after.xi.dtype
+        t_new = t + 0  # the step's end is t + dt; references are evaluated at the step start
+        tol = jnp.asarray(self.tol, dtype)
+
+        def one(ctrl, p, run):
+            x_com = to_com(run.mode, run.xi, p)
+            ref, _, tracked = ctrl.reference(t_new, run.cstate, x_com, p)
+            e = jnp.where(tracked, x_com - ref, 0.0)[jnp.asarray([0, 2, 4])]
+            fz = force_z(x_com[4], run.u, p)
+            (h1, _), (h2, _) = foot_heights(x_com, p)
+            v = p.vehicle
+            sat = jnp.any((run.u <= v.f_min) | (run.u >= v.f_max))
+            return e, fz, jnp.minimum(h1, h2), sat
+
+        # Errors of the state at the step start against the reference at the step start
+        # (`before` is that state after this instant's jumps).
+        e, fz, low, sat = jax.vmap(one)(self.controller, params, before)
+        live = before.status == Status.FINISHED
+        check = live & (t_new >= self.t_start)
+        ae = jnp.abs(e)
+        err_max = jnp.where(check[:, None], jnp.maximum(acc.err_max, ae), acc.err_max)
+        out = jnp.max(ae / tol, axis=-1) > 1
+        t_violate = jnp.where(check & out & ~jnp.isfinite(acc.t_violate), t_new, acc.t_violate)
+        ground = (before.mode != FF) & live
+        air = (before.mode == FF) & live
+        return _Acc(
+            err_max=err_max,
+            err_final=jnp.where(live[:, None], ae, acc.err_final),
+            t_violate=t_violate,
+            sat_steps=acc.sat_steps + (sat & live).astype(jnp.int32),
+            min_fz_ground=jnp.where(ground, jnp.minimum(acc.min_fz_ground, -fz),
+                                    acc.min_fz_ground),
+            min_clearance=jnp.where(air, jnp.minimum(acc.min_clearance, low), acc.min_clearance),
+        )
+
+
+METRIC_COLUMNS = (
+    "run", "cell", "sample", *AXES, "status", "t_stop",
+    "err_x", "err_z", "err_theta", "t_violate", "violation",
+    "final_err_x", "final_err_z", "final_err_theta",
+    "n_transitions", "mode_sequence", "spurious", "t_first_spurious", "spurious_kinds",
+    "t_takeoff", "t_touchdown", "t_landed", "controller_switches", "supervisor_chatter",
+    "saturation_fraction", "min_fz_margin_ground", "min_clearance_air",
+)
+
+
+def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
+    """The compiled chunk function: (indices (B,), u_qmc (B, d)) -> dict of per-run arrays;
+    u_qmc holds the quasi-random points of the runs (d = 0 for plain random sampling).
+
+    With n_devices > 1 the chunk is split over a 1-D mesh of the local devices with
+    `shard_map`, each device running its share with its own (local) event conditions.
+    """
+    sim_cfg = SimConfig(dt=cfg.dt, n_steps=int(round(cfg.t_final / cfg.dt)), hold=cfg.hold,
+                        zoh=cfg.hold > 1, save=False)
+
+    use_qmc = qmc_table(cfg) is not None
+
+    def local(indices, u_qmc):
+        B = indices.shape[0]
+        if not use_qmc:  # u_qmc is a (B, 0) placeholder
+            inputs = jax.vmap(lambda i: build_run_inputs(cfg, i))(indices)
+        else:
+            inputs = jax.vmap(lambda i, u: build_run_inputs(cfg, i, u))(indices, u_qmc)
+        params, ctrl, sensor, mode0, xi0, keys, sampled = inputs
+        mode0 = jnp.broadcast_to(jnp.asarray(mode0, jnp.int32), (B,))
+        monitor = Metrics(ctrl, cfg.tube, cfg.tube_t_start)
+        runs, acc, _ = _run(sim_cfg, params, mode0, xi0, ctrl, sensor, keys, monitor)
+        tr = runs.transitions
+        return dict(
+            sampled=sampled, status=runs.status, t_stop=runs.t_stop,
+            err_max=acc.err_max, err_final=acc.err_final, t_violate=acc.t_violate,
+            sat_steps=acc.sat_steps, min_fz_ground=acc.min_fz_ground,
+            min_clearance=acc.min_clearance, tr_t=tr.t, tr_from=tr.q_from, tr_to=tr.q_to,
+            tr_count=tr.count, switches=runs.cstate.switches, chatter=runs.cstate.chatter,
+        )
+
+    if n_devices > 1:
+        from jax.sharding import Mesh, PartitionSpec as P
+
+        mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))
+        sharded = jax.shard_map(local, mesh=mesh, in_specs=(P("runs"), P("runs")),
+                                out_specs=P("runs"), check_vma=False)
+        fn = sharded
+    else:
+        fn = local
+    return jax.jit(fn), sim_cfg
+
+
+def intended_sequences(maneuver: str):
+    """The transition sequences a maneuver is meant to make (any other transition is spurious)."""
+    if maneuver == "takeoff":
+        return (((LL, TL), (TL, FF)),)
+    return (((FF, TL), (TL, LL)), ((FF, LL),))
+
+
+def analyse_transitions(maneuver, t, q_from, q_to, count):
+    """Host-side analysis of one run's transition buffer.
+
+    Returns (mode sequence string, spurious count, time of the first spurious transition,
+    spurious kinds "A>B;..."), matching greedily against each intended sequence and keeping
+    the best. Transitions beyond the buffer are counted as spurious.
+    """
+    from .model import MODE_NAMES
+
+    n = min(int(count), len(t))
+    pairs = [(int(q_from[i]), int(q_to[i])) for i in range(n)]
+    best = None
+    for seq in intended_sequences(maneuver):
+        pos, spur, t_first, kinds = 0, 0, math.inf, []
+        for i, pr in enumerate(pairs):
+            if pos < len(seq) and pr == seq[pos]:
+                pos += 1
+            else:
+                spur += 1
+                t_first = min(t_first, float(t[i]))
+                kinds.append(f"{MODE_NAMES[pr[0]]}>{MODE_NAMES[pr[1]]}")
+        missing = len(seq) - pos
+        score = (spur, missing)
+        if best is None or score < best[0]:
+            best = (score, spur, t_first, kinds)
+    _, spur, t_first, kinds = best
+    spur += int(count) - n
+    modes = [MODE_NAMES[pairs[0][0]]] + [MODE_NAMES[b] for _, b in pairs] if pairs else []
+    seq = ">".join(modes) if modes else ""
+    if int(count) > n:
+        seq += ">..."
+    return seq, spur, t_first, ";".join(kinds)
+
+
+def first_time(t, q_from, q_to, count, pred):
+    """Time of the first kept transition (a, b) with pred(a, b), else inf."""
+    n = min(int(count), len(t))
+    for i in range(n):
+        if pred(int(q_from[i]), int(q_to[i])):
+            return float(t[i])
+    return math.inf
+
+
+_ = (Status, _broadcast, batch_tree)  # re-exported helpers used by io and tests

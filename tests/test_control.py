@@ -1,0 +1,221 @@
+"""Maneuvers, controllers and the supervisor: the paper's take-off (Sec. VII), exact inversion,
+the noise-robust supervisor (Sec. VI), landing, the ε-robustness check and sampled data.
+
+Compiles cost ~20 s each: the tests share a handful of (controller, sensor, config) programs.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import assume, given
+from hypothesis import strategies as st
+
+import quadhybrid as qh
+from quadhybrid import control as C
+from quadhybrid import maneuvers as M
+from quadhybrid import model
+from quadhybrid.signals import NoisySensor
+
+P = qh.paper_params()
+NOMINAL = P.replace(lam_x=0.5, lam_z=0.5, lam_h=8.0)  # plant equal to the controller's model
+DT, T_TO, T_LAND = 1e-3, 2.0, 3.0
+XI_LANDED = jnp.asarray([0.0, 0.0, float(model.contact_height(0.0, P)), 0, 0, 0])
+XI_HOVER = jnp.asarray([0.0, 0.0, 1.5, 0, 0, 0])
+# The documented take-off ε-tube (README): with the paper's true λ's against the nominal ones.
+TUBE = {"x": 0.15, "z": 0.05, "theta": 0.15}
+
+
+def takeoff(params=P, sensor=NoisySensor(), ctrl=C.Takeoff(), **kw):
+    return qh.simulate(params, qh.LL, XI_LANDED, ctrl, T_TO, DT, sensor=sensor, **kw)
+
+
+def transitions(tr):
+    n = int(tr.transitions.count)
+    return [(int(a), int(b)) for a, b in zip(tr.transitions.q_from[:n], tr.transitions.q_to[:n])]
+
+
+def phase_switches(tr):
+    ph = np.asarray(tr.cstate.phase)
+    t = np.asarray(tr.t)
+    return [(float(t[i]), int(ph[i - 1]), int(ph[i])) for i in range(1, len(ph))
+            if ph[i] != ph[i - 1]]
+
+
+@pytest.fixture(scope="module")
+def paper_takeoff():
+    return takeoff()
+
+
+def test_paper_takeoff_reproduces_sec_vii(paper_takeoff):
+    tr = paper_takeoff
+    assert int(tr.status) == qh.Status.FINISHED
+    # LL -> TL at once (the tilt starts), TL -> FF once, nothing else.
+    assert transitions(tr) == [(qh.LL, qh.TL), (qh.TL, qh.FF)]
+    t_ff = float(tr.transitions.t[1])
+    assert abs(t_ff - 1.2) <= 0.3                        # Sec. VII: TL -> FF at ≈ 1.2 s
+    sw = phase_switches(tr)
+    assert [s[1:] for s in sw] == [(C.THETA_ONLY, C.ALPHA_THETA), (C.ALPHA_THETA, C.FREE_FLIGHT)]
+    assert abs(sw[0][0] - 0.8) <= 0.3                    # θ-only -> (α, θ) switch at ≈ 0.8 s
+    x = np.asarray(tr.x_com[:, 0])
+    k05 = int(0.5 / DT)
+    # "x nearly constant until ≈ 0.5 s, then quadratic": moved < 1 cm by 0.5 s, > 10 cm by 1.5 s
+    assert abs(x[k05] - x[0]) < 0.01 and x[int(1.5 / DT)] - x[0] > 0.1
+    # "F1 ≈ F2 in free flight": mean |F1 − F2| under 10 % of the mean rotor force.
+    ff = np.asarray(tr.mode) == qh.FF
+    u = np.asarray(tr.u)[ff][100:]  # after the first 0.1 s of FF (the attitude transient)
+    assert np.mean(np.abs(u[:, 0] - u[:, 1])) < 0.1 * np.mean(u)
+    # z rises in FF: quadratic climb (z̈ > 0 on average).
+    z = np.asarray(tr.x_com[:, 2])[ff]
+    assert z[-1] - z[0] > 0.1
+
+
+def test_paper_takeoff_stays_in_documented_tube(paper_takeoff):
+    err, _, _ = C.tracking_errors(C.Takeoff(), paper_takeoff, P)
+    err = np.abs(np.asarray(err))
+    assert err[:, 0].max() <= TUBE["x"]
+    assert err[:, 2].max() <= TUBE["z"]
+    assert err[:, 4].max() <= TUBE["theta"]
+
+
+def test_inversions_exact_on_nominal_plant():
+    # Zero initial error, plant = nominal model: every phase's error is RK4 round-off. The
+    # RK4 error of these smooth references is ~1e-12 at dt = 1e-3; 1e-9 leaves room.
+    tr = takeoff(params=NOMINAL)
+    err, _, u_ref = C.tracking_errors(C.Takeoff(), tr, NOMINAL)
+    assert np.abs(np.asarray(err)).max() < 1e-9
+    ff = np.asarray(tr.cstate.phase) == C.FREE_FLIGHT
+    # In FF the input equals the inversion's u* (the feedback terms vanish).
+    assert np.abs(np.asarray(tr.u - u_ref)[ff]).max() < 1e-6
+    assert [s[1:] for s in phase_switches(tr)] == [(0, 1), (1, 2)]
+
+
+def test_supervisor_bounded_noise_never_tl_in_ff_and_switches_once():
+    # 64 noise draws with |n| <= σ1 = 0.9 < σ2 = 1.0 in one batched run.
+    B = 64
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(7), i))(jnp.arange(B))
+    sensor = NoisySensor(uniform=0.9)
+    tr = qh.simulate_batch(P, qh.LL, XI_LANDED, C.Takeoff(), T_TO, DT, sensor=sensor, keys=keys)
+    mode = np.asarray(tr.mode)
+    phase = np.asarray(tr.cstate.phase)
+    in_ff = mode == qh.FF
+    assert in_ff.any(axis=1).all()                           # every run took off
+    assert not np.any(in_ff & (phase != C.FREE_FLIGHT))      # TL law never in FF (Sec. VI)
+    # The FF latch happens once and is never undone; the TL laws switch once before it.
+    dphase = np.diff(phase, axis=1)
+    assert np.all(dphase >= 0)
+    assert np.all(np.asarray(tr.cstate.switches[:, -1]) == 2)
+    assert np.all(np.asarray(tr.status) == qh.Status.FINISHED)
+    # Different draws really differ (the noise is on): lift-off times spread.
+    assert np.ptp(np.asarray(tr.transitions.t[:, 1])) > 0
+
+
+def test_noise_is_reproducible_per_key():
+    sensor = NoisySensor(uniform=0.5, gaussian=0.2, bias=0.1)
+    n1 = sensor.noise(jax.random.key(3), jnp.float64)
+    n2 = sensor.noise(jax.random.key(3), jnp.float64)
+    n3 = sensor.noise(jax.random.key(4), jnp.float64)
+    assert float(n1) == float(n2) != float(n3)
+    # Bounded uniform: |n| <= σ1 over many draws; a bias shifts the mean.
+    keys = jax.vmap(jax.random.key)(jnp.arange(4000))
+    draws = np.asarray(jax.vmap(lambda k: NoisySensor(uniform=0.3).noise(k, jnp.float64))(keys))
+    assert np.abs(draws).max() <= 0.3
+    biased = np.asarray(jax.vmap(lambda k: NoisySensor(bias=0.25).noise(k, jnp.float64))(keys))
+    np.testing.assert_array_equal(biased, 0.25)
+    gauss = np.asarray(jax.vmap(lambda k: NoisySensor(gaussian=2.0).noise(k, jnp.float64))(keys))
+    # Sample std of 4000 normals: relative standard error 1/sqrt(2·4000) ≈ 1.1 %; 5 % is 4.5 σ.
+    assert abs(gauss.std() - 2.0) < 0.1
+
+
+def test_nominal_landing_ends_landed_at_rest():
+    tr = qh.simulate(P, qh.FF, XI_HOVER, C.Landing(), T_LAND, DT, sensor=NoisySensor())
+    assert int(tr.status) == qh.Status.FINISHED
+    tl = transitions(tr)
+    assert tl in ([(qh.FF, qh.LL)], [(qh.FF, qh.TL), (qh.TL, qh.LL)])  # no bounce
+    assert int(tr.mode[-1]) == qh.LL
+    np.testing.assert_allclose(np.asarray(tr.xi[-1, 1:]), [0, float(XI_LANDED[2]), 0, 0, 0],
+                               atol=1e-9)
+    assert float(np.max(np.abs(tr.x_com[:, 4]))) < 0.1   # no overturn, barely tilts
+    # Touchdown near the time the C⁴ descent (ramp 0.5 s to 0.5 m/s) needs for 0.447 m.
+    assert 1.0 < float(tr.transitions.t[0]) < 1.3
+
+
+def test_landing_approach_exact_on_nominal_plant():
+    tr = qh.simulate(NOMINAL, qh.FF, XI_HOVER, C.Landing(), T_LAND, DT, sensor=NoisySensor())
+    err, _, _ = C.tracking_errors(C.Landing(), tr, NOMINAL)
+    before = np.asarray(tr.mode) == qh.FF
+    assert np.abs(np.asarray(err)[before]).max() < 1e-9
+
+
+# --- References (independent oracle: nested jvp) ------------------------------------------------
+
+@given(st.floats(-0.3, 1.5), st.floats(0.2, 1.0), st.integers(0, 2))
+def test_ramp_jets_equal_nested_jvp(t, T, k):
+    # At exactly τ = 0 or τ = T the oracle differentiates clip/maximum at their kink (JAX
+    # takes the average of the one-sided slopes there); the profile itself is C⁴.
+    assume(abs(t) > 1e-6 and abs(t - T) > 1e-6)
+    t, T = jnp.asarray(t), jnp.asarray(T)
+    jet = M.ramp_jet(t, T, k)
+    want = M.derivatives(lambda s: M.ramp_jet(s, T, k)[0], t, 4)
+    # Degree-9 polynomial in t/T with T >= 0.2: derivatives up to 4 scale as T^-4 <= 625;
+    # float64 evaluation keeps 1e-9 relative.
+    np.testing.assert_allclose(jet, want, rtol=1e-9, atol=1e-9)
+
+
+def test_ff_inversion_jets_equal_nested_jvp():
+    x_fn = lambda t: 0.3 * jnp.sin(2 * t) + 0.1 * t**3  # noqa: E731
+    z_fn = lambda t: 1.0 + 0.2 * jnp.cos(3 * t) + t**2  # noqa: E731
+    t = jnp.asarray(0.4)
+    ref = M.ff_inversion(jnp.stack(M.derivatives(x_fn, t, 4)),
+                         jnp.stack(M.derivatives(z_fn, t, 4)), P)
+    v, n = P.vehicle, P.nominal
+
+    def theta(s):
+        _, xd, xdd = M.derivatives(x_fn, s, 2)
+        _, zd, zdd = M.derivatives(z_fn, s, 2)
+        return jnp.arctan2(v.m * xdd + n.lam_x0 * xd, v.m * v.g + v.m * zdd + n.lam_z0 * zd)
+
+    th = M.derivatives(theta, t, 2)
+    np.testing.assert_allclose([ref.xi[4], ref.xi[5], ref.theta_dd], th, rtol=1e-10)
+    # And the inputs reproduce eq. (2) with the nominal drag: the plant's FF flow at (ξ*, u*)
+    # gives the reference's accelerations.
+    acc = qh.flow(qh.FF, ref.xi, ref.u, NOMINAL)
+    np.testing.assert_allclose([acc[1], acc[3], acc[5]],
+                               [M.derivatives(x_fn, t, 2)[2], M.derivatives(z_fn, t, 2)[2],
+                                th[2]], rtol=1e-10, atol=1e-10)
+
+
+def test_tl_inversion_reproduces_eq4_on_nominal_plant():
+    a_jet = M.polynomial_jet((0.1, 0.3, 0.4), jnp.asarray(0.2))
+    th_jet = M.polynomial_jet((0.25, 0.1, -0.3), jnp.asarray(0.2))
+    ref = M.tl_inversion(a_jet, th_jet, P)
+    th, thd, ad = th_jet[0], th_jet[1], a_jet[1]
+    xi = jnp.asarray([a_jet[0], ad, float(model.contact_height(th, P)), 0.0, th, thd])
+    acc = qh.flow(qh.TL, xi, ref.u, NOMINAL)
+    np.testing.assert_allclose([acc[1], acc[5]], [a_jet[2], th_jet[2]], rtol=1e-10)
+
+
+# --- ε-robustness check -------------------------------------------------------------------------
+
+def test_robustness_check_accepts_default_designs_and_flags_bad_ones():
+    assert bool(C.takeoff_robustness(C.Takeoff(), P).ok)
+    assert bool(C.landing_robustness(C.Landing(), P).ok)
+    # Too small α̈* to leave TL within the approach: never enters G(TL, FF).
+    weak = C.takeoff_robustness(C.Takeoff(design=C.TakeoffDesign(fz_target=-8.0, t_ramp=0.3)), P)
+    assert not bool(weak.ok) and float(weak.reach) < 0
+    # F_Z* = −λz0 v̄z too close to 0 at touchdown for the ε-ball (2 ε_F = 0.2 N > 0.05 N).
+    slow = C.landing_robustness(C.Landing(design=C.LandingDesign(v_descent=0.1)), P)
+    assert not bool(slow.ok) and float(slow.reach) < 0
+    # Closed form: the default landing's reach is λz0 v̄z − 2 ε_F = 0.25 − 0.2 (θ* = 0).
+    assert float(C.landing_robustness(C.Landing(), P).reach) == pytest.approx(0.05, abs=0.02)
+
+
+def test_sampled_data_controller_holds_input():
+    # Zero-order hold at 100 Hz (every 10 steps): u is constant between samples and the
+    # take-off still goes LL -> TL -> FF.
+    tr = takeoff(hold=10, zoh=True)
+    u = np.asarray(tr.u)
+    k = np.arange(len(u) - 1)
+    same = np.all(u[1:] == u[:-1], axis=1)
+    assert np.all(same[(k + 1) % 10 != 0][:1500])
+    assert transitions(tr) == [(qh.LL, qh.TL), (qh.TL, qh.FF)]
