@@ -241,14 +241,29 @@ def _cmd_replay(args) -> int:
         raise UsageError(f"--run {args.run}: its chunk has not been run yet")
     stored = {k: v[0] for k, v in table.slice(int(hit[0]), 1).to_pydict().items()}
     qt = qmc_table(cfg)
-    u = np.zeros((1, 0)) if qt is None else qt[[args.run % cfg.runs]]
     dtype = np.float64 if cfg.precision == "float64" else np.float32
-    fn, _ = make_chunk_fn(cfg)
-    out = jax.device_get(fn(jnp.asarray([args.run], jnp.int32), jnp.asarray(u.astype(dtype))))
+    # The sweep's own program: the same chunk width and device count (from the manifest),
+    # filled with copies of run K. (A batch of one compiles to scalar code whose library
+    # sin/cos round differently in the last bit.)
+    import json
+    import os
+
+    with open(os.path.join(args.dir, "manifest.json")) as f:
+        n_dev_sweep = len(json.load(f)["versions"]["devices"])
+    n_dev = min(n_dev_sweep, len(jax.local_devices()))
+    if n_dev != n_dev_sweep:
+        print(f"note: the sweep ran on {n_dev_sweep} devices, this replay on {n_dev}: "
+              "continuous metrics may differ in the last bits")
+    width = math.ceil(cfg.chunk / n_dev) * n_dev
+    idx = np.full(width, args.run)
+    u = np.zeros((width, 0)) if qt is None else qt[idx % cfg.runs]
+    fn, _ = make_chunk_fn(cfg, n_dev)
+    out = jax.device_get(fn(jnp.asarray(idx, jnp.int32), jnp.asarray(u.astype(dtype))))
     again = {k: v[0] for k, v in runner.chunk_rows(cfg, np.asarray([args.run]), out).items()}
     diff = []
     for k, v in stored.items():
         w = again[k]
+        w = w.item() if hasattr(w, "item") else w
         same = (v == w) or (isinstance(v, float) and isinstance(w, float)
                             and math.isnan(v) and math.isnan(w))
         if not same:
@@ -265,6 +280,8 @@ def _cmd_replay(args) -> int:
     if args.plot:
         params, ctrl, sensor, mode0, xi0, key, _ = build_run_inputs(
             cfg, jnp.asarray(args.run, jnp.int32), None if qt is None else jnp.asarray(u[0]))
+        print("drawing the run: a single-run simulation (its curves may differ from the "
+              "batched metrics in the last bits)")
         traj = qh.simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,
                            key=key, hold=cfg.hold, zoh=cfg.hold > 1)
         _, x_ref, u_ref = C.tracking_errors(ctrl, traj, params)

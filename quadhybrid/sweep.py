@@ -222,15 +222,17 @@ def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
             tr_count=tr.count, switches=runs.cstate.switches, chatter=runs.cstate.chatter,
         )
 
-    if n_devices > 1:
-        from jax.sharding import Mesh, PartitionSpec as P
+    if n_devices == 1:
+        return jax.jit(local), sim_cfg
+    # Several devices: a 1-D mesh; each device runs its share with its own (local) event
+    # conditions. Per-run simulation outcomes are bit-identical to one device's; continuous
+    # monitor metrics can differ in the last bits, because the multi-device program's
+    # library sin/cos are compiled differently (see README, "Determinism").
+    from jax.sharding import Mesh, PartitionSpec as P
 
-        mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))
-        sharded = jax.shard_map(local, mesh=mesh, in_specs=(P("runs"), P("runs")),
-                                out_specs=P("runs"), check_vma=False)
-        fn = sharded
-    else:
-        fn = local
+    mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))
+    fn = jax.shard_map(local, mesh=mesh, in_specs=(P("runs"), P("runs")), out_specs=P("runs"),
+                       check_vma=False)
     return jax.jit(fn), sim_cfg
 
 

@@ -26,3 +26,15 @@ DTYPES = (jnp.float32, jnp.float64)
 @pytest.fixture(params=DTYPES, ids=["f32", "f64"])
 def dtype(request):
     return request.param
+
+
+@pytest.fixture(scope="session")
+def cache_env(tmp_path_factory):
+    """Environment for CLI subprocesses: a persistent compilation cache shared by the session,
+    so that each subprocess does not recompile the same sweep program."""
+    cache = tmp_path_factory.mktemp("jax_cache")
+    env = dict(os.environ)
+    env.update(JAX_COMPILATION_CACHE_DIR=str(cache),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1",
+               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    return env

@@ -1,0 +1,312 @@
+"""The sweep engine: config validation, statistics, determinism, resume, replay, several
+processes, and physics sanity across a sweep.
+
+Sweeps here are small (tens of runs, dt = 2 ms) so that compiles dominate; subprocesses
+share the session's persistent compilation cache (see conftest).
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from scipy.stats import binomtest
+
+from quadhybrid.config import ConfigError, parse_config
+from quadhybrid.stats import clopper_pearson
+
+SMALL = """
+[sweep]
+maneuver = "takeoff"
+runs = 24
+chunk = {chunk}
+seed = 3
+precision = "float32"
+t_final = 1.6
+dt = 0.002
+worst = 0
+
+[design]
+sigma1 = 0.5
+sigma2 = 1.0
+
+[uncertainty]
+lam_x = {{ dist = "uniform", low = 0.5, high = 1.5 }}
+lam_h = {{ dist = "uniform", low = 6.0, high = 12.0 }}
+noise_uniform = {{ values = [0.0, 0.8] }}
+"""
+
+
+def cli(*args, env=None, **kw):
+    return subprocess.run([sys.executable, "-m", "quadhybrid.cli", *args], capture_output=True,
+                          text=True, timeout=600, env=env, **kw)
+
+
+def write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(textwrap.dedent(text))
+    return p
+
+
+def dataset(out):
+    """The sweep's Parquet parts read as one table (as a user would), as a dict of columns."""
+    return pq.read_table(os.path.join(out, "parts")).sort_by("run").to_pydict()
+
+
+# --- Config validation: at least 15 kinds of bad config ---------------------------------------
+
+BASE = '[sweep]\nmaneuver = "takeoff"\nruns = 10\n'
+BAD = [
+    (BASE + "colour = 3\n", "sweep.colour: unknown key"),
+    ("[sweep]\nruns = 10\n[tubes]\nx = 1\n", "config.tubes: unknown key"),
+    (BASE + "[uncertainty]\nlam_q = 1.0\n", "uncertainty.lam_q: unknown key"),
+    (BASE.replace("10", '"ten"'), "sweep.runs = 'ten': must be an integer"),
+    (BASE.replace("10", "-5"), "sweep.runs = -5: must be > 0"),
+    (BASE.replace("10", "2.5"), "sweep.runs = 2.5: must be an integer"),
+    (BASE + "dt = nan\n", "sweep.dt = nan: must be finite"),
+    (BASE + "dt = 0.1\nt_final = 0.05\n", "sweep.t_final = 0.05: must be >= sweep.dt"),
+    (BASE + 'precision = "float16"\n', "sweep.precision = 'float16'"),
+    (BASE.replace('"takeoff"', '"hover"'), "sweep.maneuver = 'hover'"),
+    (BASE + "[uncertainty]\nlam_x = { dist = 'uniform', low = 2.0, high = 1.0 }\n",
+     "uncertainty.lam_x.low = 2.0: must be < high = 1.0 (inverted range)"),
+    (BASE + "[uncertainty]\nlam_h = { linspace = [10, 5, 3] }\n",
+     "uncertainty.lam_h.linspace = [10, 5, 3]: is an inverted range"),
+    (BASE + "[uncertainty]\nbeta = { dist = 'normal', mean = 1.0, std = 0.0 }\n",
+     "uncertainty.beta.std = 0.0: must be > 0"),
+    (BASE + "[uncertainty]\nlam_z = -1.0\n", "uncertainty.lam_z = -1.0: must be >= 0"),
+    (BASE + "[uncertainty]\nbeta = { dist = 'gamma', k = 1 }\n", "uncertainty.beta.dist = 'gamma'"),
+    (BASE + "[uncertainty]\nbeta = { dist = 'uniform', low = 1.0 }\n",
+     "uncertainty.beta.high: missing"),
+    (BASE + "[design]\nsigma1 = 1.5\nsigma2 = 1.0\n",
+     "design.sigma2 = 1.0: must be > design.sigma1 = 1.5"),
+    (BASE + "[design]\nkp = 3.0\n", "design.kp: unknown key"),
+    (BASE + "[vehicle]\nm = -1.0\n", "vehicle.m = -1.0: must be > 0"),
+    (BASE + "[vehicle]\ngamma = 2.0\n", "vehicle.gamma = 2.0: must be in (0, pi/2)"),
+    (BASE + "[tube]\nx = 0\n", "tube.x = 0: must be > 0"),
+    (BASE + "[uncertainty]\nlam_x = { values = [] }\n", "uncertainty.lam_x.values = []"),
+    ("[sweep\nruns = 1\n", "not valid TOML"),
+    ("[tube]\nx = 1.0\n", "sweep: missing section [sweep]"),
+]
+
+
+@pytest.mark.parametrize("text,needle", BAD, ids=[str(i) for i in range(len(BAD))])
+def test_bad_configs_name_the_key_and_value(text, needle):
+    with pytest.raises(ConfigError) as e:
+        parse_config(text)
+    assert needle in str(e.value)
+
+
+def test_bad_config_cli_exit_2_nothing_written(tmp_path):
+    out = tmp_path / "out"
+    for text, needle in (BAD[0], BAD[10], BAD[16]):
+        r = cli("sweep", str(write(tmp_path, text)), "--out", str(out))
+        assert r.returncode == 2, r.stderr
+        assert needle in r.stderr
+        assert not out.exists()
+    r = cli("sweep", str(tmp_path / "missing.toml"), "--out", str(out))
+    assert r.returncode == 2 and "not found" in r.stderr and not out.exists()
+
+
+def test_valid_config_parses_grid_and_distributions():
+    cfg = parse_config(SMALL.format(chunk=16))
+    assert cfg.n_cells == 2 and cfg.total_runs == 48
+    assert [a.kind for a in cfg.axes] == ["dist", "fixed", "dist", "fixed", "grid", "fixed",
+                                          "fixed"]
+    assert cfg.digest() == parse_config(SMALL.format(chunk=16)).digest()
+    assert cfg.digest() != parse_config(SMALL.format(chunk=32)).digest()
+
+
+# --- Statistics ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("k,n", [(0, 10), (0, 3000), (3, 100), (50, 100), (100, 100), (1, 7)])
+def test_clopper_pearson_matches_scipy_binomtest(k, n):
+    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+    lo, hi = clopper_pearson(k, n)
+    assert lo == pytest.approx(ci.low, abs=1e-12) and hi == pytest.approx(ci.high, abs=1e-12)
+
+
+def test_zero_failures_upper_bound_is_rule_of_three():
+    # Two-sided 95 %: 1 − 0.025^(1/n) ≈ 3.69 / n; the one-sided rule of three is 3 / n.
+    _, hi = clopper_pearson(0, 3000)
+    assert hi == pytest.approx(1 - 0.025 ** (1 / 3000), rel=1e-9)
+    assert 3 / 3000 < hi < 3.7 / 3000
+
+
+def test_clopper_pearson_coverage_on_synthetic_bernoulli():
+    # The exact interval is conservative: coverage >= 95 % for every p. 4000 replications
+    # give a standard error of 0.34 %; require >= 94 % (3 s.e. below the nominal level).
+    rng = np.random.default_rng(0)
+    for p, n in ((0.01, 300), (0.2, 50), (0.5, 40)):
+        ks = rng.binomial(n, p, size=4000)
+        cover = np.mean([lo <= p <= hi for lo, hi in (clopper_pearson(int(k), n) for k in ks)])
+        assert cover >= 0.94, (p, n, cover)
+
+
+# --- Determinism, resume, replay, several processes ------------------------------------------
+
+@pytest.fixture(scope="module")
+def reference_sweep(tmp_path_factory, cache_env):
+    """The SMALL sweep with chunk 16, one device: the reference dataset."""
+    tmp = tmp_path_factory.mktemp("ref")
+    out = tmp / "out"
+    r = cli("sweep", str(write(tmp, SMALL.format(chunk=16))), "--out", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    return out, dataset(out), r.stdout
+
+
+def assert_same(a, b):
+    assert set(a) == set(b)
+    for k in a:
+        va, vb = np.asarray(a[k]), np.asarray(b[k])
+        if va.dtype.kind == "f":
+            np.testing.assert_array_equal(va, vb, err_msg=k)  # NaN == NaN here
+        else:
+            assert list(va) == list(vb), k
+
+
+def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
+    out, data, stdout = reference_sweep
+    assert "P(violation) [95% CI]" in stdout
+    for name in ("summary.json", "report.md", "config.toml", "manifest.json",
+                 "tube_error_hist.png", "rates_by_axis.png"):
+        assert (out / name).exists(), name
+    assert len(os.listdir(out / "parts")) == 3  # 48 runs in chunks of 16
+    assert sorted(data["run"]) == list(range(48))
+    assert set(data["cell"]) == {0, 1}
+    assert all(s == "LL>TL>FF" for s in data["mode_sequence"])
+
+
+def test_same_results_for_another_chunk_size(reference_sweep, tmp_path, cache_env):
+    _, ref, _ = reference_sweep
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=48))), "--out", str(out),
+            env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert_same(dataset(out), ref)
+
+
+def test_same_results_on_four_devices(reference_sweep, tmp_path, cache_env):
+    _, ref, _ = reference_sweep
+    env = dict(cache_env, XLA_FLAGS="--xla_force_host_platform_device_count=4")
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out), env=env)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    assert len(json.loads((out / "manifest.json").read_text())["versions"]["devices"]) == 4
+    got = dataset(out)
+    # Every discrete outcome and every simulated time is bit-identical to one device's.
+    exact = ["run", "cell", "sample", "lam_x", "lam_z", "lam_h", "beta", "noise_uniform",
+             "status", "t_stop", "n_transitions", "mode_sequence", "spurious",
+             "spurious_kinds", "t_takeoff", "t_touchdown", "t_landed", "controller_switches",
+             "supervisor_chatter", "saturation_fraction", "violation"]
+    assert_same({k: got[k] for k in exact}, {k: ref[k] for k in exact})
+    # Known deviation (README, "Determinism"): the monitor's continuous metrics can differ in
+    # the last bits on several devices (library cos/sin compiled differently; F_Z = (F1+F2)
+    # cos θ − m g amplifies one ulp of cos ~10x). float32: 1e-5 relative bounds that.
+    for k in ("err_x", "err_z", "err_theta", "min_fz_margin_ground", "final_err_x"):
+        np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(ref[k], float),
+                                   rtol=1e-5, atol=1e-7, err_msg=k)
+
+
+def test_kill_and_resume_equals_uninterrupted(reference_sweep, tmp_path, cache_env):
+    _, ref, _ = reference_sweep
+    cfg = write(tmp_path, SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", "sweep", str(cfg), "--out",
+                          str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         env=cache_env)
+    parts = out / "parts"
+    deadline = time.time() + 300
+    while time.time() < deadline:
+        if parts.exists() and any(f.endswith(".parquet") for f in os.listdir(parts)):
+            break
+        time.sleep(0.05)
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    n_done = len([f for f in os.listdir(parts) if f.endswith(".parquet")])
+    assert 1 <= n_done <= 3
+    r = cli("sweep", str(cfg), "--out", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert f"{3 - n_done} chunk(s) run" in r.stdout or n_done == 3
+    assert_same(dataset(out), ref)
+    # Nothing half-written is left behind.
+    assert not [f for f in os.listdir(parts) if f.startswith(".tmp")]
+
+
+def test_different_config_refused_without_force(reference_sweep, tmp_path, cache_env):
+    out, _, _ = reference_sweep
+    other = write(tmp_path, SMALL.format(chunk=16).replace("seed = 3", "seed = 4"))
+    before = sorted(os.listdir(out / "parts"))
+    r = cli("sweep", str(other), "--out", str(out), env=cache_env)
+    assert r.returncode == 2 and "different config" in r.stderr and "--force" in r.stderr
+    assert sorted(os.listdir(out / "parts")) == before
+
+
+def test_two_processes_share_one_directory(reference_sweep, tmp_path, cache_env):
+    _, ref, _ = reference_sweep
+    cfg = write(tmp_path, SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    # The first process creates the directory; then both run side by side.
+    procs = [subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", "sweep", str(cfg),
+                               "--out", str(out), "--num-processes", "2", "--process-id",
+                               str(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True, env=cache_env) for i in (0, 1)]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    assert_same(dataset(out), ref)
+    r = cli("report", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    a = json.loads((out / "summary.json").read_text())
+    b = json.loads((reference_sweep[0] / "summary.json").read_text())
+    assert a["overall"] == b["overall"] and a["cell_results"] == b["cell_results"]
+
+
+def test_replay_reproduces_metrics_bit_for_bit(reference_sweep, tmp_path, cache_env):
+    out, data, _ = reference_sweep
+    k = int(np.nanargmax(np.asarray(data["err_x"], float)))
+    fig = tmp_path / "run.png"
+    r = cli("replay", str(out), "--run", str(k), "--plot", str(fig), env=cache_env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "identical to the stored ones" in r.stdout
+    assert fig.stat().st_size > 10_000
+
+
+# --- Physics sanity across a sweep ------------------------------------------------------------
+
+def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
+    text = """
+    [sweep]
+    maneuver = "takeoff"
+    runs = 16
+    chunk = 16
+    precision = "float64"
+    t_final = 1.6
+    dt = 0.002
+    worst = 0
+    [uncertainty]
+    lam_x = 0.5
+    lam_z = 0.5
+    lam_h = 8.0
+    beta = { dist = "uniform", low = 0.95, high = 1.02 }
+    """
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    s = json.loads((out / "summary.json").read_text())
+    assert s["overall"]["violation"]["k"] == 0 and s["overall"]["spurious"]["k"] == 0
+    # Zero failures in 16: the reported upper bound is 1 − 0.025^(1/16).
+    assert s["overall"]["violation"]["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 16))
+    d = dataset(out)
+    # The inversion is exact on the nominal plant: errors at round-off, whatever β is.
+    assert np.nanmax(np.asarray(d["err_x"], float)) < 1e-6
