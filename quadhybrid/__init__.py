@@ -5,6 +5,10 @@ vehicle" (equation numbers in the code refer to it). Everything exported here is
 `jit`/`vmap`-able unless it says otherwise; float64 needs `jax_enable_x64`.
 """
 
+from .config import ConfigError as ConfigError
+from .config import SweepConfig as SweepConfig
+from .config import load_config as load_config
+from .config import parse_config as parse_config
 from .control import FFGains as FFGains
 from .control import Landing as Landing
 from .control import LandingDesign as LandingDesign
@@ -37,6 +41,7 @@ from .params import Params as Params
 from .params import Vehicle as Vehicle
 from .params import paper_params as paper_params
 from .params import validate_params as validate_params
+from .runner import run_sweep as run_sweep
 from .signals import ConstantInput as ConstantInput
 from .signals import Controller as Controller
 from .signals import Measurement as Measurement

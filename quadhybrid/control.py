@@ -385,16 +385,18 @@ class Landing(Controller):
         return jnp.where(cs.phase == FREE_FLIGHT, u_ff, u_td)
 
     def reference(self, t, cs: LandingState, x_com, params):
-        """(x_com* (6,), u* (2,), tracked (6,) bool): the approach until touchdown, then the
-        landed state (x not tracked)."""
+        """(x_com* (6,), u* (2,), tracked (6,) bool): the approach until touchdown (all tracked),
+        then the touchdown phase's θ reference, for plots only (nothing tracked)."""
         ref = self.approach(cs.start, t, params)
         r_tl, f_sum = self._touchdown_refs(t, cs, x_com, params)
         landed = _com_of_tl_ref(r_tl, params).at[0].set(x_com[0]).at[1].set(x_com[1])
         ff = cs.phase == FREE_FLIGHT
         xi = jnp.where(ff, ref.xi, landed)
         u = jnp.where(ff, ref.u, jnp.stack([f_sum / 2, f_sum / 2]))
-        tracked = jnp.where(ff, jnp.ones(6, bool),
-                            jnp.asarray([False, False, False, False, True, True]))
+        # After touchdown nothing is tracked against a reference: the TL→LL approach drives
+        # θ* below 0 on purpose and the landed vehicle rests at θ = 0; the landing's outcome
+        # is judged by its transitions and final state instead.
+        tracked = jnp.where(ff, jnp.ones(6, bool), jnp.zeros(6, bool))
         return xi, u, tracked
 
 

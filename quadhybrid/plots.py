@@ -53,3 +53,28 @@ def plot_fig2(traj, x_ref, u_ref, path: str, title: str = "") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def plot_tube(traj, err, tol, path: str, title: str = "") -> None:
+    """Tracking errors of one run against the ε-tube: |e_i| / tol_i for x, z, θ over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.asarray(traj.t)
+    e = np.abs(np.asarray(err))[:, [0, 2, 4]] / np.asarray(tol)
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    for i, name in enumerate(("x", "z", "θ")):
+        ax.plot(t, e[:, i], label=f"|{name}̃| / tol")
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="tube")
+    tr = traj.transitions
+    for i in range(min(int(tr.count), tr.t.shape[0])):
+        ax.axvline(float(tr.t[i]), color="0.5", ls=":", lw=1)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("normalized error")
+    ax.set_title(title)
+    ax.legend(fontsize=8, ncol=4)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -63,7 +63,8 @@ def build_summary(cfg: SweepConfig, table) -> dict:
         "digest": cfg.digest(), "tube": dict(zip(("x", "z", "theta"), cfg.tube)),
         "overall": {"violation": rate(int(viol.sum()), n),
                     "spurious": rate(int(spur.sum()), n),
-                    "abnormal": rate(int(abnormal.sum()), n)},
+                    "abnormal": rate(int(abnormal.sum()), n),
+                    "tl_law_in_ff": rate(int((d["tl_law_in_ff_steps"] > 0).sum()), n)},
         "status_counts": {STATUS_NAMES[s]: int(c) for s, c in
                           zip(*np.unique(d["status"], return_counts=True))},
         "mode_sequences": dict(collections.Counter(d["mode_sequence"]).most_common(10)),
@@ -111,7 +112,8 @@ def _markdown(cfg, summary, figures) -> str:
            "| rate | probability [95 % CI] (k/n) |", "| --- | --- |",
            f"| tube violation | {_fmt_rate(o['violation'])} |",
            f"| spurious transition | {_fmt_rate(o['spurious'])} |",
-           f"| abnormal status | {_fmt_rate(o['abnormal'])} |", "",
+           f"| abnormal status | {_fmt_rate(o['abnormal'])} |",
+           f"| TL law used in FF (Sec. VI) | {_fmt_rate(o['tl_law_in_ff'])} |", "",
            "## Per cell", "",
            "| cell | grid | P(violation) | P(spurious) | P(abnormal) |",
            "| --- | --- | --- | --- | --- |"]
@@ -204,12 +206,36 @@ def _figures(cfg, table, out_dir) -> list[str]:
     return names
 
 
+def _worst_run_plots(cfg: SweepConfig, out_dir: str, runs) -> list[str]:
+    """Tube plots of the given runs, re-simulated one by one with their trajectory kept."""
+    import jax.numpy as jnp
+
+    from .control import tracking_errors
+    from .integrate import simulate
+    from .plots import plot_tube
+    from .sweep import build_run_inputs, qmc_table
+
+    qt = qmc_table(cfg)
+    names = []
+    for k in runs:
+        u = None if qt is None else jnp.asarray(qt[k % cfg.runs])
+        params, ctrl, sensor, mode0, xi0, key, _ = build_run_inputs(cfg, jnp.asarray(k), u)
+        traj = simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor, key=key,
+                        hold=cfg.hold, zoh=cfg.hold > 1)
+        err, _, _ = tracking_errors(ctrl, traj, params)
+        name = f"worst_run_{k}.png"
+        plot_tube(traj, err, cfg.tube, os.path.join(out_dir, name), title=f"run {k}")
+        names.append(name)
+    return names
+
+
 def write_report(cfg: SweepConfig, out_dir: str, table) -> dict:
     """Write summary.json, report.md and the figures; return the summary."""
     from .runner import _atomic_bytes
 
     summary = build_summary(cfg, table)
     figures = _figures(cfg, table, out_dir)
+    figures += _worst_run_plots(cfg, out_dir, summary["worst_runs_by_tube_error"])
     _atomic_bytes(os.path.join(out_dir, "summary.json"),
                   (json.dumps(summary, indent=2, default=float) + "\n").encode())
     _atomic_bytes(os.path.join(out_dir, "report.md"),

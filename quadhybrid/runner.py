@@ -138,6 +138,7 @@ def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:
         "saturation_fraction": np.asarray(out["sat_steps"])[:n] / n_steps,
         "min_fz_margin_ground": np.asarray(out["min_fz_ground"], np.float64)[:n],
         "min_clearance_air": np.asarray(out["min_clearance"], np.float64)[:n],
+        "tl_law_in_ff_steps": np.asarray(out["tl_in_ff"])[:n].astype(np.int32),
     })
     for k in ("min_fz_margin_ground", "min_clearance_air"):
         rows[k] = np.where(np.isfinite(rows[k]), rows[k], np.nan)

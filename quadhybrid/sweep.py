@@ -21,7 +21,7 @@ import numpy as np
 from jax.scipy.special import ndtr, ndtri
 
 from .config import AXES, SweepConfig
-from .control import Landing, LandingDesign, Takeoff, TakeoffDesign
+from .control import FREE_FLIGHT, Landing, LandingDesign, Takeoff, TakeoffDesign
 from .integrate import SimConfig, Status, _broadcast, _run, batch_tree
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
@@ -126,6 +126,7 @@ class _Acc(NamedTuple):
     sat_steps: jax.Array   # steps with a rotor at F_min or F_max
     min_fz_ground: jax.Array   # min over ground steps (LL/TL) of −F_Z [N]: margin to lift-off
     min_clearance: jax.Array   # min over FF steps of the lowest foot's height [m]
+    tl_in_ff: jax.Array        # steps in FF (true mode) with a TL law selected (Sec. VI)
 
 
 class Metrics:
@@ -142,7 +143,7 @@ class Metrics:
         inf = jnp.full((B,), jnp.inf, dt)
         return _Acc(err_max=jnp.zeros((B, 3), dt), err_final=jnp.zeros((B, 3), dt),
                     t_violate=inf, sat_steps=jnp.zeros((B,), jnp.int32), min_fz_ground=inf,
-                    min_clearance=inf)
+                    min_clearance=inf, tl_in_ff=jnp.zeros((B,), jnp.int32))
 
     def update(self, acc: _Acc, k, t, before, after, params):
         dtype = after.xi.dtype
@@ -178,6 +179,7 @@ class Metrics:
             min_fz_ground=jnp.where(ground, jnp.minimum(acc.min_fz_ground, -fz),
                                     acc.min_fz_ground),
             min_clearance=jnp.where(air, jnp.minimum(acc.min_clearance, low), acc.min_clearance),
+            tl_in_ff=acc.tl_in_ff + (air & (before.cstate.phase != FREE_FLIGHT)).astype(jnp.int32),
         )
 
 
@@ -187,7 +189,7 @@ METRIC_COLUMNS = (
     "final_err_x", "final_err_z", "final_err_theta",
     "n_transitions", "mode_sequence", "spurious", "t_first_spurious", "spurious_kinds",
     "t_takeoff", "t_touchdown", "t_landed", "controller_switches", "supervisor_chatter",
-    "saturation_fraction", "min_fz_margin_ground", "min_clearance_air",
+    "saturation_fraction", "min_fz_margin_ground", "min_clearance_air", "tl_law_in_ff_steps",
 )
 
 
@@ -218,7 +220,7 @@ def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
             sampled=sampled, status=runs.status, t_stop=runs.t_stop,
             err_max=acc.err_max, err_final=acc.err_final, t_violate=acc.t_violate,
             sat_steps=acc.sat_steps, min_fz_ground=acc.min_fz_ground,
-            min_clearance=acc.min_clearance, tr_t=tr.t, tr_from=tr.q_from, tr_to=tr.q_to,
+            min_clearance=acc.min_clearance, tl_in_ff=acc.tl_in_ff, tr_t=tr.t, tr_from=tr.q_from, tr_to=tr.q_to,
             tr_count=tr.count, switches=runs.cstate.switches, chatter=runs.cstate.chatter,
         )
 

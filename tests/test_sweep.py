@@ -47,6 +47,16 @@ def cli(*args, env=None, **kw):
                           text=True, timeout=600, env=env, **kw)
 
 
+def run_sweep_text(tmp_path, env, text):
+    """Run a sweep from config text into tmp_path/out: (summary dict, dataset columns)."""
+    import json
+
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=env)
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "summary.json").read_text()), dataset(out)
+
+
 def write(tmp_path, text, name="c.toml"):
     p = tmp_path / name
     p.write_text(textwrap.dedent(text))
@@ -298,15 +308,48 @@ def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
     lam_h = 8.0
     beta = { dist = "uniform", low = 0.95, high = 1.02 }
     """
-    out = tmp_path / "out"
-    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
-    assert r.returncode == 0, r.stderr
-    import json
-
-    s = json.loads((out / "summary.json").read_text())
+    s, d = run_sweep_text(tmp_path, cache_env, text)
     assert s["overall"]["violation"]["k"] == 0 and s["overall"]["spurious"]["k"] == 0
     # Zero failures in 16: the reported upper bound is 1 − 0.025^(1/16).
     assert s["overall"]["violation"]["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 16))
-    d = dataset(out)
     # The inversion is exact on the nominal plant: errors at round-off, whatever β is.
     assert np.nanmax(np.asarray(d["err_x"], float)) < 1e-6
+
+
+@pytest.mark.parametrize("path", sorted(
+    os.path.join(root, f) for root, _, files in os.walk(os.path.join(
+        os.path.dirname(__file__), "..", "sweeps")) for f in files if f.endswith(".toml")))
+def test_shipped_sweeps_are_valid(path):
+    from quadhybrid.config import load_config
+
+    cfg = load_config(path)
+    assert cfg.total_runs >= 1
+
+
+def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
+    text = """
+    [sweep]
+    maneuver = "takeoff"
+    runs = 24
+    chunk = 96
+    seed = 5
+    precision = "float32"
+    t_final = 2.0
+    dt = 0.002
+    worst = 0
+    [design]
+    sigma1 = 0.5
+    sigma2 = 1.0
+    [uncertainty]
+    noise_uniform = { values = [0.0, 0.9, 3.0, 6.0] }
+    """
+    s, d = run_sweep_text(tmp_path, cache_env, text)
+    fail = [c["violation"] for c in s["cell_results"]]
+    tl_ff = np.asarray(d["tl_law_in_ff_steps"]).reshape(4, 24)
+    # |n| <= σ1 < σ2 (cells 0, 1): the TL law is never used in FF (Sec. VI), no violation.
+    assert tl_ff[:2].sum() == 0 and fail[0]["k"] == fail[1]["k"] == 0
+    # A monotone trend within the intervals: no cell's rate falls below an earlier cell's
+    # lower confidence bound as the noise grows.
+    for a, b in zip(fail, fail[1:]):
+        assert b["ci_high"] >= a["ci_low"]
+    assert fail[-1]["k"] > 0  # far beyond σ2 (6 N) the guarantee is broken
