@@ -33,7 +33,6 @@ import hashlib
 import json
 import math
 import tomllib
-from typing import Any
 
 __all__ = ["ConfigError", "SweepConfig", "Axis", "load_config", "parse_config", "AXES"]
 
@@ -300,6 +299,3 @@ def load_config(path: str) -> SweepConfig:
         raise ConfigError(f"config file {path!r} is a directory") from None
     return parse_config(text, path)
 
-
-def _unused(x: Any) -> Any:  # pragma: no cover - keeps the import list honest
-    return x

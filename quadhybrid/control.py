@@ -34,7 +34,7 @@ from ._pytree import pytree_dataclass
 from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion, polynomial_jet,
                         ramp_jet, robustness_margins, smoothstep, tl_inversion,
                         tl_theta_only_inversion)
-from .model import FF, LL, TL, rotor_forces
+from .model import FF, TL, rotor_forces
 from .params import Params
 from .signals import Controller
 

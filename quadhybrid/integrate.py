@@ -486,7 +486,6 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
     """Simulate a batch: every leaf of params, controller and sensor, and mode0, xi0, keys
     carry a leading axis B (one entry per run)."""
     dtype = xi0.dtype
-    B = xi0.shape[0]
     M = cfg.max_transitions
     dt = jnp.asarray(cfg.dt, dtype)
 

@@ -220,7 +220,6 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
         return 0, n_chunks
     fn, _ = make_chunk_fn(cfg, n_dev)
     table = qmc_table(cfg)
-    d = 0 if table is None else table.shape[1]
     progress = None if quiet else _Progress(my_total, done_runs)
     try:
         for c in todo:

@@ -22,7 +22,7 @@ from jax.scipy.special import ndtr, ndtri
 
 from .config import AXES, SweepConfig
 from .control import FREE_FLIGHT, Landing, LandingDesign, Takeoff, TakeoffDesign
-from .integrate import SimConfig, Status, _broadcast, _run, batch_tree
+from .integrate import SimConfig, Status, _run
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
 from .signals import NoisySensor
@@ -69,7 +69,6 @@ def sample_parameters(cfg: SweepConfig, index, u_qmc=None):
     dtype = _dtype(cfg)
     key = jax.random.fold_in(jax.random.key(cfg.seed), index)
     cell = index // cfg.runs
-    j = index % cfg.runs
     out = {}
     # Grid axes: row-major multi-index of the cell, in AXES order.
     sizes = [len(a.values) for a in cfg.grid_axes]
@@ -91,7 +90,6 @@ def sample_parameters(cfg: SweepConfig, index, u_qmc=None):
                 u = u_qmc[d].astype(dtype)
             out[axis.name] = _transform(axis, jnp.clip(u, eps, 1 - eps))
             d += 1
-    del j
     return out
 
 
@@ -147,7 +145,7 @@ class Metrics:
 
     def update(self, acc: _Acc, k, t, before, after, params):
         dtype = after.xi.dtype
-        t_new = t + 0  # the step's end is t + dt; references are evaluated at the step start
+        t_new = t  # the step's start: `before` is the state there, after this instant's jumps
         tol = jnp.asarray(self.tol, dtype)
 
         def one(ctrl, p, run):
@@ -287,5 +285,3 @@ def first_time(t, q_from, q_to, count, pred):
             return float(t[i])
     return math.inf
 
-
-_ = (Status, _broadcast, batch_tree)  # re-exported helpers used by io and tests
