@@ -25,6 +25,8 @@ from .integrate import Trajectory as Trajectory
 from .integrate import Transitions as Transitions
 from .integrate import simulate as simulate
 from .integrate import simulate_batch as simulate_batch
+from .claims import PROPERTIES as PROPERTIES
+from .claims import run_claim as run_claim
 from .model import FF as FF
 from .model import LL as LL
 from .model import MODE_NAMES as MODE_NAMES

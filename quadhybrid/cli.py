@@ -14,8 +14,19 @@ class UsageError(Exception):
 
 
 def _setup_jax(precision: str):
+    import os
+
     import jax
 
+    # Use every core: XLA runs one CPU device on about one core, so the CLI splits the host
+    # into one CPU device per core (results are bit-identical for any device count). An
+    # explicit XLA_FLAGS device count or QUADHYBRID_CPU_DEVICES wins.
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        n = int(os.environ.get("QUADHYBRID_CPU_DEVICES", os.cpu_count() or 1))
+        try:
+            jax.config.update("jax_num_cpu_devices", max(1, n))
+        except RuntimeError:  # the backend is already up (an embedding program): keep it
+            pass
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
@@ -190,19 +201,86 @@ def _cmd_sweep(args) -> int:
 
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
-    from . import report, runner
+    from . import claims, report, runner
+
+    rule = claims.claim_rule(cfg) if cfg.claim else None
+    stop = None
+    if rule is not None and rule["sequential"]:
+        if args.num_processes > 1:
+            raise UsageError("a sequential claim sweep runs in one process (chunk order "
+                             "decides where it stops)")
+        seen = {"n": 0, "k": 0}
+
+        def stop(rows):
+            ok = claims.property_holds(rule["property"], rows, cfg)
+            seen["n"] += len(ok)
+            seen["k"] += int((~ok).sum())
+            return seen["k"] > 0 or claims.upper_bound(0, seen["n"], rule["confidence"]) \
+                < rule["p_max"]
 
     ran, n_chunks = runner.run_sweep(cfg, args.out, force=args.force,
                                      process_id=args.process_id,
-                                     num_processes=args.num_processes, n_devices=args.devices)
+                                     num_processes=args.num_processes, n_devices=args.devices,
+                                     stop=stop)
     print(f"{ran} chunk(s) run, {n_chunks - ran} already done or left to other processes "
           f"({n_chunks} in all) in {args.out}")
+    if rule is not None:
+        res = claims.evaluate_dataset(cfg, runner.read_dataset(args.out))
+        report.write_claim_json(args.out, res)
+        print(claims.format_result(res))
+        if not runner.all_parts_present(args.out, cfg):
+            return 0
     if runner.all_parts_present(args.out, cfg):
         summary = report.write_report(cfg, args.out, runner.read_dataset(args.out))
         print(report.summary_table(summary))
         print(f"report: {args.out}/report.md, data: {args.out}/parts/*.parquet")
     else:
         print("other chunks are still missing: run `quadhybrid report DIR` once all are done")
+    return 0
+
+
+def _cmd_claims(args) -> int:
+    _setup_jax("float64")
+    import os
+
+    from . import claims, report
+    from .config import load_config
+
+    if not os.path.isdir(args.dir):
+        raise UsageError(f"--dir {args.dir!r}: no such directory of claim configs")
+    files = sorted(f for f in os.listdir(args.dir) if f.endswith(".toml"))
+    if args.only:
+        files = [f for f in files if f[:-5] in args.only]
+    if not files:
+        raise UsageError(f"--dir {args.dir!r}: no claim configs (*.toml) to check")
+    cfgs = [(f[:-5], load_config(os.path.join(args.dir, f))) for f in files]
+    for name, cfg in cfgs:
+        if not cfg.claim:
+            raise UsageError(f"{args.dir}/{name}.toml has no [claim] section")
+    report.check_claims_output(args.out, args.force)
+    profile = claims.QUICK if args.quick else claims.FULL
+    results, bisections = [], []
+    for name, cfg in cfgs:
+        cfg = cfg.replace(name=name)
+        print(f"[claims] {name}: checking ({profile['label']} profile)", file=sys.stderr,
+              flush=True)
+        res = claims.run_claim(cfg, runs=profile["runs"](cfg))
+        results.append((cfg, res))
+        print(claims.format_result(res), flush=True)
+        rule = claims.claim_rule(cfg)
+        if "restrict_axis" in rule and not args.no_bisect:
+            lo, hi = rule["restrict_search"]
+            b = claims.bisect_restriction(
+                cfg, rule["restrict_axis"], lo, hi, kind=rule["restrict_kind"],
+                center=rule["restrict_center"], runs=profile["bisect_runs"],
+                iters=profile["bisect_iters"])
+            bisections.append((cfg, b))
+            print("  " + claims.format_bisection(b), flush=True)
+    path = report.write_claims_report(args.out, results, bisections, profile)
+    print(f"\n{'claim':<22} {'runs':>6} {'violations':>10} {'P(violation) <=':>16}  verdict")
+    for _, r in results:
+        print(f"{r.name:<22} {r.runs:>6} {r.violations:>10} {r.bound:>16.3g}  {r.verdict}")
+    print(f"claims report: {path}")
     return 0
 
 
@@ -278,12 +356,12 @@ def _cmd_replay(args) -> int:
         return 1
     print("replayed metrics identical to the stored ones (bit for bit)")
     if args.plot:
-        params, ctrl, sensor, mode0, xi0, key, _ = build_run_inputs(
+        params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(
             cfg, jnp.asarray(args.run, jnp.int32), None if qt is None else jnp.asarray(u[0]))
         print("drawing the run: a single-run simulation (its curves may differ from the "
               "batched metrics in the last bits)")
         traj = qh.simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,
-                           key=key, hold=cfg.hold, zoh=cfg.hold > 1)
+                           key=key, dxi0=dxi0, hold=cfg.hold, zoh=cfg.hold > 1)
         _, x_ref, u_ref = C.tracking_errors(ctrl, traj, params)
         from .plots import plot_fig2
 
@@ -360,6 +438,18 @@ def build_parser() -> argparse.ArgumentParser:
                     help="discard results of a different config in --out")
     sw.set_defaults(func=_cmd_sweep)
 
+    cl = sub.add_parser("claims", help="check the paper's claims statistically and write "
+                                       "claims.md")
+    cl.add_argument("--quick", action="store_true",
+                    help="the quick profile: 300 runs per claim, short bisections (minutes)")
+    cl.add_argument("--dir", default="sweeps/claims", help="claim configs (default "
+                                                             "sweeps/claims)")
+    cl.add_argument("--out", default="results/claims", help="output directory (default "
+                                                              "results/claims)")
+    cl.add_argument("--only", nargs="+", help="claim names to check (file stems)")
+    cl.add_argument("--no-bisect", action="store_true", help="skip the restriction estimates")
+    cl.add_argument("--force", action="store_true", help="overwrite an existing claims.md")
+    cl.set_defaults(func=_cmd_claims)
     rep = sub.add_parser("report", help="rebuild a sweep's report and figures from its data")
     rep.add_argument("dir")
     rep.set_defaults(func=_cmd_report)

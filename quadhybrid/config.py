@@ -16,11 +16,21 @@ and the value. The schema (every section but [sweep] is optional):
     [design]      overrides of the maneuver's design (TakeoffDesign / LandingDesign fields),
                   plus sigma1: the noise bound of Sec. VI the design assumes (σ2 > σ1 > 0 is
                   required; the noise actually applied may exceed it, on purpose)
-    [initial]     height [m] (landing: the hover height the approach starts from)
-    [uncertainty] lam_x, lam_z, lam_h, beta, noise_uniform, noise_gaussian, noise_bias: each a
-                  number (fixed), {values = [...]} or {linspace = [a, b, n]} (a grid axis),
-                  or {dist = "uniform", low, high} | {dist = "normal", mean, std} |
+    [gains]       overrides of the TL gains (kp_alpha, kd_alpha, kp_theta, kd_theta) and the
+                  FF gains of eq. (17) (K1, K2, lam1, lam2, KP, KD, k1, k2)
+    [initial]     height [m] (landing: the hover height the approach starts from);
+                  theta [rad] (take-off: start tilted on the foot P2 in TL at rest, with
+                  design.theta_start = theta so that θ* is held there; 0: start landed)
+    [uncertainty] lam_x, lam_z, lam_h, beta, noise_uniform, noise_gaussian, noise_bias, and the
+                  initial errors init_x, init_z [m], init_theta [rad], init_theta_dot [rad/s]
+                  (added to the initial state after the controller has anchored its reference
+                  at the nominal one; in TL init_x moves the foot and z follows the contact):
+                  each a number (fixed), {values = [...]} or {linspace = [a, b, n]} (a grid
+                  axis), or {dist = "uniform", low, high} | {dist = "normal", mean, std} |
                   {dist = "truncnormal", mean, std, low, high} (sampled per run).
+    [claim]       property (a name of quadhybrid.claims.PROPERTIES), p_max (default 1e-3),
+                  confidence (0.95), sequential (false): the statistical acceptance rule of a
+                  claim sweep (see quadhybrid.claims)
 
 Grid axes form a Cartesian product of cells (in the order above); each cell gets `runs`
 Monte-Carlo runs.
@@ -36,11 +46,16 @@ import tomllib
 
 __all__ = ["ConfigError", "SweepConfig", "Axis", "load_config", "parse_config", "AXES"]
 
-AXES = ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform", "noise_gaussian", "noise_bias")
+AXES = ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform", "noise_gaussian", "noise_bias",
+        "init_x", "init_z", "init_theta", "init_theta_dot")
+INIT_AXES = AXES[7:]
 _NONNEG_AXES = {"lam_x", "lam_z", "lam_h", "noise_uniform", "noise_gaussian"}
 _MANEUVERS = ("takeoff", "landing")
 _DEFAULT_AXIS = {"lam_x": 1.0, "lam_z": 1.0, "lam_h": 10.0, "beta": 1.0,
-                 "noise_uniform": 0.0, "noise_gaussian": 0.0, "noise_bias": 0.0}
+                 "noise_uniform": 0.0, "noise_gaussian": 0.0, "noise_bias": 0.0,
+                 "init_x": 0.0, "init_z": 0.0, "init_theta": 0.0, "init_theta_dot": 0.0}
+_GAINS = ("kp_alpha", "kd_alpha", "kp_theta", "kd_theta",
+          "K1", "K2", "lam1", "lam2", "KP", "KD", "k1", "k2")
 
 
 class ConfigError(ValueError):
@@ -79,6 +94,21 @@ class SweepConfig:
     height: float
     axes: tuple          # Axis per AXES entry
     source: str = ""     # the TOML text, kept for the output directory
+    gains: tuple = ()    # ((field, value), ...) of TLGains / FFGains
+    theta0: float = 0.0  # take-off: initial tilt [rad] (0: landed)
+    claim: tuple = ()    # ((key, value), ...) of the [claim] section
+    name: str = ""       # [sweep] name (a label for reports)
+
+    def axis(self, name) -> Axis:
+        return self.axes[AXES.index(name)]
+
+    def static_key(self) -> str:
+        """Digest of what the compiled simulation depends on: everything but the uncertainty
+        axes, the run count and the claim rule (those enter as traced values or host logic)."""
+        d = self.normalized()
+        for k in ("axes", "runs", "claim", "worst", "sampling", "name"):
+            d.pop(k)
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
     @property
     def grid_axes(self):
@@ -207,8 +237,8 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{source_name}: not valid TOML: {e}") from None
-    _known("config", raw, {"sweep", "tube", "vehicle", "nominal", "design", "initial",
-                           "uncertainty"})
+    _known("config", raw, {"sweep", "tube", "vehicle", "nominal", "design", "gains", "initial",
+                           "uncertainty", "claim"})
     if "sweep" not in raw:
         raise ConfigError("sweep: missing section [sweep]")
     sw = _table("sweep", raw["sweep"])
@@ -231,6 +261,9 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
     dt = _number("sweep.dt", sw.get("dt", 1e-3), positive=True)
     hold = _number("sweep.hold", sw.get("hold", 1), positive=True, integer=True)
     worst = _number("sweep.worst", sw.get("worst", 3), nonneg=True, integer=True)
+    name = sw.get("name", "")
+    if not isinstance(name, str):
+        raise _err("sweep.name", name, "must be a string")
 
     tube = _table("tube", raw.get("tube", {}))
     _known("tube", tube, {"x", "z", "theta", "t_start"})
@@ -257,19 +290,38 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
     if not sigma2 > sigma1:
         raise ConfigError(f"design.sigma2 = {sigma2!r}: must be > design.sigma1 = {sigma1!r} "
                           "(Sec. VI: σ2 > σ1 > 0)")
+    gains = overrides("gains", _GAINS)
+    for k, v in gains:
+        if v < 0:
+            raise _err(f"gains.{k}", v, "must be >= 0")
     init = _table("initial", raw.get("initial", {}))
-    _known("initial", init, {"height"})
+    _known("initial", init, {"height", "theta"} if maneuver == "takeoff" else {"height"})
     height = float(_number("initial.height", init.get("height", 1.5), positive=True))
+    theta0 = float(_number("initial.theta", init.get("theta", 0.0), nonneg=True))
+    if theta0 >= 1.2:
+        raise _err("initial.theta", theta0, "must be < 1.2 rad (below the overturn angle)")
+    if theta0 > 0 and "theta_start" not in dict(design):
+        design = tuple(sorted(design + (("theta_start", theta0),)))
 
     unc = _table("uncertainty", raw.get("uncertainty", {}))
     _known("uncertainty", unc, set(AXES))
     axes = tuple(_axis(n, unc.get(n, _DEFAULT_AXIS[n])) for n in AXES)
+    # Initial errors that the starting mode cannot carry: landed, only the position moves; in
+    # TL, z is fixed by the contact.
+    if maneuver == "takeoff":
+        banned = ("init_z", "init_theta", "init_theta_dot") if theta0 == 0 else ("init_z",)
+        for a in axes:
+            if a.name in banned and not (a.kind == "fixed" and a.values[0] == 0.0):
+                raise ConfigError(
+                    f"uncertainty.{a.name}: must be 0 for a take-off starting "
+                    f"{'landed (initial.theta = 0)' if theta0 == 0 else 'in TL (z follows the contact)'}")
+    claim = _parse_claim(_table("claim", raw.get("claim", {}))) if "claim" in raw else ()
 
     cfg = SweepConfig(maneuver=maneuver, runs=runs, chunk=chunk, seed=seed, precision=precision,
                       t_final=float(t_final), dt=float(dt), hold=hold, worst=worst,
                       sampling=sampling, tube=tol, tube_t_start=t_start, vehicle=vehicle,
                       nominal=nominal, design=design, sigma1=sigma1, height=height, axes=axes,
-                      source=text)
+                      source=text, gains=gains, theta0=theta0, claim=claim, name=name)
     _check_sweep_numbers(cfg)
     # The physical parameters themselves (negative mass, γ outside (0, π/2), ...).
     from .params import paper_params, validate_params
@@ -281,6 +333,44 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
     except ValueError as e:
         raise ConfigError(str(e)) from None
     return cfg
+
+
+def _parse_claim(tab: dict) -> tuple:
+    from .claims import PROPERTIES
+
+    _known("claim", tab, {"property", "p_max", "confidence", "sequential", "restrict_axis",
+                          "restrict_kind", "restrict_center", "restrict_search"})
+    prop = tab.get("property")
+    if prop not in PROPERTIES:
+        raise _err("claim.property", prop, f"must be one of {', '.join(PROPERTIES)}")
+    p_max = float(_number("claim.p_max", tab.get("p_max", 1e-3), positive=True))
+    if p_max >= 1:
+        raise _err("claim.p_max", p_max, "must be < 1")
+    conf = float(_number("claim.confidence", tab.get("confidence", 0.95), positive=True))
+    if conf >= 1:
+        raise _err("claim.confidence", conf, "must be < 1")
+    seq = tab.get("sequential", False)
+    if not isinstance(seq, bool):
+        raise _err("claim.sequential", seq, "must be true or false")
+    out = [("property", prop), ("p_max", p_max), ("confidence", conf), ("sequential", seq)]
+    if "restrict_axis" in tab:
+        ax = tab["restrict_axis"]
+        if ax not in AXES:
+            raise _err("claim.restrict_axis", ax, f"must be one of {', '.join(AXES)}")
+        kind = tab.get("restrict_kind", "halfwidth")
+        if kind not in ("halfwidth", "value", "upper"):
+            raise _err("claim.restrict_kind", kind, "must be 'halfwidth', 'value' or 'upper'")
+        center = float(_number("claim.restrict_center", tab.get("restrict_center", 0.0)))
+        srch = tab.get("restrict_search")
+        if not isinstance(srch, list) or len(srch) != 2:
+            raise _err("claim.restrict_search", srch, "must be [low, high]")
+        lo = _number("claim.restrict_search[0]", srch[0])
+        hi = _number("claim.restrict_search[1]", srch[1])
+        if not lo < hi:
+            raise _err("claim.restrict_search", srch, "is an inverted range (high <= low)")
+        out += [("restrict_axis", ax), ("restrict_kind", kind), ("restrict_center", center),
+                ("restrict_search", (float(lo), float(hi)))]
+    return tuple(out)
 
 
 def overrides_from(table: dict, section: str, fields) -> tuple:

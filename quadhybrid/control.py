@@ -30,6 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from . import trig
 from ._pytree import pytree_dataclass
 from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion, polynomial_jet,
                         ramp_jet, robustness_margins, smoothstep, tl_inversion,
@@ -86,7 +87,7 @@ def contact_coordinates(x_com, params: Params):
     """(α, α̇) of the foot P2 from the centre-of-mass state (eq. 1)."""
     v = params.vehicle
     x, xd, _, _, th, thd = x_com
-    return x + v.ell * jnp.cos(th + v.gamma), xd - v.ell * jnp.sin(th + v.gamma) * thd
+    return x + v.ell * trig.cos(th + v.gamma), xd - v.ell * trig.sin(th + v.gamma) * thd
 
 
 def tl_theta_law(x_com, ref: TLRef, f_sum, gains: TLGains, params: Params):
@@ -114,15 +115,15 @@ def ff_law(x_com, ref: FFRef, gains: FFGains, params: Params):
     """FF controller of eq. (17): u = (F1, F2) [N]."""
     x, xd, z, zd, th, thd = x_com
     xs, xds, zs, zds, ths, thds = ref.xi
-    u_star = (ref.u[0] + ref.u[1]) * jnp.cos(ths)
+    u_star = (ref.u[0] + ref.u[1]) * trig.cos(ths)
     v_star = ref.u[0] - ref.u[1]
     u_tilde = -gains.k1 * (z - zs) - gains.k2 * (zd - zds)                     # eq. (17)
     xi2 = (xd - xds) + gains.lam1 * _sat(gains.K1 / gains.lam1 * (x - xs))    # eq. (17)
     theta_out = gains.lam2 * _sat(gains.K2 / gains.lam2 * xi2)                # eq. (17)
-    v_tilde = -gains.KP * (gains.KD * (thd - thds) + jnp.tan(th) - jnp.tan(ths)
+    v_tilde = -gains.KP * (gains.KD * (thd - thds) + trig.tan(th) - trig.tan(ths)
                            + theta_out)                                        # eq. (17)
     u_cmd, v_cmd = u_star + u_tilde, v_star + v_tilde
-    f_sum = u_cmd / jnp.cos(th)            # u = (F1 + F2) cos θ, v = F1 − F2 (Sec. V-C)
+    f_sum = u_cmd / trig.cos(th)            # u = (F1 + F2) cos θ, v = F1 − F2 (Sec. V-C)
     return jnp.stack([(f_sum + v_cmd) / 2, (f_sum - v_cmd) / 2])
 
 
@@ -148,7 +149,7 @@ def _ff_anchor(t, x_com, az, t_fade, params):
     v, n = params.vehicle, params.nominal
     x, xd, z, zd, th, thd = x_com
     D = v.m * v.g + v.m * az + n.lam_z0 * zd
-    N = jnp.tan(th) * D
+    N = trig.tan(th) * D
     ax = (N - n.lam_x0 * xd) / v.m
     Dd = n.lam_z0 * az
     Nd = (thd * (N**2 + D**2) + N * Dd) / D
@@ -162,7 +163,7 @@ def _com_of_tl_ref(ref: TLRef, params: Params):
     v = params.vehicle
     a, ad = ref.alpha[0], ref.alpha[1]
     th, thd = ref.theta[0], ref.theta[1]
-    c, s = jnp.cos(th + v.gamma), jnp.sin(th + v.gamma)
+    c, s = trig.cos(th + v.gamma), trig.sin(th + v.gamma)
     return jnp.stack([a - v.ell * c, ad + v.ell * s * thd, params.env.beta + v.ell * s,
                       v.ell * c * thd, th, thd])
 
@@ -173,7 +174,8 @@ def _com_of_tl_ref(ref: TLRef, params: Params):
 class TakeoffDesign:
     """Design of the take-off transition maneuver (defaults reproduce Sec. VII's landmarks).
 
-    theta_bar [rad]: the tilt θ* is driven to (C⁴ rise over t_tilt [s]);
+    theta_bar [rad]: the tilt θ* is driven to (C⁴ rise over t_tilt [s]) from theta_start [rad]
+    (0: from the ground; theta_bar with the vehicle started tilted in TL: θ* = θ̄ held);
     f_sum_tilt [N]: (F1 + F2)* while tilting (θ-only law's design input);
     theta_on, theta_off [rad]: hysteresis of the θ-only ↔ (α, θ) switch;
     t_ramp [s]: duration of the α̈* ramp of the TL→FF approach;
@@ -193,6 +195,7 @@ class TakeoffDesign:
     az_ff: float = 1.0
     t_fade: float = 0.3
     sigma2: float = 1.0
+    theta_start: float = 0.0
 
 
 class TakeoffState(NamedTuple):
@@ -215,14 +218,15 @@ class Takeoff(Controller):
 
     def theta_jet(self, t):
         d = self.design
-        return d.theta_bar * ramp_jet(t, d.t_tilt, 0)
+        return ((d.theta_bar - d.theta_start) * ramp_jet(t, d.t_tilt, 0)
+                + polynomial_jet((_f(d.theta_start, t),), t))
 
     def _acc_final(self, params):
         v = params.vehicle
         d = self.design
         # θ* = θ̄ constant: (F1 + F2)* sin θ̄ = m α̈* + λH0 α̇*, so α̈* = (m g + F_Z*) tan θ̄ / m
         # reaches F_Z* >= fz_target (friction only adds).
-        return (v.m * v.g + d.fz_target) * jnp.tan(d.theta_bar) / v.m
+        return (v.m * v.g + d.fz_target) * trig.tan(d.theta_bar) / v.m
 
     def alpha_jet(self, anchor, t, params):
         t0, a0, ad0, acc0 = anchor
@@ -263,7 +267,7 @@ class Takeoff(Controller):
         # (α, θ) anchor: start at the measured foot state, α̈*(t0) keeping F1 + F2 continuous.
         a, ad = contact_coordinates(x_com, params)
         v, n = params.vehicle, params.nominal
-        acc0 = (d.f_sum_tilt * jnp.sin(th) - n.lam_h0 * ad) / v.m
+        acc0 = (d.f_sum_tilt * trig.sin(th) - n.lam_h0 * ad) / v.m
         alpha_anchor = jnp.where(to_at, jnp.stack([t, a, ad, acc0]), cs.alpha_anchor)
         ff_anchor = jnp.where(latch, _ff_anchor(t, x_com, _f(d.az_ff, t), _f(d.t_fade, t), params),
                               cs.ff_anchor)
@@ -452,7 +456,7 @@ def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n
     refA = jax.vmap(lambda s: tl_theta_only_inversion(ctrl.theta_jet(s), _f(d.f_sum_tilt, s),
                                                       zero, params))(tA)
     th_on = ctrl.theta_jet(t_on)[0]
-    acc0 = d.f_sum_tilt * jnp.sin(th_on) / params.vehicle.m
+    acc0 = d.f_sum_tilt * trig.sin(th_on) / params.vehicle.m
     anchor = jnp.stack([t_on, zero, zero, acc0])
     tB = t_on + grid * d.t_ramp
     refB = jax.vmap(lambda s: tl_inversion(ctrl.alpha_jet(anchor, s, params),
@@ -494,7 +498,7 @@ def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05,
     v = params.vehicle
     dtype = params.dtype
     start = jnp.asarray([0.0, 0.0, z0], dtype)
-    z_contact = params.nominal.beta_bar + v.ell * jnp.sin(v.gamma)
+    z_contact = params.nominal.beta_bar + v.ell * trig.sin(v.gamma)
     t_end = ctrl.design.t_accel + (z0 - z_contact) / ctrl.design.v_descent
     t = jnp.linspace(0.0, 1.0, n, dtype=dtype) * t_end
     ref = jax.vmap(lambda s: ctrl.approach(start, s, params))(t)
@@ -510,7 +514,7 @@ def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05,
 def contact_height_nominal(theta, params: Params):
     """β̄ + ℓ sin(θ + γ): the contact height the controller must assume (β <= β̄)."""
     v = params.vehicle
-    return params.nominal.beta_bar + v.ell * jnp.sin(theta + v.gamma)
+    return params.nominal.beta_bar + v.ell * trig.sin(theta + v.gamma)
 
 
 def tracking_errors(ctrl, traj, params: Params):

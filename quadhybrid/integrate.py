@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import model
+from . import model, trig
 from .model import FF, LL, TL, contact_height, flow_ff, foot_heights, force_z, theta_max, \
     tl_accelerations, to_com, torque_contact
 from .model import flow_fused as flow
@@ -78,10 +78,11 @@ class SimConfig(NamedTuple):
     max_transitions: int = 16   #: transitions kept per run (later ones are counted, not kept)
     max_jumps: int = 6          #: jumps at one instant before JUMP_CAP
     max_events: int = 3         #: localised events per step before EVENT_CAP
-    event_iters: int = 8        #: Illinois iterations before the final Newton step
+    event_iters: int = 12       #: safeguarded Illinois iterations before the final Newton step
     hold: int = 1               #: controller sample period in steps
     zoh: bool = False           #: hold u between samples (else evaluate the law at each stage)
     save: bool = True           #: keep the trajectory
+    unroll: int = 1             #: lax.scan unroll factor (a benchmark knob; 1 is fastest here)
 
 
 def make_config(t_final: float, dt: float, **kw) -> SimConfig:
@@ -138,12 +139,12 @@ class Trajectory(NamedTuple):
 
 
 class _Ctx(NamedTuple):
-    """What a run's step functions read: parameters, controller, sensor, this step's key."""
+    """What a run's step functions read: parameters, controller, sensor, this sample's draw."""
 
     params: Params
     controller: Any
     sensor: Any
-    key: jax.Array
+    draw: Any  # sensor.draw(fold_in(run key, k), dtype): the sample's randomness
 
 
 # --- Controller and sensor evaluation ------------------------------------------------------
@@ -154,7 +155,7 @@ def _clip(u, params):
 
 
 def _sense(ctx, t, mode, xi, u_prev):
-    return ctx.sensor(ctx.key, t, mode, xi, u_prev, ctx.params)
+    return ctx.sensor(ctx.draw, t, mode, xi, u_prev, ctx.params)
 
 
 def _output(ctx, t, mode, xi, u_prev, cstate):
@@ -177,7 +178,7 @@ def _project(mode, xi, params):
     v = params.vehicle
     th, thd = xi[4], xi[5]
     tl = xi.at[2].set(contact_height(th, params)).at[3].set(
-        v.ell * jnp.cos(th + v.gamma) * thd)
+        v.ell * trig.cos(th + v.gamma) * thd)
     ll = xi.at[2].set(contact_height(jnp.zeros_like(th), params)).at[3:].set(0.0)
     return jnp.where(mode == TL, tl, jnp.where(mode == LL, ll, xi))
 
@@ -281,10 +282,10 @@ def _instant(mode, xi, u, params):
     low, low_d, p2 = _lowest_foot(xi, params)
     acc = flow_ff(xi, u, params)
     low_dd = jnp.where(p2,
-                       acc[3] - v.ell * (jnp.cos(th + v.gamma) * acc[5]
-                                         - jnp.sin(th + v.gamma) * xi[5] ** 2),
-                       acc[3] + v.ell * (jnp.cos(v.gamma - th) * acc[5]
-                                         + jnp.sin(v.gamma - th) * xi[5] ** 2))
+                       acc[3] - v.ell * (trig.cos(th + v.gamma) * acc[5]
+                                         - trig.sin(th + v.gamma) * xi[5] ** 2),
+                       acc[3] + v.ell * (trig.cos(v.gamma - th) * acc[5]
+                                         + trig.sin(v.gamma - th) * xi[5] ** 2))
     # Tolerances at rounding scale: right after a jump into FF the foot is on the ground with
     # zero vertical velocity in exact arithmetic, and rounding must not read as an impact.
     eps = 64 * jnp.finfo(xi.dtype).eps
@@ -398,11 +399,13 @@ def _localize(cfg, ctx, run: RunState, t, xi, h, fb):
     fb = lax.stop_gradient(fb)
 
     def illinois(_, c):
-        a, b, fa, fb, side = c
+        a, b, fa, fb, side, w_prev = c
         denom = fb - fa
         c_rf = jnp.where(denom > 0, (a * fb - b * fa) / jnp.where(denom > 0, denom, 1),
                          0.5 * (a + b))
-        inside = (c_rf > a) & (c_rf < b)
+        # Safeguard: bisect when the last iteration did not halve the bracket (a flat root,
+        # e.g. F_τ rising like t³ from a take-off's start, stalls regula falsi at one end).
+        inside = (c_rf > a) & (c_rf < b) & (b - a <= 0.5 * w_prev)
         cc = jnp.where(inside, c_rf, 0.5 * (a + b))
         fc = g(cc)
         right = fc >= 0
@@ -412,11 +415,12 @@ def _localize(cfg, ctx, run: RunState, t, xi, h, fb):
         a_new = jnp.where(right, a, cc)
         b_new = jnp.where(right, cc, b)
         side = jnp.where(right, 1, -1).astype(jnp.int32)
-        return a_new, b_new, fa_new, fb_new, side
+        return a_new, b_new, fa_new, fb_new, side, b - a
 
     start_active = fa >= 0
-    a, b, _, _, _ = lax.fori_loop(
-        0, cfg.event_iters, illinois, (zero, h_sg, fa, fb, jnp.zeros((), jnp.int32)))
+    a, b, _, _, _, _ = lax.fori_loop(
+        0, cfg.event_iters, illinois,
+        (zero, h_sg, fa, fb, jnp.zeros((), jnp.int32), 4 * h_sg))
     b = lax.stop_gradient(jnp.where(start_active, zero, b))
     a = lax.stop_gradient(jnp.where(start_active, zero, a))
     # One Newton step on every surface at once (one jvp); keep the first that holds at b.
@@ -468,7 +472,12 @@ def _event_step(cfg, ctx, run: RunState, t, xi):
 
 # --- The batched scan -----------------------------------------------------------------------
 
-_CTX_AXES = _Ctx(params=0, controller=0, sensor=0, key=0)
+_CTX_AXES = _Ctx(params=0, controller=0, sensor=0, draw=0)
+
+
+def _draw(sensor, key, k, dtype):
+    """The sensor's randomness for sample k of a run (one draw per sample)."""
+    return sensor.draw(jax.random.fold_in(key, k), dtype)
 
 
 def _select_runs(pred_b, a, b):
@@ -482,9 +491,14 @@ def _batch_cond(pred_b, true_fn, false_fn, *args):
     return lax.cond(jnp.any(pred_b), true_fn, false_fn, *args)
 
 
-def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=None):
+def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=None,
+         dxi0=None):
     """Simulate a batch: every leaf of params, controller and sensor, and mode0, xi0, keys
-    carry a leading axis B (one entry per run)."""
+    carry a leading axis B (one entry per run).
+
+    dxi0 (B, 6), optional: an initial error in mode coordinates. The controller is initialised
+    at xi0 (its reference anchored there) and the run starts from xi0 + dxi0 (put back on the
+    contact constraint in TL and LL)."""
     dtype = xi0.dtype
     M = cfg.max_transitions
     dt = jnp.asarray(cfg.dt, dtype)
@@ -493,20 +507,21 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
 
     def ctx_at(k):
         return _Ctx(params, controller, sensor,
-                    vm(lambda key: jax.random.fold_in(key, k))(keys))
+                    vm(lambda s, key: _draw(s, key, k, dtype))(sensor, keys))
 
-    def init_run(p, ctrl, sens, mode, xi, key):
-        ctx = _Ctx(p, ctrl, sens, jax.random.fold_in(key, 0))
+    def init_run(p, ctrl, sens, mode, xi, key, dxi):
+        ctx = _Ctx(p, ctrl, sens, _draw(sens, key, 0, dtype))
         x_com = to_com(mode, xi, p)
         cs = ctrl.init(p, mode, x_com)
         u = _output(ctx, jnp.zeros((), dtype), mode, xi, jnp.zeros((2,), dtype), cs)
         tr = Transitions(t=jnp.zeros((M,), dtype), q_from=jnp.zeros((M,), jnp.int32),
                          q_to=jnp.zeros((M,), jnp.int32), count=jnp.zeros((), jnp.int32))
-        return RunState(mode=jnp.asarray(mode, jnp.int32), xi=_project(mode, xi, p), u=u,
+        return RunState(mode=jnp.asarray(mode, jnp.int32), xi=_project(mode, xi + dxi, p), u=u,
                         cstate=cs, status=jnp.zeros((), jnp.int32),
                         t_stop=jnp.asarray(cfg.n_steps * cfg.dt, dtype), transitions=tr)
 
-    runs = vm(init_run)(params, controller, sensor, mode0, xi0, keys)
+    dxi0 = jnp.zeros_like(xi0) if dxi0 is None else dxi0
+    runs = vm(init_run)(params, controller, sensor, mode0, xi0, keys, dxi0)
 
     def step(carry, k):
         runs, acc = carry
@@ -564,7 +579,8 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         return (new_runs, acc), out
 
     acc0 = monitor.init(runs, params) if monitor is not None else None
-    (runs, acc), rec = lax.scan(step, (runs, acc0), jnp.arange(cfg.n_steps, dtype=jnp.int32))
+    (runs, acc), rec = lax.scan(step, (runs, acc0), jnp.arange(cfg.n_steps, dtype=jnp.int32),
+                                unroll=cfg.unroll)
     return runs, acc, rec
 
 
@@ -574,7 +590,7 @@ def _finish_trajectory(cfg, params, runs, rec, controller, sensor, keys):
     t_end = jnp.asarray(cfg.n_steps * cfg.dt, dtype)
 
     def last_u(p, ctrl, sens, r, key):
-        ctx = _Ctx(p, ctrl, sens, jax.random.fold_in(key, cfg.n_steps))
+        ctx = _Ctx(p, ctrl, sens, _draw(sens, key, cfg.n_steps, dtype))
         return _input_at(cfg, ctx, t_end, r.mode, r.xi, r.u, r.cstate)
 
     u_end = jax.vmap(last_u)(params, controller, sensor, runs, keys)
@@ -592,8 +608,8 @@ def _finish_trajectory(cfg, params, runs, rec, controller, sensor, keys):
                       t_stop=runs.t_stop, transitions=runs.transitions, final=runs)
 
 
-def _simulate_batch_impl(cfg, params, mode0, xi0, controller, sensor, keys):
-    runs, _, rec = _run(cfg, params, mode0, xi0, controller, sensor, keys)
+def _simulate_batch_impl(cfg, params, mode0, xi0, controller, sensor, keys, dxi0):
+    runs, _, rec = _run(cfg, params, mode0, xi0, controller, sensor, keys, dxi0=dxi0)
     return _finish_trajectory(cfg, params, runs, rec, controller, sensor, keys)
 
 
@@ -634,13 +650,15 @@ def _batch_size(params, mode0, xi0, keys):
 
 
 def simulate_batch(params: Params, mode0, xi0, controller, t_final: float, dt: float, *,
-                   sensor=None, keys=None, jit: bool = True, **options) -> Trajectory:
+                   sensor=None, keys=None, jit: bool = True, dxi0=None,
+                   **options) -> Trajectory:
     """Simulate a batch of runs in one compiled call.
 
     Leaves of `params` are scalars (shared) or shape (B,); `mode0` is () or (B,); `xi0` (6,) or
     (B, 6) in mode0's coordinates; `keys` (B,) PRNG keys (default: fold_in(key(0), i)). The
-    controller and sensor are shared by the batch. `options` are `SimConfig` fields. Every
-    output has a leading axis B.
+    controller and sensor are shared by the batch. `dxi0` (6,) or (B, 6): an initial error
+    (the controller is initialised at xi0, the run starts at xi0 + dxi0). `options` are
+    `SimConfig` fields. Every output has a leading axis B.
     """
     cfg = make_config(t_final, dt, **options)
     batch = _batch_size(params, mode0, xi0, keys)
@@ -650,12 +668,14 @@ def simulate_batch(params: Params, mode0, xi0, controller, t_final: float, dt: f
     sensor = PerfectSensor() if sensor is None else sensor
     fn = _simulate_batch_jit if jit else _simulate_batch_impl
     dtype = params.vehicle.m.dtype
+    dxi0 = jnp.zeros_like(xi0) if dxi0 is None else jnp.broadcast_to(
+        jnp.asarray(dxi0, dtype), xi0.shape)
     return fn(cfg, params, mode0, xi0, batch_tree(controller, batch, dtype),
-              batch_tree(sensor, batch, dtype), keys)
+              batch_tree(sensor, batch, dtype), keys, dxi0)
 
 
 def simulate(params: Params, mode0, xi0, controller, t_final: float, dt: float, *,
-             sensor=None, key=None, jit: bool = True, **options) -> Trajectory:
+             sensor=None, key=None, jit: bool = True, dxi0=None, **options) -> Trajectory:
     """Simulate one run of the hybrid automaton from (mode0, xi0) under `controller`.
 
     `xi0` (6,) is in mode0's coordinates; t_final and dt in s. Returns a `Trajectory` with no
@@ -666,5 +686,5 @@ def simulate(params: Params, mode0, xi0, controller, t_final: float, dt: float, 
     if any(jnp.ndim(a) != 0 for a in jax.tree_util.tree_leaves(params)) or jnp.ndim(xi0) != 1:
         raise ValueError("simulate takes one run: use simulate_batch for batched inputs")
     traj = simulate_batch(params, mode0, xi0, controller, t_final, dt, sensor=sensor,
-                          keys=keys, jit=jit, **options)
+                          keys=keys, jit=jit, dxi0=dxi0, **options)
     return jax.tree_util.tree_map(lambda a: a[0], traj)

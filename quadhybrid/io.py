@@ -15,11 +15,11 @@ TRAJECTORY_COLUMNS = ("t", "mode", "phase", "x", "xdot", "z", "zdot", "theta", "
                       "F1", "F2", "x_ref", "z_ref", "theta_ref", "F1_ref", "F2_ref")
 
 
-def check_output_dir(path: str, force: bool = False) -> None:
-    """Refuse to write into a directory that already holds results, unless `force`."""
-    target = os.path.join(path, "trajectory.csv")
+def check_output_dir(path: str, force: bool = False, result: str = "trajectory.csv") -> None:
+    """Refuse to write into a directory that already holds `result`, unless `force`."""
+    target = os.path.join(path, result)
     if os.path.exists(target) and not force:
-        raise ValueError(f"--out {path!r} already holds trajectory.csv: pass --force to "
+        raise ValueError(f"--out {path!r} already holds {result}: pass --force to "
                          "overwrite it")
     if os.path.exists(path) and not os.path.isdir(path):
         raise ValueError(f"--out {path!r} exists and is not a directory")

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import trig
 from .model import FF, TL, f_theta_tl, force_z, h_alpha, h_theta, rotor_forces, torque_contact
 from .params import Params
 
@@ -123,7 +124,7 @@ def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
     num = Nd * D - N * Dd
     thd = num / R
     thdd = ((Ndd * D - N * Ddd) * R - num * 2 * (N * Nd + D * Dd)) / R**2
-    f_sum = D / jnp.cos(th)                           # Sec. IV-B, F1* + F2*
+    f_sum = D / trig.cos(th)                           # Sec. IV-B, F1* + F2*
     f_diff = v.J / v.r * thdd                         # Sec. IV-B, F1* − F2*
     return FFRef(xi=jnp.stack([x, xd, z, zd, th, thd]), theta_dd=thdd,
                  u=jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2]))
@@ -203,7 +204,7 @@ def robustness_margins(mode, theta, u, z, eps, params: Params, spans=None):
     fz = jax.vmap(force_z, in_axes=(0, 0, None))(th_c, u_c, params)
     ft = jax.vmap(torque_contact, in_axes=(0, 0, None))(th_c, u_c, params)
     beta_hi = nom.beta_bar
-    clearance = (z - eps_z) - (beta_hi + v.ell * jnp.sin(th_c + v.gamma))
+    clearance = (z - eps_z) - (beta_hi + v.ell * trig.sin(th_c + v.gamma))
     out = {
         "f_min": jnp.min(u) - eps_f - v.f_min,
         "f_max": v.f_max - (jnp.max(u) + eps_f),

@@ -14,6 +14,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import lax
 
+from . import trig
 from .params import Params, Vehicle
 
 __all__ = [
@@ -40,13 +41,13 @@ def theta_max(v: Vehicle):
 def force_z(theta, u, params: Params):
     """F_Z = (F1 + F2) cos θ − m g: net vertical force [N] (Sec. II-B.5)."""
     v = params.vehicle
-    return (u[0] + u[1]) * jnp.cos(theta) - v.m * v.g  # F_Z, Sec. II-B.5
+    return (u[0] + u[1]) * trig.cos(theta) - v.m * v.g  # F_Z, Sec. II-B.5
 
 
 def torque_contact(theta, u, params: Params):
     """F_τ = (F1 + F2) ℓ_g + (F1 − F2) r − m g ℓ cos(θ + γ): torque about P2 [N m]."""
     v = params.vehicle
-    return (u[0] + u[1]) * v.l_g + (u[0] - u[1]) * v.r - v.m * v.g * v.ell * jnp.cos(
+    return (u[0] + u[1]) * v.l_g + (u[0] - u[1]) * v.r - v.m * v.g * v.ell * trig.cos(
         theta + v.gamma)  # F_tau, Sec. II-B.5
 
 
@@ -59,36 +60,36 @@ def _safe_tl_angle(theta, v: Vehicle):
 
 def h_alpha(theta, theta_dot, alpha_dot, lam_h, v: Vehicle):
     """h_α of eq. (5) [m/s^2]."""
-    c = jnp.cos(theta + v.gamma)
-    return (v.g * jnp.tan(theta + v.gamma) - v.ell / c * theta_dot**2
+    c = trig.cos(theta + v.gamma)
+    return (v.g * trig.tan(theta + v.gamma) - v.ell / c * theta_dot**2
             - lam_h / (v.m * c**2) * alpha_dot)  # eq. (5)
 
 
 def h_theta(theta, theta_dot, alpha_dot, lam_h, v: Vehicle):
     """h_θ of eq. (6) [rad/s^2]."""
-    c = jnp.cos(theta + v.gamma)
-    s = jnp.sin(theta + v.gamma)
-    return (-v.g / (v.ell * c) + jnp.tan(theta + v.gamma) * theta_dot**2
+    c = trig.cos(theta + v.gamma)
+    s = trig.sin(theta + v.gamma)
+    return (-v.g / (v.ell * c) + trig.tan(theta + v.gamma) * theta_dot**2
             + lam_h * s / (v.m * v.ell * c**2) * alpha_dot)  # eq. (6)
 
 
 def g_matrix(theta, v: Vehicle):
     """G(θ) of eq. (10), shape (2, 2)."""
-    s = jnp.sin(theta)
+    s = trig.sin(theta)
     return jnp.stack([jnp.stack([s, s]), jnp.stack([v.l_g + v.r, v.l_g - v.r])])  # eq. (10)
 
 
 def l_matrix(theta, v: Vehicle):
     """L(θ) of eq. (10), shape (2, 2)."""
-    ls = v.ell * jnp.sin(theta + v.gamma)
+    ls = v.ell * trig.sin(theta + v.gamma)
     one = jnp.ones_like(ls)
     return v.m * jnp.stack([jnp.stack([one, ls]), jnp.stack([ls, v.ell**2 * one])])  # eq. (10)
 
 
 def f_theta_tl(theta, f_sum, f_diff, v: Vehicle):
     """F_θ from (F1 + F2, F1 − F2), eq. (11) [rad/s^2]."""
-    c = jnp.cos(theta + v.gamma)
-    return (f_sum * (v.l_g - v.ell * jnp.sin(theta) * jnp.sin(theta + v.gamma))
+    c = trig.cos(theta + v.gamma)
+    return (f_sum * (v.l_g - v.ell * trig.sin(theta) * trig.sin(theta + v.gamma))
             + f_diff * v.r) / (v.m * v.ell**2 * c**2)  # eq. (11)
 
 
@@ -98,21 +99,21 @@ def virtual_forces(theta, u, v: Vehicle):
     Defined for every θ < π/2 − γ, also θ = 0 (only G is singular there, and G is not inverted).
     """
     f_sum, f_diff = u[0] + u[1], u[0] - u[1]
-    c = jnp.cos(theta + v.gamma)
-    s = jnp.sin(theta + v.gamma)
+    c = trig.cos(theta + v.gamma)
+    s = trig.sin(theta + v.gamma)
     f_theta = f_theta_tl(theta, f_sum, f_diff, v)
     # First row of L⁻¹G: (ℓ² (G u)_1 − ℓ s (G u)_2) / (m ℓ² c²)  (inverse of eq. 10)
     torque = f_sum * v.l_g + f_diff * v.r
-    f_alpha = (f_sum * jnp.sin(theta) - s / v.ell * torque) / (v.m * c**2)
+    f_alpha = (f_sum * trig.sin(theta) - s / v.ell * torque) / (v.m * c**2)
     return f_alpha, f_theta
 
 
 def rotor_forces(theta, f_alpha, f_theta, v: Vehicle):
     """(F1, F2) = G(θ)⁻¹ L(θ) (F_α, F_θ), eq. (10) [N]. Singular at θ = 0 (sin θ = 0)."""
-    ls = v.ell * jnp.sin(theta + v.gamma)
+    ls = v.ell * trig.sin(theta + v.gamma)
     w1 = v.m * (f_alpha + ls * f_theta)           # (L Fv)_1 = (F1 + F2) sin θ
     w2 = v.m * (ls * f_alpha + v.ell**2 * f_theta)  # (L Fv)_2 = (F1+F2) ℓ_g + (F1-F2) r
-    f_sum = w1 / jnp.sin(theta)
+    f_sum = w1 / trig.sin(theta)
     f_diff = (w2 - f_sum * v.l_g) / v.r
     return jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2])  # eq. (10)
 
@@ -124,8 +125,8 @@ def flow_ff(xi, u, params: Params):
     v, e = params.vehicle, params.env
     _, xd, _, zd, th, thd = xi
     f_sum = u[0] + u[1]
-    xdd = (f_sum * jnp.sin(th) - e.lam_x * xd) / v.m               # eq. (2), first row
-    zdd = (f_sum * jnp.cos(th) - v.m * v.g - e.lam_z * zd) / v.m   # eq. (2), second row
+    xdd = (f_sum * trig.sin(th) - e.lam_x * xd) / v.m               # eq. (2), first row
+    zdd = (f_sum * trig.cos(th) - v.m * v.g - e.lam_z * zd) / v.m   # eq. (2), second row
     thdd = (u[0] - u[1]) * v.r / v.J                                # eq. (2), third row
     return jnp.stack([xd, xdd, zd, zdd, thd, thdd])
 
@@ -147,7 +148,7 @@ def flow_tl(xi, u, params: Params):
     _, ad, _, _, th, thd = xi
     add, thdd = tl_accelerations(xi, u, params)
     th = _safe_tl_angle(th, v)
-    c, s = jnp.cos(th + v.gamma), jnp.sin(th + v.gamma)
+    c, s = trig.cos(th + v.gamma), trig.sin(th + v.gamma)
     zd = v.ell * c * thd                           # ż = ℓ cos(θ+γ) θ̇ (Sec. II-A.2)
     zdd = v.ell * (c * thdd - s * thd**2)
     return jnp.stack([ad, add, zd, zdd, thd, thdd])
@@ -178,7 +179,7 @@ def flow_fused(mode, xi, u, params: Params):
 def contact_height(theta, params: Params):
     """Height β + ℓ sin(θ + γ) of the centre of mass with P2 on the ground [m] (Sec. II-A.2)."""
     v = params.vehicle
-    return params.env.beta + v.ell * jnp.sin(theta + v.gamma)
+    return params.env.beta + v.ell * trig.sin(theta + v.gamma)
 
 
 def foot_heights(xi_ff, params: Params):
@@ -190,10 +191,10 @@ def foot_heights(xi_ff, params: Params):
     v = params.vehicle
     _, _, z, zd, th, thd = xi_ff
     beta = params.env.beta
-    h1 = z - v.ell * jnp.sin(v.gamma - th) - beta
-    h1d = zd + v.ell * jnp.cos(v.gamma - th) * thd
-    h2 = z - v.ell * jnp.sin(th + v.gamma) - beta
-    h2d = zd - v.ell * jnp.cos(th + v.gamma) * thd
+    h1 = z - v.ell * trig.sin(v.gamma - th) - beta
+    h1d = zd + v.ell * trig.cos(v.gamma - th) * thd
+    h2 = z - v.ell * trig.sin(th + v.gamma) - beta
+    h2d = zd - v.ell * trig.cos(th + v.gamma) * thd
     return (h1, h1d), (h2, h2d)
 
 
@@ -204,8 +205,8 @@ def to_com(mode, xi, params: Params):
     """
     v = params.vehicle
     a, ad, z, zd, th, thd = xi
-    x = a - v.ell * jnp.cos(th + v.gamma)       # eq. (1)
-    xd = ad + v.ell * jnp.sin(th + v.gamma) * thd
+    x = a - v.ell * trig.cos(th + v.gamma)       # eq. (1)
+    xd = ad + v.ell * trig.sin(th + v.gamma) * thd
     contact = jnp.stack([x, xd, z, zd, th, thd])
     return jnp.where(mode == FF, xi, contact)
 
@@ -214,7 +215,7 @@ def _to_contact(xi_ff, params: Params):
     """(α, α̇) of P2 from an FF state, eq. (1) and its derivative."""
     v = params.vehicle
     x, xd, _, _, th, thd = xi_ff
-    return x + v.ell * jnp.cos(th + v.gamma), xd - v.ell * jnp.sin(th + v.gamma) * thd
+    return x + v.ell * trig.cos(th + v.gamma), xd - v.ell * trig.sin(th + v.gamma) * thd
 
 
 # --- Guards G(q1, q2) (Sec. II-B.5, read as in MODEL_NOTES) --------------------------------
@@ -242,7 +243,7 @@ def _g_tl_ff(xi, u, params):
 def _g_ff_ll(xi, u, params):
     v = params.vehicle
     level = jnp.abs(xi[4]) <= v.level_tol
-    low = xi[2] <= params.env.beta + v.ell * jnp.sin(v.gamma)
+    low = xi[2] <= params.env.beta + v.ell * trig.sin(v.gamma)
     return level & low & (force_z(xi[4], u, params) < 0)
 
 
@@ -276,7 +277,7 @@ def _r_to_ll(xi, u, params):
     # R(*, LL) = (α, α̇, z, 0, 0, 0), with z on the landed height β + ℓ sin γ.
     v = params.vehicle
     zero = jnp.zeros_like(xi[0])
-    z = params.env.beta + v.ell * jnp.sin(v.gamma) + zero
+    z = params.env.beta + v.ell * trig.sin(v.gamma) + zero
     return jnp.stack([xi[0], xi[1], z, zero, zero, zero])
 
 
@@ -291,7 +292,7 @@ def _r_ff_tl(xi, u, params):
     v = params.vehicle
     _, _, _, zd, th, _ = xi
     a, ad = _to_contact(xi, params)
-    thd = zd / (v.ell * jnp.cos(_safe_tl_angle(th, v) + v.gamma))
+    thd = zd / (v.ell * trig.cos(_safe_tl_angle(th, v) + v.gamma))
     return jnp.stack([a, ad, contact_height(th, params), zd, th, thd])
 
 

@@ -219,9 +219,9 @@ def _worst_run_plots(cfg: SweepConfig, out_dir: str, runs) -> list[str]:
     names = []
     for k in runs:
         u = None if qt is None else jnp.asarray(qt[k % cfg.runs])
-        params, ctrl, sensor, mode0, xi0, key, _ = build_run_inputs(cfg, jnp.asarray(k), u)
+        params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(cfg, jnp.asarray(k), u)
         traj = simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor, key=key,
-                        hold=cfg.hold, zoh=cfg.hold > 1)
+                        dxi0=dxi0, hold=cfg.hold, zoh=cfg.hold > 1)
         err, _, _ = tracking_errors(ctrl, traj, params)
         name = f"worst_run_{k}.png"
         plot_tube(traj, err, cfg.tube, os.path.join(out_dir, name), title=f"run {k}")
@@ -241,3 +241,117 @@ def write_report(cfg: SweepConfig, out_dir: str, table) -> dict:
     _atomic_bytes(os.path.join(out_dir, "report.md"),
                   _markdown(cfg, summary, figures).encode())
     return summary
+
+
+# --- Claims ---------------------------------------------------------------------------------
+
+def _claim_dict(res) -> dict:
+    import dataclasses
+
+    d = dataclasses.asdict(res)
+    if d["counterexample"] is not None:
+        d["counterexample"] = {k: (None if isinstance(v, float) and math.isnan(v) else v)
+                               for k, v in d["counterexample"].items()}
+    return d
+
+
+def write_claim_json(out_dir: str, res) -> None:
+    """claim.json beside a claim sweep's data: the verdict of its acceptance rule."""
+    from .runner import _atomic_bytes
+
+    _atomic_bytes(os.path.join(out_dir, "claim.json"),
+                  (json.dumps(_claim_dict(res), indent=2, default=str) + "\n").encode())
+
+
+def check_claims_output(out_dir: str, force: bool) -> None:
+    """Refuse to overwrite an existing claims report unless `force`."""
+    from .io import check_output_dir
+
+    check_output_dir(out_dir, force, "claims.md")
+
+
+def _restriction_text(cfg) -> str:
+    parts = []
+    for a in cfg.axes:
+        if a.kind == "fixed" and a.values[0] == 0.0 and a.name.startswith(("init", "noise")):
+            continue
+        if a.kind == "fixed":
+            parts.append(f"{a.name} = {a.values[0]:g}")
+        elif a.kind == "grid":
+            parts.append(f"{a.name} ∈ {{{', '.join(f'{v:g}' for v in a.values)}}}")
+        elif a.dist == "uniform":
+            parts.append(f"{a.name} ~ U[{a.args[0]:g}, {a.args[1]:g}]")
+        else:
+            parts.append(f"{a.name} ~ {a.dist}{tuple(round(x, 4) for x in a.args)}")
+    return "; ".join(parts)
+
+
+def write_claims_report(out_dir: str, results, bisections, profile) -> str:
+    """claims.md (the table, the restriction estimates), claims.json, a replayable TOML per
+    counterexample and a figure of the bisections; returns the path of claims.md."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .claims import PROPERTIES, claim_rule, format_bisection, replay_snippet
+    from .runner import _atomic_bytes, _versions
+
+    os.makedirs(out_dir, exist_ok=True)
+    lines = ["# The paper's claims, checked", "",
+             f"Profile: **{profile['label']}** (`quadhybrid claims"
+             f"{' --quick' if profile['label'] == 'quick' else ''}`). Each claim is a property "
+             "of one closed-loop run (quadhybrid/claims.py) over a restriction set (its config "
+             "in sweeps/claims/). Verdict: **fails** with a counterexample (the paper's claim "
+             "is for every parameter in the set), **holds** when the one-sided 95 % "
+             "Clopper–Pearson bound of P(violation) is below the claim's p_max, "
+             "**inconclusive** otherwise (too few runs for p_max; the quick profile's 300 runs "
+             "bound P below 1 % only).", "",
+             "| claim | statement | restriction tested | runs | violations | P(violation) ≤ "
+             "| verdict | counterexample |", "|---|---|---|---|---|---|---|---|"]
+    out = {"profile": profile["label"], "claims": [], "bisections": [],
+           "versions": _versions()}
+    for cfg, r in results:
+        rule = claim_rule(cfg)
+        cx = "—"
+        if r.counterexample is not None:
+            name = f"counterexample_{r.name}.toml"
+            _atomic_bytes(os.path.join(out_dir, name),
+                          replay_snippet(cfg, r.counterexample).encode())
+            c = r.counterexample
+            cx = (f"run {c['run']} ({c.get('mode_sequence')}, status {c.get('status')}); "
+                  f"[replay config]({name})")
+        lines.append(f"| {r.name} | {PROPERTIES[r.property].statement} | "
+                     f"{_restriction_text(cfg)} | {r.runs} | {r.violations} | {r.bound:.2g} "
+                     f"(p_max {rule['p_max']:g}) | **{r.verdict}** | {cx} |")
+        out["claims"].append(_claim_dict(r))
+    if bisections:
+        lines += ["", "## Restriction estimates (bisection)", "",
+                  "The largest restriction for which the claim held in every run of a "
+                  "bisection step, with the paper's gains (assuming the property is monotone "
+                  "in it). A step holds when none of its runs violates the property.", "",
+                  "| claim | estimate | steps (value: violations) |", "|---|---|---|"]
+        fig, axes = plt.subplots(1, len(bisections), figsize=(3.2 * len(bisections), 2.8),
+                                 squeeze=False)
+        for ax, (cfg, b) in zip(axes[0], bisections):
+            steps = ", ".join(f"{v:.4g}: {k}" for v, k in b["steps"])
+            lines.append(f"| {cfg.name} | {format_bisection(b)} | {steps} |")
+            vs = [v for v, _ in b["steps"]]
+            ks = [k for _, k in b["steps"]]
+            ax.scatter(vs, ks, c=["tab:green" if k == 0 else "tab:red" for k in ks])
+            ax.set_title(cfg.name, fontsize=8)
+            ax.set_xlabel(f"{b['axis']} ({b['kind']})", fontsize=8)
+            ax.set_ylabel(f"violations / {b['runs']}", fontsize=8)
+            out["bisections"].append({"claim": cfg.name, **b})
+        fig.tight_layout()
+        fig.savefig(os.path.join(out_dir, "claims_bisection.png"), dpi=100)
+        plt.close(fig)
+        lines += ["", "![bisection steps](claims_bisection.png)"]
+    v = out["versions"]
+    lines += ["", f"quadhybrid {v.get('quadhybrid')}, JAX {v.get('jax')}, devices "
+              f"{v.get('devices')}."]
+    _atomic_bytes(os.path.join(out_dir, "claims.json"),
+                  (json.dumps(out, indent=2, default=str) + "\n").encode())
+    path = os.path.join(out_dir, "claims.md")
+    _atomic_bytes(path, ("\n".join(lines) + "\n").encode())
+    return path

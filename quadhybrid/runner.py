@@ -139,7 +139,15 @@ def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:
         "min_fz_margin_ground": np.asarray(out["min_fz_ground"], np.float64)[:n],
         "min_clearance_air": np.asarray(out["min_clearance"], np.float64)[:n],
         "tl_law_in_ff_steps": np.asarray(out["tl_in_ff"])[:n].astype(np.int32),
+        "max_theta": np.where(finished | (status == Status.OVERTURNED),
+                              np.asarray(out["theta_max"], np.float64)[:n], np.nan),
     })
+    etl = np.asarray(out["err_tl_law"], np.float64)[:n]
+    for j, c in enumerate(("x", "z", "theta")):
+        rows[f"err_tl_law_{c}"] = np.where(finished, etl[:, j], np.nan)
+    for k in ("t_tl_law", "t_latch"):
+        v = np.asarray(out[k], np.float64)[:n]
+        rows[k] = np.where(np.isfinite(v), v, np.nan)
     for k in ("min_fz_margin_ground", "min_clearance_air"):
         rows[k] = np.where(np.isfinite(rows[k]), rows[k], np.nan)
     return rows
@@ -199,8 +207,12 @@ class _Progress:
 
 
 def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id: int = 0,
-              num_processes: int = 1, n_devices: int | None = None, quiet: bool = False):
-    """Run (or resume) the sweep into out_dir. Returns (chunks run now, chunks total)."""
+              num_processes: int = 1, n_devices: int | None = None, quiet: bool = False,
+              stop=None):
+    """Run (or resume) the sweep into out_dir. Returns (chunks run now, chunks total).
+
+    stop(rows) -> bool, optional: called with each chunk's records, in chunk order, after the
+    chunk is written; True ends the sweep there (a claim's sequential rule)."""
     import jax
 
     from .sweep import make_chunk_fn, qmc_table
@@ -229,9 +241,12 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
             dtype = np.float64 if cfg.precision == "float64" else np.float32
             out = jax.device_get(fn(jax.numpy.asarray(pad, jax.numpy.int32),
                                     jax.numpy.asarray(u.astype(dtype))))
-            _write_part(part_path(out_dir, c), chunk_rows(cfg, idx, out))
+            rows = chunk_rows(cfg, idx, out)
+            _write_part(part_path(out_dir, c), rows)
             if progress is not None:
                 progress.update(len(idx))
+            if stop is not None and stop(rows):
+                return todo.index(c) + 1, n_chunks
     finally:
         if progress is not None:
             progress.close()

@@ -14,9 +14,13 @@ The engine clips u to [F_min, F_max].
 
 A sensor maps the true hybrid state to what the controller sees:
 
-    sensor(key, t, mode, xi, u_prev, params) -> (mode_detected, Measurement)
+    sensor.draw(key, dtype)                          -> draw  (the sample's randomness, a PyTree)
+    sensor(draw, t, mode, xi, u_prev, params)        -> (mode_detected, Measurement)
 
-`key` is the run's PRNG key folded with the step index, so noise is reproducible per run.
+`key` is the run's PRNG key folded with the step index, so noise is reproducible per run. The
+engine draws once per sample and reuses the draw at every Runge-Kutta stage of that step (the
+noise is held over the sample period; drawing it again at each stage gave the same values at
+six times the cost).
 """
 
 from __future__ import annotations
@@ -77,7 +81,10 @@ def constant_input(f1, f2, dtype=None) -> ConstantInput:
 class PerfectSensor:
     """Noise-free sensing: the detected mode is the true mode and F̂_Z = F_Z(θ, u_prev)."""
 
-    def __call__(self, key, t, mode, xi, u_prev, params):
+    def draw(self, key, dtype):
+        return ()
+
+    def __call__(self, draw, t, mode, xi, u_prev, params):
         x_com = to_com(mode, xi, params)
         return mode, Measurement(x_com=x_com, f_z=force_z(x_com[4], u_prev, params))
 
@@ -111,7 +118,11 @@ class NoisySensor:
         return (self.bias + self.uniform * jax.random.uniform(ku, (), dtype, -1.0, 1.0)
                 + self.gaussian * jax.random.normal(kg, (), dtype))
 
-    def __call__(self, key, t, mode, xi, u_prev, params):
+    def draw(self, key, dtype):
+        """The sample's noise n [N] (a scalar of `dtype`)."""
+        return self.noise(key, dtype)
+
+    def __call__(self, draw, t, mode, xi, u_prev, params):
         x_com = to_com(mode, xi, params)
-        f_z = force_z(x_com[4], u_prev, params) + self.noise(key, x_com.dtype)
+        f_z = force_z(x_com[4], u_prev, params) + draw
         return contact_mode(x_com, params, self.contact_tol), Measurement(x_com=x_com, f_z=f_z)

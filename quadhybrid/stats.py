@@ -6,7 +6,7 @@ import math
 
 from scipy.stats import beta
 
-__all__ = ["clopper_pearson", "rate"]
+__all__ = ["clopper_pearson", "rate", "upper_bound", "runs_for_bound"]
 
 
 def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -28,3 +28,20 @@ def rate(k: int, n: int, confidence: float = 0.95) -> dict:
     lo, hi = clopper_pearson(k, n, confidence)
     return {"k": int(k), "n": int(n), "p": (k / n) if n else math.nan, "ci_low": lo,
             "ci_high": hi}
+
+
+def upper_bound(k: int, n: int, confidence: float = 0.95) -> float:
+    """One-sided exact (Clopper–Pearson) upper confidence bound of a binomial proportion:
+    P(p <= bound) >= confidence. With k = 0 it is 1 − (1 − confidence)^(1/n) (the "rule of
+    three": ≈ 3/n at 95 %)."""
+    if n <= 0:
+        return 1.0
+    if k >= n:
+        return 1.0
+    return float(beta.ppf(confidence, k + 1, n - k))
+
+
+def runs_for_bound(p_max: float, confidence: float = 0.95) -> int:
+    """Smallest n such that 0 failures in n runs bound p below p_max at `confidence`
+    (2995 for p_max = 1e-3 at 95 %)."""
+    return math.ceil(math.log(1 - confidence) / math.log1p(-p_max))

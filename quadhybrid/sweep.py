@@ -21,7 +21,7 @@ import numpy as np
 from jax.scipy.special import ndtr, ndtri
 
 from .config import AXES, SweepConfig
-from .control import FREE_FLIGHT, Landing, LandingDesign, Takeoff, TakeoffDesign
+from .control import ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff, TakeoffDesign, TLGains
 from .integrate import SimConfig, Status, _run
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
@@ -93,28 +93,39 @@ def sample_parameters(cfg: SweepConfig, index, u_qmc=None):
     return out
 
 
-def build_run_inputs(cfg: SweepConfig, index, u_qmc=None):
-    """(params, controller, sensor, mode0, xi0, sim key, sampled dict) of run `index`."""
+def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None):
+    """(params, controller, sensor, mode0, xi0, dxi0, sim key, sampled dict) of run `index`;
+    `sampled` (axis name -> value) replaces the config's sampling when given."""
     dtype = _dtype(cfg)
-    s = sample_parameters(cfg, index, u_qmc)
+    s = sample_parameters(cfg, index, u_qmc) if sampled is None else {
+        k: jnp.asarray(v, dtype) for k, v in sampled.items()}
     base = paper_params(dtype, **dict(cfg.vehicle), **dict(cfg.nominal))
     params = base.replace(lam_x=s["lam_x"], lam_z=s["lam_z"], lam_h=s["lam_h"], beta=s["beta"])
     sensor = NoisySensor(uniform=s["noise_uniform"], gaussian=s["noise_gaussian"],
                          bias=s["noise_bias"])
     design = dict(cfg.design)
+    g = dict(cfg.gains)
+    tl_gains = TLGains(**{k: v for k, v in g.items() if k in _TL_GAINS})
+    ff_gains = FFGains(**{k: v for k, v in g.items() if k not in _TL_GAINS})
+    zero = jnp.zeros((), dtype)
+    th0 = zero
     if cfg.maneuver == "takeoff":
-        ctrl = Takeoff(design=TakeoffDesign(**design))
-        mode0 = LL
-        z0 = contact_height(jnp.zeros((), dtype), params)
+        ctrl = Takeoff(design=TakeoffDesign(**design), tl_gains=tl_gains, ff_gains=ff_gains)
+        th0 = jnp.asarray(cfg.theta0, dtype)
+        mode0 = TL if cfg.theta0 > 0 else LL
+        z0 = contact_height(th0, params)
     else:
-        ctrl = Landing(design=LandingDesign(**design))
+        ctrl = Landing(design=LandingDesign(**design), tl_gains=tl_gains, ff_gains=ff_gains)
         mode0 = FF
         z0 = jnp.asarray(cfg.height, dtype)
     ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), ctrl)
-    zero = jnp.zeros((), dtype)
-    xi0 = jnp.stack([zero, zero, z0, zero, zero, zero])
+    xi0 = jnp.stack([zero, zero, z0, zero, th0, zero])
+    dxi0 = jnp.stack([s["init_x"], zero, s["init_z"], zero, s["init_theta"], s["init_theta_dot"]])
     sim_key = jax.random.fold_in(jax.random.fold_in(jax.random.key(cfg.seed), index), 0)
-    return params, ctrl, sensor, mode0, xi0, sim_key, s
+    return params, ctrl, sensor, mode0, xi0, dxi0, sim_key, s
+
+
+_TL_GAINS = ("kp_alpha", "kd_alpha", "kp_theta", "kd_theta")
 
 
 class _Acc(NamedTuple):
@@ -125,6 +136,8 @@ class _Acc(NamedTuple):
     min_fz_ground: jax.Array   # min over ground steps (LL/TL) of −F_Z [N]: margin to lift-off
     min_clearance: jax.Array   # min over FF steps of the lowest foot's height [m]
     tl_in_ff: jax.Array        # steps in FF (true mode) with a TL law selected (Sec. VI)
+    theta_max: jax.Array       # max θ over the run [rad] (the TL domain ends at π/2 − γ)
+    err_tl_law: jax.Array      # (3,) max |e| while the TL (α, θ) law is active (Prop. 1)
 
 
 class Metrics:
@@ -141,7 +154,8 @@ class Metrics:
         inf = jnp.full((B,), jnp.inf, dt)
         return _Acc(err_max=jnp.zeros((B, 3), dt), err_final=jnp.zeros((B, 3), dt),
                     t_violate=inf, sat_steps=jnp.zeros((B,), jnp.int32), min_fz_ground=inf,
-                    min_clearance=inf, tl_in_ff=jnp.zeros((B,), jnp.int32))
+                    min_clearance=inf, tl_in_ff=jnp.zeros((B,), jnp.int32), theta_max=-inf,
+                    err_tl_law=jnp.zeros((B, 3), dt))
 
     def update(self, acc: _Acc, k, t, before, after, params):
         dtype = after.xi.dtype
@@ -156,11 +170,11 @@ class Metrics:
             (h1, _), (h2, _) = foot_heights(x_com, p)
             v = p.vehicle
             sat = jnp.any((run.u <= v.f_min) | (run.u >= v.f_max))
-            return e, fz, jnp.minimum(h1, h2), sat
+            return e, fz, jnp.minimum(h1, h2), sat, x_com[4]
 
         # Errors of the state at the step start against the reference at the step start
         # (`before` is that state after this instant's jumps).
-        e, fz, low, sat = jax.vmap(one)(self.controller, params, before)
+        e, fz, low, sat, th = jax.vmap(one)(self.controller, params, before)
         live = before.status == Status.FINISHED
         check = live & (t_new >= self.t_start)
         ae = jnp.abs(e)
@@ -178,6 +192,9 @@ class Metrics:
                                     acc.min_fz_ground),
             min_clearance=jnp.where(air, jnp.minimum(acc.min_clearance, low), acc.min_clearance),
             tl_in_ff=acc.tl_in_ff + (air & (before.cstate.phase != FREE_FLIGHT)).astype(jnp.int32),
+            theta_max=jnp.where(live, jnp.maximum(acc.theta_max, th), acc.theta_max),
+            err_tl_law=jnp.where((live & (before.cstate.phase == ALPHA_THETA))[:, None],
+                                 jnp.maximum(acc.err_tl_law, ae), acc.err_tl_law),
         )
 
 
@@ -188,37 +205,68 @@ METRIC_COLUMNS = (
     "n_transitions", "mode_sequence", "spurious", "t_first_spurious", "spurious_kinds",
     "t_takeoff", "t_touchdown", "t_landed", "controller_switches", "supervisor_chatter",
     "saturation_fraction", "min_fz_margin_ground", "min_clearance_air", "tl_law_in_ff_steps",
+    "max_theta", "err_tl_law_x", "err_tl_law_z", "err_tl_law_theta", "t_tl_law", "t_latch",
 )
 
 
-def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
+def _t_tl_law(cs):
+    """Time the TL (α, θ) law was switched on (take-off; inf if never or for a landing)."""
+    if hasattr(cs, "alpha_anchor"):
+        return jnp.where(cs.switches > 0, cs.alpha_anchor[..., 0], jnp.inf)
+    return jnp.full(cs.t_latch.shape, jnp.inf, cs.t_latch.dtype)
+
+
+_PROGRAMS: dict = {}
+
+
+def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1, given: bool = False, unroll: int = 1):
     """The compiled chunk function: (indices (B,), u_qmc (B, d)) -> dict of per-run arrays;
     u_qmc holds the quasi-random points of the runs (d = 0 for plain random sampling).
+
+    given=True: the function takes (indices (B,), sampled) instead, `sampled` a dict axis name
+    -> (B,) values (every name of AXES), so the uncertainty enters as traced values: configs
+    that differ only in their axes share one compiled program (`SweepConfig.static_key`; the
+    claims' bisections and property tests rely on it). Run i's noise key is still
+    fold_in(key(seed), i), so a run given its sampled values equals the sweep's run i.
 
     With n_devices > 1 the chunk is split over a 1-D mesh of the local devices with
     `shard_map`, each device running its share with its own (local) event conditions.
     """
-    sim_cfg = SimConfig(dt=cfg.dt, n_steps=int(round(cfg.t_final / cfg.dt)), hold=cfg.hold,
-                        zoh=cfg.hold > 1, save=False)
+    if given:
+        key = (cfg.static_key(), n_devices, unroll)
+        if key not in _PROGRAMS:
+            _PROGRAMS[key] = _make_chunk_fn(cfg, n_devices, True, unroll)
+        return _PROGRAMS[key]
+    return _make_chunk_fn(cfg, n_devices, False, unroll)
 
-    use_qmc = qmc_table(cfg) is not None
+
+def _make_chunk_fn(cfg: SweepConfig, n_devices: int, given: bool, unroll: int = 1):
+    sim_cfg = SimConfig(dt=cfg.dt, n_steps=int(round(cfg.t_final / cfg.dt)), hold=cfg.hold,
+                        zoh=cfg.hold > 1, save=False, unroll=unroll)
+
+    use_qmc = not given and qmc_table(cfg) is not None
 
     def local(indices, u_qmc):
         B = indices.shape[0]
-        if not use_qmc:  # u_qmc is a (B, 0) placeholder
+        if given:  # u_qmc is the dict of sampled values
+            inputs = jax.vmap(lambda i, s: build_run_inputs(cfg, i, sampled=s))(indices, u_qmc)
+        elif not use_qmc:  # u_qmc is a (B, 0) placeholder
             inputs = jax.vmap(lambda i: build_run_inputs(cfg, i))(indices)
         else:
             inputs = jax.vmap(lambda i, u: build_run_inputs(cfg, i, u))(indices, u_qmc)
-        params, ctrl, sensor, mode0, xi0, keys, sampled = inputs
+        params, ctrl, sensor, mode0, xi0, dxi0, keys, sampled = inputs
         mode0 = jnp.broadcast_to(jnp.asarray(mode0, jnp.int32), (B,))
         monitor = Metrics(ctrl, cfg.tube, cfg.tube_t_start)
-        runs, acc, _ = _run(sim_cfg, params, mode0, xi0, ctrl, sensor, keys, monitor)
+        runs, acc, _ = _run(sim_cfg, params, mode0, xi0, ctrl, sensor, keys, monitor, dxi0)
         tr = runs.transitions
         return dict(
             sampled=sampled, status=runs.status, t_stop=runs.t_stop,
             err_max=acc.err_max, err_final=acc.err_final, t_violate=acc.t_violate,
             sat_steps=acc.sat_steps, min_fz_ground=acc.min_fz_ground,
-            min_clearance=acc.min_clearance, tl_in_ff=acc.tl_in_ff, tr_t=tr.t, tr_from=tr.q_from, tr_to=tr.q_to,
+            min_clearance=acc.min_clearance, tl_in_ff=acc.tl_in_ff, theta_max=acc.theta_max,
+            err_tl_law=acc.err_tl_law, t_latch=runs.cstate.t_latch,
+            t_tl_law=_t_tl_law(runs.cstate),
+            tr_t=tr.t, tr_from=tr.q_from, tr_to=tr.q_to,
             tr_count=tr.count, switches=runs.cstate.switches, chatter=runs.cstate.chatter,
         )
 

@@ -5,6 +5,7 @@ Sweeps here are small (tens of runs, dt = 2 ms) so that compiles dominate; subpr
 share the session's persistent compilation cache (see conftest).
 """
 
+import json
 import os
 import signal
 import subprocess
@@ -101,6 +102,18 @@ BAD = [
     (BASE + "[uncertainty]\nlam_x = { values = [] }\n", "uncertainty.lam_x.values = []"),
     ("[sweep\nruns = 1\n", "not valid TOML"),
     ("[tube]\nx = 1.0\n", "sweep: missing section [sweep]"),
+    (BASE + "[gains]\nKP = -70.0\n", "gains.KP = -70.0: must be >= 0"),
+    (BASE + "[gains]\nKq = 1.0\n", "gains.Kq: unknown key"),
+    (BASE + "[uncertainty]\ninit_theta = 0.1\n",
+     "uncertainty.init_theta: must be 0 for a take-off starting landed"),
+    (BASE + "[initial]\ntheta = 1.3\n", "initial.theta = 1.3: must be < 1.2 rad"),
+    (BASE + "[claim]\nproperty = 'prop9'\n", "claim.property = 'prop9': must be one of"),
+    (BASE + "[claim]\nproperty = 'sec6_supervisor'\np_max = 1.5\n",
+     "claim.p_max = 1.5: must be < 1"),
+    (BASE + "[claim]\nproperty = 'sec6_supervisor'\nrestrict_axis = 'noise_uniform'\n"
+     "restrict_search = [2.0, 1.0]\n", "claim.restrict_search = [2.0, 1.0]: is an inverted"),
+    (BASE + "[claim]\nproperty = 'sec6_supervisor'\nsequential = 'yes'\n",
+     "claim.sequential = 'yes': must be true or false"),
 ]
 
 
@@ -126,7 +139,7 @@ def test_valid_config_parses_grid_and_distributions():
     cfg = parse_config(SMALL.format(chunk=16))
     assert cfg.n_cells == 2 and cfg.total_runs == 48
     assert [a.kind for a in cfg.axes] == ["dist", "fixed", "dist", "fixed", "grid", "fixed",
-                                          "fixed"]
+                                          "fixed", "fixed", "fixed", "fixed", "fixed"]
     assert cfg.digest() == parse_config(SMALL.format(chunk=16)).digest()
     assert cfg.digest() != parse_config(SMALL.format(chunk=32)).digest()
 
@@ -164,7 +177,8 @@ def reference_sweep(tmp_path_factory, cache_env):
     """The SMALL sweep with chunk 16, one device: the reference dataset."""
     tmp = tmp_path_factory.mktemp("ref")
     out = tmp / "out"
-    r = cli("sweep", str(write(tmp, SMALL.format(chunk=16))), "--out", str(out), env=cache_env)
+    env = dict(cache_env, QUADHYBRID_CPU_DEVICES="1")  # the CLI's default is one per core
+    r = cli("sweep", str(write(tmp, SMALL.format(chunk=16))), "--out", str(out), env=env)
     assert r.returncode == 0, r.stderr
     return out, dataset(out), r.stdout
 
@@ -217,11 +231,27 @@ def test_same_results_on_four_devices(reference_sweep, tmp_path, cache_env):
              "supervisor_chatter", "saturation_fraction", "violation"]
     assert_same({k: got[k] for k in exact}, {k: ref[k] for k in exact})
     # Known deviation (README, "Determinism"): the monitor's continuous metrics can differ in
-    # the last bits on several devices (library cos/sin compiled differently; F_Z = (F1+F2)
-    # cos θ − m g amplifies one ulp of cos ~10x). float32: 1e-5 relative bounds that.
+    # the last bits on several devices (library sin/cos/exp/atan2 compiled differently;
+    # F_Z = (F1+F2) cos θ − m g amplifies one ulp of cos ~10x). float32: 1e-5 relative.
     for k in ("err_x", "err_z", "err_theta", "min_fz_margin_ground", "final_err_x"):
         np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(ref[k], float),
                                    rtol=1e-5, atol=1e-7, err_msg=k)
+
+
+@pytest.mark.slow
+def test_same_results_for_chunks_1000_and_4096(tmp_path, cache_env):
+    # The issue's sizes: 5000 runs (t_final shortened: the claim is about chunking, and the
+    # first 0.3 s hold the LL -> TL event and the supervisor's first switches).
+    text = SMALL.replace("runs = 24", "runs = 2500").replace("t_final = 1.6", "t_final = 0.3")
+    outs = []
+    for chunk in (1000, 4096):
+        out = tmp_path / f"out{chunk}"
+        r = cli("sweep", str(write(tmp_path, text.format(chunk=chunk), f"c{chunk}.toml")),
+                "--out", str(out), env=cache_env)
+        assert r.returncode == 0, r.stderr
+        outs.append(dataset(out))
+    assert len(outs[0]["run"]) == 5000
+    assert_same(outs[0], outs[1])
 
 
 def test_kill_and_resume_equals_uninterrupted(reference_sweep, tmp_path, cache_env):
@@ -353,3 +383,47 @@ def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
     for a, b in zip(fail, fail[1:]):
         assert b["ci_high"] >= a["ci_low"]
     assert fail[-1]["k"] > 0  # far beyond σ2 (6 N) the guarantee is broken
+
+
+# --- Claim sweeps (the statistical form of tests/test_claims.py) ------------------------------
+
+def test_sequential_claim_sweep_stops_when_the_bound_is_reached(reference_sweep, tmp_path,
+                                                                cache_env):
+    # SMALL's program (a cache hit): noise <= 0.8 N < σ2 = 1 N, so Sec. VI holds; with
+    # p_max = 0.5 the one-sided bound 1 − 0.05^(1/16) = 0.17 is reached after one chunk.
+    text = SMALL.format(chunk=16) + ("[claim]\nproperty = 'sec6_supervisor'\np_max = 0.5\n"
+                                     "sequential = true\n")
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert "holds" in r.stdout and "bound reached" in r.stdout
+    res = json.loads((out / "claim.json").read_text())
+    assert (res["verdict"], res["runs"], res["violations"]) == ("holds", 16, 0)
+    assert res["bound"] == pytest.approx(1 - 0.05 ** (1 / 16))
+    assert len(os.listdir(out / "parts")) == 1
+
+
+def test_sequential_claim_sweep_stops_at_a_counterexample(reference_sweep, tmp_path,
+                                                          cache_env):
+    # A take-off always leaves the ground: "stays in FF with no transition" (Prop. 2's
+    # property) fails on the first run; the sweep stops after that chunk and names the run.
+    text = SMALL.format(chunk=16) + "[claim]\nproperty = 'prop2_ff_tracking'\nsequential = true\n"
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "claim.json").read_text())
+    assert res["verdict"] == "fails" and res["stopped"] == "counterexample"
+    assert res["counterexample"]["run"] == 0 and "counterexample: run 0" in r.stdout
+    assert len(os.listdir(out / "parts")) == 1
+
+
+def test_claims_command_refuses_bad_input(tmp_path, cache_env):
+    r = cli("claims", "--dir", str(tmp_path / "nope"), "--out", str(tmp_path / "o"),
+            env=cache_env)
+    assert r.returncode == 2 and "nope" in r.stderr
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "claims.md").write_text("old")
+    r = cli("claims", "--out", str(tmp_path / "o"), "--only", "sec6_supervisor",
+            cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))), env=cache_env)
+    assert r.returncode == 2 and "--force" in r.stderr
+    assert (tmp_path / "o" / "claims.md").read_text() == "old"

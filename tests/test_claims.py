@@ -1,0 +1,241 @@
+"""The paper's robustness claims as hypothesis properties, with their negative controls.
+
+Every example is a *batch* of B runs (fixed shape) through one compiled program per static
+config (take-off, hover, landing): the parameters, initial errors and noise seeds are drawn by
+hypothesis as arrays and enter the program as traced values, so no example recompiles. A
+failing example reports the first violating run, its sampled values and a TOML config that
+replays it (`quadhybrid sweep` + `quadhybrid replay`). The restriction sets are the claim
+configs' own (sweeps/claims/*.toml), so the tests and `quadhybrid claims` check the same sets.
+
+Negative controls break one hypothesis of each claim on purpose and assert that hypothesis
+*finds* a violating batch (`hypothesis.find`), so none of these properties is vacuous.
+
+The take-off claims share one program and run in CI; the hover (Prop. 2), landing and weak-gain
+programs cost a compile each and are marked slow (`python -m pytest -m slow tests/`).
+"""
+
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, Phase, find, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from quadhybrid import claims
+from quadhybrid.config import AXES, load_config
+from quadhybrid.runner import chunk_rows
+from quadhybrid.stats import runs_for_bound, upper_bound
+from quadhybrid.sweep import make_chunk_fn
+
+CLAIMS_DIR = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "claims"
+B = 32  # runs per hypothesis example: one call of one compiled program
+# Batched examples are expensive (B closed-loop runs each): a handful per property under the
+# deterministic CI profile; HYPOTHESIS_PROFILE=explore searches longer.
+FEW = settings(max_examples=4, suppress_health_check=list(HealthCheck))
+# Negative controls need a violating batch to exist, not the smallest one: no shrinking.
+SEARCH = settings(max_examples=12, suppress_health_check=list(HealthCheck),
+                  phases=[Phase.explicit, Phase.generate])
+# The known failure (an xfail with its counterexample in the reason) is not shrunk again.
+KNOWN = settings(max_examples=4, suppress_health_check=list(HealthCheck),
+                 phases=[Phase.explicit, Phase.generate])
+
+
+def load(name):
+    return load_config(str(CLAIMS_DIR / f"{name}.toml")).replace(name=name)
+
+
+def bounds(axis):
+    """(low, high) of an axis of a claim config (a fixed axis: (v, v))."""
+    if axis.kind == "fixed":
+        return axis.values[0], axis.values[0]
+    if axis.kind == "grid":
+        return min(axis.values), max(axis.values)
+    if axis.dist == "uniform":
+        return axis.args
+    if axis.dist == "truncnormal":
+        return axis.args[2], axis.args[3]
+    raise ValueError(axis)
+
+
+def batches(cfg, **override):
+    """Strategy of (indices (B,), sampled dict of (B,) arrays) over the claim's restriction
+    set; `override` replaces an axis' (low, high)."""
+    parts = {}
+    for a in cfg.axes:
+        lo, hi = override.get(a.name, bounds(a))
+        if lo == hi:
+            parts[a.name] = st.just(np.full(B, lo))
+        else:
+            parts[a.name] = arrays(np.float64, (B,), elements=st.floats(
+                lo, hi, allow_nan=False, allow_subnormal=False))
+    offset = st.integers(0, 10**6)  # the runs' indices, hence their noise keys
+    return st.tuples(offset, st.fixed_dictionaries(parts))
+
+
+_FNS = {}
+
+
+def evaluate(cfg, example):
+    """Per-run records and the property's verdicts for one batch (one compiled call)."""
+    offset, sampled = example
+    key = cfg.static_key()
+    if key not in _FNS:
+        _FNS[key] = make_chunk_fn(cfg, given=True)[0]
+    fn = _FNS[key]
+    idx = np.arange(offset, offset + B, dtype=np.int32)
+    dtype = jnp.float32 if cfg.precision == "float32" else jnp.float64
+    out = jax.device_get(fn(jnp.asarray(idx), {k: jnp.asarray(v, dtype)
+                                                for k, v in sampled.items()}))
+    rows = chunk_rows(cfg, idx, out)
+    return rows, claims.property_holds(claims.claim_rule(cfg)["property"], rows, cfg)
+
+
+def assert_holds(cfg, example):
+    rows, ok = evaluate(cfg, example)
+    if not ok.all():
+        j = int(np.flatnonzero(~ok)[0])
+        rec = {c: (v[j].item() if hasattr(v[j], "item") else v[j]) for c, v in rows.items()}
+        params = ", ".join(f"{a}={rec[a]:.6g}" for a in AXES)
+        pytest.fail(f"{cfg.name}: run {rec['run']} violates {claims.claim_rule(cfg)['property']}"
+                    f" ({int((~ok).sum())}/{B} in the batch): {params}; sequence "
+                    f"{rec['mode_sequence']}, status {rec['status']}, err "
+                    f"{rec['err_x']:.4g}/{rec['err_z']:.4g}/{rec['err_theta']:.4g}.\n"
+                    f"Replay with this config:\n{claims.replay_snippet(cfg, rec)}")
+
+
+def check_holds(cfg, strategy, profile=FEW):
+    """Run the property of cfg's claim on every example batch of `strategy`."""
+    @profile
+    @given(strategy)
+    def prop(example):
+        assert_holds(cfg, example)
+
+    prop()
+
+
+def violated(cfg):
+    return lambda example: not evaluate(cfg, example)[1].all()
+
+
+# --- The acceptance rule --------------------------------------------------------------------
+
+def test_acceptance_rule_matches_the_rule_of_three_and_scipy():
+    from scipy.stats import binomtest
+
+    # Zero failures in n: the one-sided bound is 1 − 0.05^(1/n) (≈ 3/n, the rule of three).
+    assert runs_for_bound(1e-3, 0.95) == 2995
+    assert upper_bound(0, 2995) < 1e-3 < upper_bound(0, 2994)
+    assert abs(upper_bound(0, 3000) * 3000 - 3.0) < 0.01
+    # With failures: scipy's exact one-sided interval.
+    for k, n in ((1, 300), (7, 50), (0, 10)):
+        ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
+        two_sided_hi = ref.high
+        assert upper_bound(k, n, 0.975) == pytest.approx(two_sided_hi, rel=1e-9)
+    assert claims.verdict(0, 3000, 1e-3, 0.95)[0] == "holds"
+    assert claims.verdict(0, 300, 1e-3, 0.95)[0] == "inconclusive"
+    assert claims.verdict(1, 3000, 1e-3, 0.95)[0] == "fails"
+
+
+# --- Take-off claims (one compiled program for all four) -------------------------------------
+
+TAKEOFF_CLAIMS = ("prop1_tl_tracking", "thm3_ff_law_in_tl", "sec6_supervisor",
+                  "takeoff_transitions")
+
+
+def test_takeoff_claims_share_one_program():
+    keys = {load(n).static_key() for n in TAKEOFF_CLAIMS}
+    assert len(keys) == 1
+
+
+@pytest.mark.parametrize("name", TAKEOFF_CLAIMS)
+def test_takeoff_claim_holds_on_its_restriction_set(name):
+    cfg = load(name)
+    check_holds(cfg, batches(cfg))
+
+
+def test_sec6_negative_control_noise_above_sigma2_finds_tl_law_in_ff():
+    # Uniform noise of amplitude 4.5-6 N > σ2 = 1 N: the supervisor misses the lift-off
+    # (F̂_Z < −σ2 while in FF). (Below ≈ 3.8 N it still holds here: see the bisection in
+    # docs/claims.md; the guarantee needs |n| <= σ1 < σ2, the failure needs much more.)
+    cfg = load("sec6_supervisor")
+    ex = find(batches(cfg, noise_uniform=(4.5, 6.0)), violated(cfg), settings=SEARCH)
+    rows, ok = evaluate(cfg, ex)
+    assert (rows["tl_law_in_ff_steps"][~ok] > 0).any() or \
+        (rows["controller_switches"][~ok] != 2).any()
+
+
+@pytest.mark.slow
+def test_thm3_negative_control_weak_ff_attitude_gain_loses_theta():
+    # Thm. 3 needs K_P > K_P2*: the FF attitude gain far below the paper's (70 -> 0.5) lets θ
+    # drift past π/2 − γ − ε within 4 s (gains and horizon are static: a program of its own).
+    cfg = load("thm3_ff_law_in_tl")
+    weak = cfg.replace(gains=(("KP", 0.5),), t_final=4.0)
+    assert weak.static_key() != cfg.static_key()
+    ex = find(batches(weak), violated(weak), settings=SEARCH)
+    rows, ok = evaluate(weak, ex)
+    assert (rows["max_theta"][~ok] > np.pi / 2 - np.radians(10) - 0.15).all()
+
+
+def test_prop1_negative_control_noise_far_above_sigma2_keeps_tl_law_after_lift_off():
+    # The noise bound is part of Prop. 1's set (the supervisor must switch the law when the
+    # mode changes, and only then). With |n| up to 4.5-6 N the supervisor latches the FF law
+    # on noise alone at t ≈ 0 (the vehicle jumps LL -> FF, never tracking in TL) or misses
+    # the lift-off (the TL law runs in FF): either is a mode change the claim excludes.
+    # (Within the take-off, the (α, θ) phase lasts ≈ 0.4 s and its feed-forward does most of
+    # the work: weak TL gains, λH up to 600 or the ground height do not break it.)
+    cfg = load("prop1_tl_tracking")
+    ex = find(batches(cfg, noise_uniform=(4.5, 6.0)), violated(cfg), settings=SEARCH)
+    rows, ok = evaluate(cfg, ex)
+    early = rows["spurious"][~ok] > 0
+    missed = (np.nan_to_num(rows["t_takeoff"][~ok], nan=np.inf)
+              < np.nan_to_num(rows["t_latch"][~ok], nan=np.inf))
+    assert (early | missed).all()
+
+
+# --- Prop. 2 (FF tracking, hover) ------------------------------------------------------------
+
+PROP2_COUNTEREXAMPLE = (
+    "Prop. 2 fails with the paper's FF gains: from hover with x̃0 = −0.54 m, z̃0 = 0.09 m, "
+    "θ̃0 = 0.013 rad, λx = 0.505, λz = 0.634 (run 3 of sweeps/claims/prop2_ff_tracking.toml) "
+    "the x–θ loop oscillates with a growing amplitude (period ≈ 2 s; |x̃| 0.05 → 0.14 m, "
+    "|θ̃| 0.05 → 0.15 rad from 4 s to 9 s): K_D = 1 puts the attitude loop's slow pole at "
+    "≈ −1/K_D = −1 rad/s, too slow for the nested-saturation outer loop; the proposition "
+    "asks K_D < K_D*.")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=PROP2_COUNTEREXAMPLE)
+def test_prop2_ff_tracking_holds_with_the_papers_gains():
+    cfg = load("prop2_ff_tracking")
+    check_holds(cfg, batches(cfg), KNOWN)
+
+
+@pytest.mark.slow
+def test_prop2_negative_control_attitude_error_beyond_r_theta():
+    # θ̃0 up to 1 rad, far outside any R_θ: the vehicle drops or leaves the tube.
+    cfg = load("prop2_ff_tracking")
+    find(batches(cfg, init_theta=(0.8, 1.0)), violated(cfg), settings=SEARCH)
+
+
+# --- Landing ---------------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_landing_transitions_hold_on_their_restriction_set():
+    cfg = load("landing_transitions")
+    check_holds(cfg, batches(cfg))
+
+
+@pytest.mark.slow
+def test_landing_negative_control_initial_error_outside_the_set_hits_the_wrong_foot():
+    # The landing's set starts level at 1.5 m. Started 0.4 m lower and tilted −0.3 to −0.5 rad
+    # (an initial error far outside it), the foot P1 touches first: a mirror contact, outside
+    # the model. (The landing resists much else: noise up to 9 N, β up to 1.5 m, λz up to 10
+    # and a 3 m/s descent all still give FF -> LL.)
+    cfg = load("landing_transitions")
+    ex = find(batches(cfg, init_theta=(-0.5, -0.3), init_z=(-0.42, -0.38)), violated(cfg),
+              settings=SEARCH)
+    rows, ok = evaluate(cfg, ex)
+    assert (rows["status"][~ok] != 0).all()
