@@ -1,82 +1,87 @@
 """Throughput of the sweep engine on the nominal take-off sweep (closed loop, sensor noise,
-all metrics): run-steps/s and runs/s versus batch size and precision, compile time apart.
+all metrics) next to the floor (bare FF RK4 rollout), versus batch size, precision, scan
+unroll and device count; compile time apart.
 
     python benchmarks/throughput.py [--batches 256 1024 4096] [--precision float32 float64]
-                                    [--t-final 2.0] [--repeats 3]
+                                    [--unroll 1] [--devices N] [--t-final 2.0] [--repeats 3]
 
-Prints one JSON object per line (device kind first); times are medians with min and max over
-the repeats, each call fenced by block_until_ready.
+--devices N splits the host CPU into N XLA devices (one per core is the CLI's default) and
+shards each chunk over them. Prints one JSON object per line (machine first); times are
+medians with min and max over the repeats, each call fenced by block_until_ready; compile
+time is lower().compile() on its own. The ratio engine / floor is the cost per run-step of
+the hybrid machinery (guards, events, supervisor, references, metrics).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import statistics
+import os
+import sys
 import time
 
-import jax
-
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
-
-from quadhybrid.config import parse_config  # noqa: E402
-from quadhybrid.sweep import make_chunk_fn  # noqa: E402
-
-CONFIG = """
-[sweep]
-maneuver = "takeoff"
-runs = {runs}
-chunk = {runs}
-precision = "{precision}"
-t_final = {t_final}
-dt = 0.001
-[design]
-sigma1 = 0.5
-sigma2 = 1.0
-[uncertainty]
-lam_x = {{ dist = "uniform", low = 0.5, high = 1.5 }}
-lam_z = {{ dist = "uniform", low = 0.5, high = 1.5 }}
-lam_h = {{ dist = "uniform", low = 6.0, high = 12.0 }}
-noise_uniform = 0.5
-"""
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batches", type=int, nargs="+", default=[256, 1024, 4096])
     ap.add_argument("--precision", nargs="+", default=["float32", "float64"])
+    ap.add_argument("--unroll", type=int, nargs="+", default=[1])
+    ap.add_argument("--devices", type=int, default=1)
     ap.add_argument("--t-final", type=float, default=2.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-floor", action="store_true")
     args = ap.parse_args()
-    dev = jax.devices()[0]
-    print(json.dumps({"device_kind": dev.device_kind, "platform": dev.platform,
-                      "devices": len(jax.devices()), "jax": jax.__version__}), flush=True)
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", args.devices)
+    import _common as c
+    import jax.numpy as jnp
+    import numpy as np
+
+    from quadhybrid.params import paper_params
+
+    c.emit({"bench": "machine", **c.machine()})
+    n_dev = len(jax.local_devices())
     for precision in args.precision:
+        dtype = jnp.float64 if precision == "float64" else jnp.float32
         for B in args.batches:
-            cfg = parse_config(CONFIG.format(runs=B, precision=precision, t_final=args.t_final))
-            n_dev = len(jax.local_devices())
-            fn, sim = make_chunk_fn(cfg, n_dev)
-            dtype = jnp.float64 if precision == "float64" else jnp.float32
-            idx = jnp.arange(B, dtype=jnp.int32)
-            u = jnp.zeros((B, 0), dtype)
-            t0 = time.perf_counter()
-            compiled = jax.jit(fn).lower(idx, u).compile()
-            t_compile = time.perf_counter() - t0
-            times = []
-            for r in range(args.repeats):
+            B = -(-B // n_dev) * n_dev
+            for unroll in args.unroll:
+                cfg = c.takeoff_config(B, precision, t_final=args.t_final)
+                from quadhybrid.sweep import make_chunk_fn
+
+                fn, sim = make_chunk_fn(cfg, n_dev, unroll=unroll)
+                idx = jnp.arange(B, dtype=jnp.int32)
+                u = jnp.zeros((B, 0), dtype)
                 t0 = time.perf_counter()
-                jax.block_until_ready(compiled(idx + r * B, u))
-                times.append(time.perf_counter() - t0)
-            med = statistics.median(times)
-            steps = B * sim.n_steps
-            print(json.dumps({
-                "bench": "throughput", "precision": precision, "batch": B,
-                "steps": sim.n_steps, "compile_s": round(t_compile, 2),
-                "run_s_median": round(med, 4), "run_s_min": round(min(times), 4),
-                "run_s_max": round(max(times), 4),
-                "run_steps_per_s": round(steps / med), "runs_per_s": round(B / med, 1),
-            }), flush=True)
+                compiled = fn.lower(idx, u).compile()
+                t_compile = time.perf_counter() - t0
+                med, lo, hi, _ = c.timed(lambda: jax.block_until_ready(compiled(idx, u)),
+                                         args.repeats)
+                steps = B * sim.n_steps
+                row = {"bench": "throughput", "precision": precision, "batch": B,
+                       "unroll": unroll, "devices": n_dev, "steps": sim.n_steps,
+                       "compile_s": round(t_compile, 2), "run_s_median": round(med, 4),
+                       "run_s_min": round(lo, 4), "run_s_max": round(hi, 4),
+                       "run_steps_per_s": round(steps / med), "runs_per_s": round(B / med, 1)}
+                if not args.no_floor and unroll == args.unroll[0]:
+                    p = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)),
+                                               paper_params(dtype))
+                    xi0 = jnp.asarray(np.tile([0.1, 0, 1.4, 0, 0.05, 0], (B, 1)), dtype)
+                    if n_dev > 1:  # the floor sharded like the engine's chunk
+                        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+                        sh = NamedSharding(Mesh(np.asarray(jax.local_devices()), ("runs",)),
+                                           PartitionSpec("runs"))
+                        p, xi0 = jax.device_put((p, xi0), sh)
+                    floor = c.floor_fn(sim.n_steps, cfg.dt, dtype)
+                    fc = floor.lower(p, xi0).compile()
+                    fmed, flo, fhi, _ = c.timed(lambda: jax.block_until_ready(fc(p, xi0)),
+                                                args.repeats)
+                    row.update({"floor_run_steps_per_s": round(steps / fmed),
+                                "floor_s_median": round(fmed, 4),
+                                "engine_over_floor": round(med / fmed, 1)})
+                c.emit(row)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,152 @@
+"""Shared inputs of the benchmarks: the nominal take-off sweep config, its per-run inputs as
+plain numpy arrays (what a peer implementation receives) and the engine's own metrics.
+
+Every peer gets exactly the engine's sampled parameters and force-sensor noise: the noise of
+run i at sample k is NoisySensor.noise(fold_in(sim_key_i, k)), as the engine draws it, held
+constant over the step [k dt, (k+1) dt).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from quadhybrid.config import parse_config  # noqa: E402
+from quadhybrid.sweep import build_run_inputs, make_chunk_fn  # noqa: E402
+
+TAKEOFF = """
+[sweep]
+maneuver = "takeoff"
+runs = {runs}
+chunk = {chunk}
+seed = {seed}
+precision = "{precision}"
+t_final = {t_final}
+dt = {dt}
+[tube]
+x = 0.15
+z = 0.05
+theta = 0.15
+[design]
+sigma1 = 0.5
+sigma2 = 1.0
+[uncertainty]
+lam_x = {{ dist = "uniform", low = 0.5, high = 1.5 }}
+lam_z = {{ dist = "uniform", low = 0.5, high = 1.5 }}
+lam_h = {{ dist = "uniform", low = 6.0, high = 12.0 }}
+beta = {{ dist = "uniform", low = 0.98, high = 1.02 }}
+noise_uniform = 0.5
+"""
+
+
+def takeoff_config(runs, precision="float32", t_final=2.0, dt=0.001, chunk=None, seed=0):
+    """The nominal take-off sweep (noisy closed loop, |n| <= 0.5 N < sigma2 = 1 N)."""
+    return parse_config(TAKEOFF.format(runs=runs, chunk=chunk or runs, seed=seed,
+                                       precision=precision, t_final=t_final, dt=dt))
+
+
+def run_inputs(cfg, indices):
+    """Per-run inputs as numpy arrays: lam_x, lam_z, lam_h, beta (B,), noise (B, n_steps) [N],
+    and the shared paper parameters/design as a dict of Python floats."""
+    n_steps = int(round(cfg.t_final / cfg.dt))
+
+    def one(i):
+        params, ctrl, sensor, mode0, xi0, _, key, s = build_run_inputs(cfg, i)
+        ks = jax.vmap(lambda k: jax.random.fold_in(key, k))(jnp.arange(n_steps))
+        noise = jax.vmap(lambda k: sensor.noise(k, xi0.dtype))(ks)
+        return s, noise
+
+    s, noise = jax.jit(jax.vmap(one))(jnp.asarray(indices, jnp.int32))
+    out = {k: np.asarray(v) for k, v in s.items()}
+    out["noise"] = np.asarray(noise)
+    return out
+
+
+def engine(cfg, n_devices=1):
+    """(compiled chunk fn, SimConfig): the engine's sweep program for chunks of cfg.chunk."""
+    fn, sim = make_chunk_fn(cfg, n_devices)
+    B = cfg.chunk
+    dtype = jnp.float64 if cfg.precision == "float64" else jnp.float32
+    idx = jnp.arange(B, dtype=jnp.int32)
+    u = jnp.zeros((B, 0), dtype)
+    t0 = time.perf_counter()
+    compiled = fn.lower(idx, u).compile()
+    return compiled, sim, time.perf_counter() - t0
+
+
+def engine_metrics(out):
+    """The comparable metrics of an engine chunk: err_max (B, 3) [m, m, rad], mode sequences
+    (list of tuples of (from, to)), transition times (list of lists)."""
+    out = jax.device_get(out)
+    seqs, times = [], []
+    for i in range(out["tr_count"].shape[0]):
+        n = min(int(out["tr_count"][i]), out["tr_t"].shape[1])
+        seqs.append(tuple((int(out["tr_from"][i, j]), int(out["tr_to"][i, j])) for j in range(n)))
+        times.append([float(out["tr_t"][i, j]) for j in range(n)])
+    return {"err_max": np.asarray(out["err_max"]), "seq": seqs, "t": times,
+            "status": np.asarray(out["status"])}
+
+
+def timed(fn, repeats=3):
+    """Median, min, max wall time [s] of fn() over `repeats` calls (fn blocks itself)."""
+    ts = []
+    res = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        res = fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts), min(ts), max(ts), res
+
+
+def machine():
+    dev = jax.devices()[0]
+    return {"device_kind": dev.device_kind, "platform": dev.platform,
+            "devices": len(jax.devices()), "jax": jax.__version__,
+            "cpu": platform.processor() or platform.machine(), "python": platform.python_version()}
+
+
+def emit(obj):
+    print(json.dumps(obj), flush=True)
+
+
+def floor_fn(n_steps, dt, dtype):
+    """The floor: the bare FF rollout, RK4 of eq. (2) (model.flow_ff) under a PD hover law,
+    no guards, no supervisor, no metrics, in the engine's formulation (per-run function,
+    vmapped over the batch, lax.scan over the steps, nothing stored). fn(params (B,),
+    xi0 (B, 6)) -> final state (B, 6)."""
+    from quadhybrid import model
+    from quadhybrid import trig
+
+    def hover(xi, p):
+        v = p.vehicle
+        x, xd, z, zd, th, thd = xi
+        f_sum = (v.m * v.g - 4.0 * (z - 1.5) - 3.0 * zd) / trig.cos(th)
+        f_diff = -(20.0 * th + 4.0 * thd + 0.2 * xd + 0.05 * x)
+        return jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2])
+
+    def run(p, xi):
+        h = jnp.asarray(dt, dtype)
+
+        def f(x):
+            return model.flow_ff(x, hover(x, p), p)
+
+        def step(x, _):
+            k1 = f(x)
+            k2 = f(x + h / 2 * k1)
+            k3 = f(x + h / 2 * k2)
+            k4 = f(x + h * k3)
+            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+        return lax.scan(step, xi, None, length=n_steps)[0]
+
+    from jax import lax
+
+    return jax.jit(jax.vmap(run))

@@ -1,0 +1,128 @@
+"""The engine against its peers on the same noisy closed loop (the nominal take-off sweep),
+same dt, same inputs (parameters and the exact force-sensor noise), same metrics, in one
+process: (a) scipy solve_ivp per run in a Python loop, integrating between noise samples with
+events and resets; (b) numpy vectorised over runs (hand-written fixed-step RK4); (c) diffrax,
+vmapped, with its events and a restart loop. Agreement is checked first (mode sequences
+equal, tube errors within tolerance), then runs/s are compared.
+
+    python benchmarks/peers.py [--precision float64] [--batch 1024] [--scipy-runs 4]
+                               [--diffrax-batch 256] [--repeats 3] [--devices 1]
+
+Prints JSON lines: the machine, one agreement line per peer, one timing line per runner, and
+the ratios engine runs/s / peer runs/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--precision", default="float64", choices=["float32", "float64"])
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--scipy-runs", type=int, default=4)
+    ap.add_argument("--diffrax-batch", type=int, default=256)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--devices", type=int, default=1)
+    ap.add_argument("--t-final", type=float, default=2.0)
+    ap.add_argument("--skip", nargs="*", default=[], choices=["scipy", "numpy", "diffrax"])
+    args = ap.parse_args()
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", args.devices)
+    import _common as c
+    import jax.numpy as jnp
+    import numpy as np
+    import peer_numpy
+
+    c.emit({"bench": "machine", **c.machine()})
+    B = args.batch
+    n_dev = len(jax.local_devices())
+    cfg = c.takeoff_config(B, args.precision, t_final=args.t_final)
+    n_steps = int(round(cfg.t_final / cfg.dt))
+    dtype = jnp.float64 if args.precision == "float64" else jnp.float32
+    inp = c.run_inputs(cfg, range(B))
+    from quadhybrid.sweep import make_chunk_fn
+
+    fn, _ = make_chunk_fn(cfg, n_dev)
+    idx = jnp.arange(B, dtype=jnp.int32)
+    u = jnp.zeros((B, 0), dtype)
+    t0 = time.perf_counter()
+    compiled = fn.lower(idx, u).compile()
+    t_compile = time.perf_counter() - t0
+    med, lo, hi, out = c.timed(lambda: jax.block_until_ready(compiled(idx, u)), args.repeats)
+    ref = c.engine_metrics(out)
+    rates = {"engine": B / med}
+    c.emit({"bench": "peers", "runner": "engine", "precision": args.precision, "runs": B,
+            "devices": n_dev, "compile_s": round(t_compile, 2), "run_s_median": round(med, 4),
+            "run_s_min": round(lo, 4), "run_s_max": round(hi, 4),
+            "runs_per_s": round(B / med, 2), "run_steps_per_s": round(B * n_steps / med)})
+    # Tolerances: the peers share the engine's arithmetic up to library trig and event
+    # localisation, so float64 tube errors agree to ~1e-12 (numpy), ~1e-8 (scipy's RK45 at
+    # rtol 1e-10 vs RK4 at dt), float32 to ~1e-6.
+    tol = {"numpy": 1e-9 if args.precision == "float64" else 1e-4, "scipy": 1e-6,
+           "diffrax": 1e-6 if args.precision == "float64" else 1e-4}
+    np_dtype = np.float64 if args.precision == "float64" else np.float32
+
+    def agree(name, peer, idx_runs):
+        a = peer_numpy.compare(ref, peer, idx_runs)
+        a["ok"] = bool(a["same_sequence"] == 1.0 and max(a["max_derr"].values()) <= tol[name])
+        a["tolerance"] = tol[name]
+        c.emit({"bench": "agreement", "runner": name, **a})
+        return a["ok"]
+
+    if "numpy" not in args.skip:
+        med_n, lo_n, hi_n, res = c.timed(
+            lambda: peer_numpy.run_numpy(inp, cfg.dt, n_steps, dtype=np_dtype),
+            max(1, args.repeats - 2))
+        ok = agree("numpy", res, range(B))
+        rates["numpy"] = B / med_n
+        c.emit({"bench": "peers", "runner": "numpy", "precision": args.precision, "runs": B,
+                "run_s_median": round(med_n, 3), "run_s_min": round(lo_n, 3),
+                "run_s_max": round(hi_n, 3), "runs_per_s": round(B / med_n, 2),
+                "run_steps_per_s": round(B * n_steps / med_n), "agrees": ok})
+    if "scipy" not in args.skip:
+        k = args.scipy_runs
+        sub = {key: (v[:k] if hasattr(v, "shape") and v.shape[:1] == (B,) else v)
+               for key, v in inp.items()}
+        t0 = time.perf_counter()
+        res = peer_numpy.run_scipy(sub, cfg.dt, n_steps)
+        ts = time.perf_counter() - t0
+        ok = agree("scipy", res, range(k))
+        rates["scipy"] = k / ts
+        c.emit({"bench": "peers", "runner": "scipy", "precision": "float64", "runs": k,
+                "run_s": round(ts, 2), "runs_per_s": round(k / ts, 4), "agrees": ok})
+    if "diffrax" not in args.skip:
+        import peer_diffrax
+
+        Bd = min(args.diffrax_batch, B)
+        sub = {key: (v[:Bd] if hasattr(v, "shape") and v.shape[:1] == (B,) else v)
+               for key, v in inp.items()}
+        dfn = peer_diffrax.make_diffrax(cfg)
+        dargs = peer_diffrax.diffrax_inputs(sub, args.precision)
+        t0 = time.perf_counter()
+        dc = dfn.lower(*dargs).compile()
+        dcomp = time.perf_counter() - t0
+        call = (lambda: jax.block_until_ready(dc(*dargs))) if args.precision == "float64" \
+            else (lambda: jax.block_until_ready(peer_diffrax._X64Off(dc)(*dargs)))
+        med_d, lo_d, hi_d, dout = c.timed(call, args.repeats)
+        ok = agree("diffrax", peer_diffrax.diffrax_metrics(dout), range(Bd))
+        rates["diffrax"] = Bd / med_d
+        c.emit({"bench": "peers", "runner": "diffrax", "precision": args.precision, "runs": Bd,
+                "compile_s": round(dcomp, 2), "run_s_median": round(med_d, 3),
+                "run_s_min": round(lo_d, 3), "run_s_max": round(hi_d, 3),
+                "runs_per_s": round(Bd / med_d, 2),
+                "run_steps_per_s": round(Bd * n_steps / med_d), "agrees": ok})
+    c.emit({"bench": "ratios", "precision": args.precision,
+            **{f"engine_over_{k}": round(rates["engine"] / v, 1)
+               for k, v in rates.items() if k != "engine"}})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,91 @@
+"""Scaling through the sweep CLI: wall time and peak RSS versus the number of runs (time
+should be linear, memory flat), and versus the number of host CPU devices.
+
+    python benchmarks/scaling.py [--runs 1000 10000 100000] [--devices 1 2 4]
+                                 [--device-runs 4000] [--chunk 4096]
+
+Each point is a fresh `python -m quadhybrid.cli sweep` process on the nominal take-off sweep
+(float32) into a temporary directory, with a persistent compilation cache shared by the
+points (so compile time, reported by the first point, does not pollute the others); peak RSS
+is the child's ru_maxrss (os.wait4). Predicted time = runs / (runs/s of the largest point's
+run phase) + the fixed cost of the smallest point. Prints JSON lines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+def sweep(cfg_text, runs, chunk, env, tmp):
+    path = os.path.join(tmp, f"cfg_{runs}.toml")
+    with open(path, "w") as f:
+        f.write(cfg_text)
+    out = os.path.join(tmp, f"out_{runs}_{time.time_ns()}")
+    t0 = time.perf_counter()
+    p = subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", "sweep", path, "--out", out,
+                          "--runs", str(runs), "--chunk", str(chunk)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+    _, status, ru = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    log = p.stdout.read().decode()
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise SystemExit(f"sweep of {runs} runs failed:\n{log}")
+    return wall, ru.ru_maxrss / 1024  # MiB (Linux reports KiB)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, nargs="+", default=[1000, 10000, 100000])
+    ap.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4])
+    ap.add_argument("--device-runs", type=int, default=4000)
+    ap.add_argument("--chunk", type=int, default=4096)
+    args = ap.parse_args()
+    import _common as c
+
+    c.emit({"bench": "machine", **c.machine(), "cpu_count": os.cpu_count()})
+    cfg_text = c.TAKEOFF.format(runs=1000, chunk=args.chunk, seed=0, precision="float32",
+                                t_final=2.0, dt=0.001)
+    with tempfile.TemporaryDirectory() as tmp:
+        env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=os.path.join(tmp, "cache"),
+                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1",
+                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+        # Warm the cache (compile) with the default device count.
+        wall0, rss0 = sweep(cfg_text, min(args.chunk, args.runs[0]), args.chunk, env, tmp)
+        c.emit({"bench": "scaling_warmup", "runs": min(args.chunk, args.runs[0]),
+                "wall_s": round(wall0, 2), "peak_rss_mib": round(rss0)})
+        points = []
+        for n in sorted(args.runs):
+            wall, rss = sweep(cfg_text, n, args.chunk, env, tmp)
+            points.append((n, wall))
+            c.emit({"bench": "scaling_runs", "runs": n, "chunk": args.chunk,
+                    "wall_s": round(wall, 2), "peak_rss_mib": round(rss),
+                    "runs_per_s": round(n / wall, 1)})
+        if len(points) >= 2:
+            (n0, w0), (n1, w1) = points[0], points[-1]
+            rate = (n1 - n0) / (w1 - w0)
+            fixed = w0 - n0 / rate
+            for n, w in points:
+                pred = fixed + n / rate
+                c.emit({"bench": "scaling_prediction", "runs": n, "wall_s": round(w, 2),
+                        "predicted_s": round(pred, 2), "ratio": round(w / pred, 3),
+                        "marginal_runs_per_s": round(rate, 1), "fixed_s": round(fixed, 2)})
+            c.emit({"bench": "scaling_extrapolation", "runs": 1_000_000,
+                    "predicted_s": round(fixed + 1e6 / rate, 1)})
+        for d in args.devices:
+            e = dict(env, QUADHYBRID_CPU_DEVICES=str(d))
+            sweep(cfg_text, min(args.chunk, args.device_runs), args.chunk, e, tmp)  # compile
+            wall, rss = sweep(cfg_text, args.device_runs, args.chunk, e, tmp)
+            c.emit({"bench": "scaling_devices", "devices": d, "runs": args.device_runs,
+                    "wall_s": round(wall, 2), "runs_per_s": round(args.device_runs / wall, 1),
+                    "peak_rss_mib": round(rss)})
+
+
+if __name__ == "__main__":
+    main()
