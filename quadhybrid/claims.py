@@ -123,6 +123,16 @@ def claim_rule(cfg) -> dict:
     return d
 
 
+def decided(n: int, k: int, rule: dict) -> str | None:
+    """The sequential rule after n runs with k violations: "counterexample", "bound reached"
+    (zero violations and the one-sided bound below p_max) or None (go on)."""
+    if k > 0:
+        return "counterexample"
+    if upper_bound(0, n, rule["confidence"]) < rule["p_max"]:
+        return "bound reached"
+    return None
+
+
 def verdict(k: int, n: int, p_max: float, confidence: float) -> tuple[str, float]:
     """(verdict, one-sided upper bound of P(violation)): "fails" with a counterexample,
     "holds" when the bound is below p_max, else "inconclusive" (too few runs)."""
@@ -192,11 +202,8 @@ def run_claim(cfg, runs: int | None = None, sequential: bool | None = None,
         n += m
         if progress is not None:
             progress(n, k)
-        if seq and k > 0:
-            stopped = "counterexample"
-            break
-        if seq and upper_bound(0, n, rule["confidence"]) < rule["p_max"]:
-            stopped = "bound reached"
+        if seq and decided(n, k, rule):
+            stopped = decided(n, k, rule)
             break
     v, bound = verdict(k, n, rule["p_max"], rule["confidence"])
     return ClaimResult(name=cfg.name or prop, property=prop, runs=n,

@@ -215,8 +215,7 @@ def _cmd_sweep(args) -> int:
             ok = claims.property_holds(rule["property"], rows, cfg)
             seen["n"] += len(ok)
             seen["k"] += int((~ok).sum())
-            return seen["k"] > 0 or claims.upper_bound(0, seen["n"], rule["confidence"]) \
-                < rule["p_max"]
+            return claims.decided(seen["n"], seen["k"], rule) is not None
 
     ran, n_chunks = runner.run_sweep(cfg, args.out, force=args.force,
                                      process_id=args.process_id,

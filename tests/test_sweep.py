@@ -50,8 +50,6 @@ def cli(*args, env=None, **kw):
 
 def run_sweep_text(tmp_path, env, text):
     """Run a sweep from config text into tmp_path/out: (summary dict, dataset columns)."""
-    import json
-
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=env)
     assert r.returncode == 0, r.stderr
@@ -220,8 +218,6 @@ def test_same_results_on_four_devices(reference_sweep, tmp_path, cache_env):
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out), env=env)
     assert r.returncode == 0, r.stderr
-    import json
-
     assert len(json.loads((out / "manifest.json").read_text())["versions"]["devices"]) == 4
     got = dataset(out)
     # Every discrete outcome and every simulated time is bit-identical to one device's.
@@ -303,8 +299,6 @@ def test_two_processes_share_one_directory(reference_sweep, tmp_path, cache_env)
     assert_same(dataset(out), ref)
     r = cli("report", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
-    import json
-
     a = json.loads((out / "summary.json").read_text())
     b = json.loads((reference_sweep[0] / "summary.json").read_text())
     assert a["overall"] == b["overall"] and a["cell_results"] == b["cell_results"]
