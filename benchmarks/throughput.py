@@ -34,7 +34,9 @@ def main():
     args = ap.parse_args()
     import jax
 
-    jax.config.update("jax_num_cpu_devices", args.devices)
+    from quadhybrid.devices import configure
+
+    configure(args.devices)  # as the CLI: this many CPU devices, no FMA contraction
     import _common as c
     import jax.numpy as jnp
     import numpy as np

@@ -14,19 +14,8 @@ class UsageError(Exception):
 
 
 def _setup_jax(precision: str):
-    import os
-
     import jax
 
-    # Use every core: XLA runs one CPU device on about one core, so the CLI splits the host
-    # into one CPU device per core (results are bit-identical for any device count). An
-    # explicit XLA_FLAGS device count or QUADHYBRID_CPU_DEVICES wins.
-    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-        n = int(os.environ.get("QUADHYBRID_CPU_DEVICES", os.cpu_count() or 1))
-        try:
-            jax.config.update("jax_num_cpu_devices", max(1, n))
-        except RuntimeError:  # the backend is already up (an embedding program): keep it
-            pass
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
@@ -319,18 +308,19 @@ def _cmd_replay(args) -> int:
     stored = {k: v[0] for k, v in table.slice(int(hit[0]), 1).to_pydict().items()}
     qt = qmc_table(cfg)
     dtype = np.float64 if cfg.precision == "float64" else np.float32
-    # The sweep's own program: the same chunk width and device count (from the manifest),
-    # filled with copies of run K. (A batch of one compiles to scalar code whose library
-    # sin/cos round differently in the last bit.)
+    # The sweep's own program, the same chunk width, filled with copies of run K. Any device
+    # count gives the same bits when FMA contraction is off on both sides (quadhybrid.devices).
     import json
     import os
 
+    from .devices import NO_FMA_FLAG
+
     with open(os.path.join(args.dir, "manifest.json")) as f:
-        n_dev_sweep = len(json.load(f)["versions"]["devices"])
-    n_dev = min(n_dev_sweep, len(jax.local_devices()))
-    if n_dev != n_dev_sweep:
-        print(f"note: the sweep ran on {n_dev_sweep} devices, this replay on {n_dev}: "
+        swept_flags = json.load(f)["versions"].get("xla_flags", "")
+    if (NO_FMA_FLAG in swept_flags) != (NO_FMA_FLAG in os.environ.get("XLA_FLAGS", "")):
+        print(f"note: the sweep and this replay differ in {NO_FMA_FLAG} (FMA contraction): "
               "continuous metrics may differ in the last bits")
+    n_dev = len(jax.local_devices())
     width = math.ceil(cfg.chunk / n_dev) * n_dev
     idx = np.full(width, args.run)
     u = np.zeros((width, 0)) if qt is None else qt[idx % cfg.runs]
@@ -464,6 +454,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # Before anything touches JAX (reading a config builds arrays, which starts the backend).
+    from .devices import configure
+
+    configure()  # one CPU device per core, no FMA contraction (bit-identical for any count)
     try:
         return args.func(args)
     except (UsageError, ValueError, FileNotFoundError) as err:

@@ -133,7 +133,7 @@ def _ff_anchored(anchor, t, params):
     initial jerk j_x fades over T_j (C∞; τ = t − t0)."""
     t0, x0, xd0, z0, zd0, ax, az, jx, tj = anchor
     tau = t - t0
-    e = jnp.exp(-tau / tj)
+    e = trig.exp(-tau / tj)
     fade = jnp.stack([tj * (0.5 * tau**2 - tj * tau + tj**2 * (1 - e)),  # ∫∫ T(1 − e^{−τ/T})
                       tj * (tau - tj * (1 - e)), tj * (1 - e), e, -e / tj])
     x_jet = polynomial_jet((x0, xd0, 0.5 * ax), tau) + jx * fade

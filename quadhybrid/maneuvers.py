@@ -119,7 +119,7 @@ def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
     D = v.m * v.g + v.m * zdd + n.lam_z0 * zd         # Sec. IV-B denominator (λz0: typo fixed)
     Nd, Ndd = v.m * x3 + n.lam_x0 * xdd, v.m * x4 + n.lam_x0 * x3
     Dd, Ddd = v.m * z3 + n.lam_z0 * zdd, v.m * z4 + n.lam_z0 * z3
-    th = jnp.arctan2(N, D)                            # Sec. IV-B, θ*
+    th = trig.atan2(N, D)                            # Sec. IV-B, θ*
     R = N**2 + D**2
     num = Nd * D - N * Dd
     thd = num / R

@@ -52,7 +52,8 @@ def _versions() -> dict:
 
     return {"quadhybrid": __version__, "jax": jax.__version__, "numpy": np.__version__,
             "devices": [str(d) for d in jax.devices()],
-            "process_count": jax.process_count()}
+            "process_count": jax.process_count(),
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}  # the no-FMA flag: quadhybrid.devices
 
 
 def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:

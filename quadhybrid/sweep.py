@@ -273,9 +273,9 @@ def _make_chunk_fn(cfg: SweepConfig, n_devices: int, given: bool, unroll: int = 
     if n_devices == 1:
         return jax.jit(local), sim_cfg
     # Several devices: a 1-D mesh; each device runs its share with its own (local) event
-    # conditions. Per-run simulation outcomes are bit-identical to one device's; continuous
-    # monitor metrics can differ in the last bits, because the multi-device program's
-    # library sin/cos are compiled differently (see README, "Determinism").
+    # conditions. XLA fuses this program differently from the one-device program, so its
+    # results equal one device's bit for bit only without FMA contraction (quadhybrid.devices;
+    # README, "Determinism").
     from jax.sharding import Mesh, PartitionSpec as P
 
     mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))

@@ -1,16 +1,17 @@
-"""sin, cos, tan for the engine: XLA's library calls by default, or explicit polynomial
-arithmetic in jnp (opt-in: QUADHYBRID_POLY_TRIG=1 in the environment, or use_library(False)).
+"""sin, cos, tan, exp and atan2 for the engine: XLA's library functions by default, or explicit
+polynomial arithmetic in jnp (opt-in: QUADHYBRID_POLY_TRIG=1 in the environment, or
+use_library(False)).
 
-Why the polynomials exist: XLA compiles its library sin/cos differently in single- and
-multi-device programs, which makes continuous metrics depend in the last bits on the device
-count (README, "Determinism"). Written as multiplies and adds after a Cody–Waite range
-reduction they give the same bits in any program (a 16-run take-off on 1 and 4 devices:
-every output identical). They are not the default because they cost compile time (a sweep
-program: 55 s instead of 31 s on 2 CPU cores) for an 8 % faster run, and because exp and
-atan2 (the FF reference, eq. 12's θ*) remain library calls with the same last-bit effect
-(seen once in 48 runs on 4 devices), so the opt-in is not yet a guarantee.
+Why the polynomials exist: written as multiplies and adds, a result depends only on IEEE
+arithmetic, not on how XLA implements its library functions (which changes with the XLA
+version and the instruction set). They are not what makes a sweep independent of its device
+count: that was FMA contraction, and the CLI turns it off (quadhybrid.devices; with it off
+the library functions agree on 1 and 4 devices too). They are opt-in because they cost
+compile time (a sweep program: 47 s instead of 21 s on 2 CPU cores) for an 8 % faster run.
 
-Accuracy: the kernels are fdlibm's (float64: __kernel_sin/__kernel_cos, degree 13/14 on
+Accuracy of exp (Cephes exp/expf, Cody–Waite reduction by ln 2): within 2 ulp (float64) and
+1 ulp (float32); atan2 (Cephes atan/atanf with quadrant logic): 1 ulp and 3 ulp.
+Accuracy of sin/cos: the kernels are fdlibm's (float64: __kernel_sin/__kernel_cos, degree 13/14 on
 [−π/4, π/4]) and Cephes' (float32: sinf/cosf, degree 7/8), with a three-term reduction by π/2
 that is exact for |x| < 2^20 rad (float64) and |x| < 2^9 rad (float32); within a few ulp of the
 correctly rounded value there (tests/test_trig.py checks against numpy in float64 and the
@@ -29,13 +30,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sin", "cos", "tan", "sincos", "use_library"]
+__all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library"]
 
 _LIBRARY = os.environ.get("QUADHYBRID_POLY_TRIG", "0") != "1"
 
 
 def use_library(flag: bool) -> None:
-    """Trace jnp's library sin/cos (True, the default) or the polynomials (False); affects
+    """Trace jnp's library functions (True, the default) or the polynomials (False); affects
     later traces only."""
     global _LIBRARY
     _LIBRARY = bool(flag)
@@ -114,3 +115,123 @@ def tan(x):
         return jnp.tan(x)
     s, c = sincos(x)
     return s / c
+
+
+# Cephes exp (float64: Padé form, |r| <= ln2/2) and expf (float32: degree-5 polynomial).
+_LN2 = {True: (6.93145751953125e-1, 1.42860682030941723212e-6),
+        False: (0.693359375, -2.12194440e-4)}
+_EXP_P64 = (1.26177193074810590878e-4, 3.02994407707441961300e-2, 9.99999999999999999910e-1)
+_EXP_Q64 = (3.00198505138664455042e-6, 2.52448340349684104192e-3, 2.27265548208155028766e-1,
+            2.00000000000000000009e0)
+_EXP_P32 = (1.9875691500e-4, 1.3981999507e-3, 8.3334519073e-3, 4.1665795894e-2,
+            1.6666665459e-1, 5.0000001201e-1)
+
+
+def _polevl(z, coefs):
+    """Horner with the coefficients from the highest power down (Cephes' order)."""
+    acc = jnp.asarray(coefs[0], z.dtype)
+    for c in coefs[1:]:
+        acc = acc * z + c
+    return acc
+
+
+def _exp_poly(x):
+    wide = x.dtype == jnp.float64
+    lo, hi = (-708.0, 709.0) if wide else (-87.0, 88.0)
+    xc = jnp.clip(jnp.where(jnp.isnan(x), 0, x), lo, hi)
+    k = jnp.floor(xc * 1.4426950408889634 + 0.5)  # 1 / ln 2
+    r = (xc - k * _LN2[wide][0]) - k * _LN2[wide][1]
+    z = r * r
+    if wide:
+        px = r * _polevl(z, _EXP_P64)
+        y = 1 + 2 * (px / (_polevl(z, _EXP_Q64) - px))
+    else:
+        y = _polevl(r, _EXP_P32) * z + r + 1
+    # y * 2^k in two exact halves (k may reach -1022 / 127, beyond one normal power of two).
+    ki = k.astype(jnp.int32)
+    k1 = ki // 2
+    y = y * _pow2(k1, x.dtype) * _pow2(ki - k1, x.dtype)
+    y = jnp.where(x < lo - 50, 0, jnp.where(x > hi, jnp.inf, y))
+    return jnp.where(jnp.isnan(x), x, y)
+
+
+def _pow2(k, dtype):
+    """2**k as a float of dtype, for integer k in the normal exponent range."""
+    if dtype == jnp.float64:
+        bits = (k.astype(jnp.int64) + 1023) << 52
+        return jax.lax.bitcast_convert_type(bits, jnp.float64)
+    return jax.lax.bitcast_convert_type((k + 127) << 23, jnp.float32)
+
+
+@jax.custom_jvp
+def _exp_p(x):
+    return _exp_poly(x)
+
+
+@_exp_p.defjvp
+def _exp_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    y = _exp_p(x)
+    return y, y * dx
+
+
+def exp(x):
+    """e**x (library exp, or Cephes' exp as polynomial arithmetic)."""
+    x = jnp.asarray(x)
+    if _LIBRARY or not jnp.issubdtype(x.dtype, jnp.floating):
+        return jnp.exp(x)
+    return _exp_p(x)
+
+
+# Cephes atan (float64: rational form, with the π/4 and π/2 reductions) and atanf (float32).
+_ATAN_P64 = (-8.750608600031904122785e-1, -1.615753718733365076637e1, -7.500855792314704667340e1,
+             -1.228866684490136173410e2, -6.485021904942025371773e1)
+_ATAN_Q64 = (1.0, 2.485846490142306297962e1, 1.650270098316988542046e2, 4.328810604912902668951e2,
+             4.853903996359136964868e2, 1.945506571482613964425e2)
+_ATAN_P32 = (8.05374449538e-2, -1.38776856032e-1, 1.99777106478e-1, -3.33329491539e-1)
+_MOREBITS = 6.123233995736765886130e-17
+
+
+def _atan_nonneg(a):
+    """atan(a) for a >= 0 (inf allowed)."""
+    wide = a.dtype == jnp.float64
+    big = a > 2.41421356237309504880                            # tan(3π/8)
+    mid = ~big & (a > (0.66 if wide else 0.4142135623730950))   # tan(π/8) in Cephes' atanf
+    r = jnp.where(big, -1 / jnp.where(big, a, 1), jnp.where(mid, (a - 1) / (a + 1), a))
+    y0 = jnp.where(big, np.pi / 2, jnp.where(mid, np.pi / 4, 0.0)).astype(a.dtype)
+    z = r * r
+    if wide:
+        p = z * _polevl(z, _ATAN_P64) / _polevl(z, _ATAN_Q64)
+        extra = jnp.where(big, _MOREBITS, jnp.where(mid, 0.5 * _MOREBITS, 0.0))
+        return y0 + ((r * p + r) + extra)
+    return y0 + (_polevl(z, _ATAN_P32) * z * r + r)
+
+
+def _atan2_poly(y, x):
+    ay, ax = jnp.abs(y), jnp.abs(x)
+    both_inf = jnp.isinf(ay) & jnp.isinf(ax)
+    q = jnp.where(both_inf, 1, ay / jnp.where((ax == 0) & (ay == 0), 1, ax))
+    a = _atan_nonneg(q)                      # atan(|y|/|x|) in [0, π/2]
+    a = jnp.where(jnp.signbit(x), np.pi - a, a)
+    a = jnp.where((ay == 0) & ~jnp.signbit(x), 0, a)
+    return jnp.where(jnp.signbit(y), -a, a).astype(y.dtype)
+
+
+@jax.custom_jvp
+def _atan2_p(y, x):
+    return _atan2_poly(y, x)
+
+
+@_atan2_p.defjvp
+def _atan2_jvp(primals, tangents):
+    (y, x), (dy, dx) = primals, tangents
+    return _atan2_p(y, x), (x * dy - y * dx) / (x * x + y * y)
+
+
+def atan2(y, x):
+    """The angle of (x, y) in (−π, π] (library arctan2, or Cephes' atan with quadrants)."""
+    y, x = jnp.asarray(y), jnp.asarray(x)
+    dtype = jnp.result_type(y, x)
+    if _LIBRARY or not jnp.issubdtype(dtype, jnp.floating):
+        return jnp.arctan2(y, x)
+    return _atan2_p(y.astype(dtype), x.astype(dtype))

@@ -219,19 +219,44 @@ def test_same_results_on_four_devices(reference_sweep, tmp_path, cache_env):
     r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out), env=env)
     assert r.returncode == 0, r.stderr
     assert len(json.loads((out / "manifest.json").read_text())["versions"]["devices"]) == 4
-    got = dataset(out)
-    # Every discrete outcome and every simulated time is bit-identical to one device's.
-    exact = ["run", "cell", "sample", "lam_x", "lam_z", "lam_h", "beta", "noise_uniform",
-             "status", "t_stop", "n_transitions", "mode_sequence", "spurious",
-             "spurious_kinds", "t_takeoff", "t_touchdown", "t_landed", "controller_switches",
-             "supervisor_chatter", "saturation_fraction", "violation"]
-    assert_same({k: got[k] for k in exact}, {k: ref[k] for k in exact})
-    # Known deviation (README, "Determinism"): the monitor's continuous metrics can differ in
-    # the last bits on several devices (library sin/cos/exp/atan2 compiled differently;
-    # F_Z = (F1+F2) cos θ − m g amplifies one ulp of cos ~10x). float32: 1e-5 relative.
-    for k in ("err_x", "err_z", "err_theta", "min_fz_margin_ground", "final_err_x"):
-        np.testing.assert_allclose(np.asarray(got[k], float), np.asarray(ref[k], float),
-                                   rtol=1e-5, atol=1e-7, err_msg=k)
+    # Every column, bit for bit (the CLI compiles without FMA contraction: quadhybrid.devices).
+    assert_same(dataset(out), ref)
+
+
+LANDING_F64 = """
+[sweep]
+maneuver = "landing"
+runs = 24
+chunk = 16
+seed = 5
+precision = "float64"
+t_final = 3.0
+dt = 0.002
+worst = 0
+
+[initial]
+height = 1.5
+
+[uncertainty]
+lam_x = { dist = "uniform", low = 0.5, high = 1.5 }
+beta = { values = [0.9, 1.02] }
+noise_gaussian = { dist = "uniform", low = 0.1, high = 0.6 }
+noise_bias = 0.1
+"""
+
+
+def test_same_results_on_one_and_four_devices_landing_float64(tmp_path, cache_env):
+    # The other maneuver (FF -> contact events), float64 and Gaussian noise (its own draws).
+    cfg = write(tmp_path, LANDING_F64)
+    sets = []
+    for name, extra in (("one", dict(QUADHYBRID_CPU_DEVICES="1")),
+                        ("four", dict(XLA_FLAGS="--xla_force_host_platform_device_count=4"))):
+        out = tmp_path / name
+        r = cli("sweep", str(cfg), "--out", str(out), env=dict(cache_env, **extra))
+        assert r.returncode == 0, r.stderr
+        sets.append(dataset(out))
+    assert len(sets[0]["run"]) == 48 and set(sets[0]["mode_sequence"]) <= {"FF>LL", "FF>TL>LL"}
+    assert_same(sets[0], sets[1])
 
 
 @pytest.mark.slow

@@ -33,3 +33,48 @@ def test_polynomial_derivative_is_the_exact_identity_and_switch_works():
     finally:
         trig.use_library(True)
     assert float(trig.sin(0.3)) == float(jnp.sin(0.3))  # the default is the library's
+
+
+def _ulp_error(got, ref, dtype):
+    """|got − ref| in units of dtype's spacing at ref (ref in float64, the better value)."""
+    return np.abs(np.asarray(got, np.float64) - ref) / np.spacing(np.abs(ref).astype(dtype))
+
+
+def test_polynomial_exp_within_cephes_accuracy():
+    x = np.concatenate([np.linspace(-700.0, 700.0, 200_001), np.linspace(-3.0, 3.0, 100_001)])
+    # Cephes exp: ~1 ulp after Cody–Waite reduction by ln 2; the bound is 2 ulp (float64).
+    assert _ulp_error(jax.jit(trig._exp_poly)(jnp.asarray(x)), np.exp(x), np.float64).max() <= 2
+    x32 = x[np.abs(x) < 87].astype(np.float32)
+    got = jax.jit(trig._exp_poly)(jnp.asarray(x32))
+    assert got.dtype == jnp.float32
+    assert _ulp_error(got, np.exp(x32.astype(np.float64)), np.float32).max() <= 1
+    edge = np.asarray(jax.jit(trig._exp_poly)(jnp.asarray([-np.inf, np.inf, np.nan, -800.0])))
+    assert edge[0] == 0 and edge[1] == np.inf and np.isnan(edge[2]) and edge[3] == 0
+
+
+def test_polynomial_atan2_within_cephes_accuracy_in_every_quadrant():
+    rng = np.random.default_rng(0)
+    y = rng.standard_normal(200_000) * 10.0 ** rng.uniform(-3, 3, 200_000)
+    x = rng.standard_normal(200_000) * 10.0 ** rng.uniform(-3, 3, 200_000)
+    ref = np.arctan2(y, x)
+    assert _ulp_error(jax.jit(trig._atan2_poly)(jnp.asarray(y), jnp.asarray(x)), ref,
+                      np.float64).max() <= 2
+    y32, x32 = y.astype(np.float32), x.astype(np.float32)
+    ref32 = np.arctan2(y32.astype(np.float64), x32.astype(np.float64))
+    assert _ulp_error(jax.jit(trig._atan2_poly)(jnp.asarray(y32), jnp.asarray(x32)), ref32,
+                      np.float32).max() <= 4  # Cephes atanf: ~2 ulp, plus the rounded y/x
+    # Signs, axes and infinities as numpy's (IEEE) atan2.
+    ys = np.asarray([0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, 0.0, 1.0])
+    xs = np.asarray([0.0, 0.0, 0.0, 0.0, np.inf, -np.inf, -1.0, np.inf])
+    np.testing.assert_array_equal(np.asarray(jax.jit(trig._atan2_poly)(ys, xs)),
+                                  np.arctan2(ys, xs))
+
+
+def test_polynomial_exp_atan2_derivatives_are_the_exact_identities():
+    trig.use_library(False)
+    try:
+        assert jax.grad(trig.exp)(0.3) == trig.exp(0.3)
+        gy, gx = jax.grad(trig.atan2, argnums=(0, 1))(0.3, -0.7)
+        assert gy == -0.7 / (0.7**2 + 0.3**2) and gx == -0.3 / (0.7**2 + 0.3**2)
+    finally:
+        trig.use_library(True)

@@ -1,0 +1,50 @@
+"""Host set-up for the sweep engine: how many CPU devices, and no fused multiply-add.
+
+Call `configure()` before JAX's backend starts (the CLI and the benchmarks do; a program that
+embeds quadhybrid may call it first thing). It does two things, each overridable:
+
+- **One CPU device per core.** One XLA CPU device keeps about one core busy, so the host is
+  split into `QUADHYBRID_CPU_DEVICES` (default: the core count) devices and a sweep's chunks
+  are sharded over them. An explicit `--xla_force_host_platform_device_count` in XLA_FLAGS
+  wins.
+- **No FMA contraction on x86-64 CPUs** (`--xla_cpu_max_isa=AVX`). XLA contracts a*b + c
+  into one fused multiply-add wherever the product and the sum land in the same fused kernel,
+  and a program compiled for one device and one for several fuse differently (the
+  several-device pipeline runs the SPMD partitioner first). An FMA rounds once where the
+  separate operations round twice, so the same run gave different last bits on 1 and 4
+  devices (README, "Determinism"). Capping the instruction set at AVX (no FMA3) makes every
+  multiply and add round on its own, so the arithmetic no longer depends on fusion and the
+  dataset is bit-identical for any device count. It costs nothing measurable here
+  (benchmarks/throughput.py: 1.26 M vs 1.11 M run-steps/s float32, 0.75 M vs 0.71 M float64,
+  2 devices). `QUADHYBRID_FMA=1`, or an explicit `--xla_cpu_max_isa` in XLA_FLAGS, keeps
+  XLA's choice. Other CPUs (aarch64) and GPUs keep their FMAs: there the dataset is
+  reproducible for a given device count, and may differ in the last bits across counts.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+
+__all__ = ["configure", "NO_FMA_FLAG"]
+
+NO_FMA_FLAG = "--xla_cpu_max_isa=AVX"
+
+
+def configure(n_devices: int | None = None) -> None:
+    """Set the CPU device count (n_devices, else QUADHYBRID_CPU_DEVICES, else the core count)
+    and the no-FMA flag, unless XLA_FLAGS sets them or JAX's backend is already running (then
+    the process keeps what it has)."""
+    import jax
+
+    flags = os.environ.get("XLA_FLAGS", "")
+    if (platform.machine().lower() in ("x86_64", "amd64")
+            and "xla_cpu_max_isa" not in flags and os.environ.get("QUADHYBRID_FMA") != "1"):
+        os.environ["XLA_FLAGS"] = (flags + " " + NO_FMA_FLAG).strip()
+    if "xla_force_host_platform_device_count" not in flags:
+        n = n_devices or int(os.environ.get("QUADHYBRID_CPU_DEVICES", os.cpu_count() or 1))
+        try:
+            jax.config.update("jax_num_cpu_devices", max(1, n))
+        except RuntimeError:  # the backend is already up (an embedding program): keep it
+            pass
+
