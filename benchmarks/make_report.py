@@ -1,6 +1,6 @@
 """Regenerate benchmarks/REPORT.md (tables, plots, machine description) in one command:
 
-    python benchmarks/make_report.py [--quick] [--from-results]
+    python benchmarks/make_report.py [--quick] [--million] [--from-results]
 
 Runs throughput.py, peers.py, accuracy.py and scaling.py as subprocesses (so each gets its
 own device configuration), keeps their JSON lines in benchmarks/results/ (not committed) and
@@ -52,14 +52,18 @@ PROFILES = {
 }
 SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py",
            "throughput_unroll": "throughput.py", "peers_f64": "peers.py",
-           "peers_f32": "peers.py", "accuracy": "accuracy.py", "scaling": "scaling.py"}
+           "peers_f32": "peers.py", "accuracy": "accuracy.py", "scaling": "scaling.py",
+           "scaling_1m": "scaling.py"}
+# The issue's 1,000,000-run sweep (about half an hour on 2 cores): --million adds it to a
+# profile; its prediction is fitted on the two smaller points only.
+MILLION = {"scaling_1m": ["--runs", "4096", "16384", "1000000", "--devices"]}
 
 
-def run_all(profile):
+def run_all(profile, million=False):
     os.makedirs(RESULTS, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=os.path.dirname(HERE) + os.pathsep
                + os.environ.get("PYTHONPATH", ""))
-    for name, argv in PROFILES[profile].items():
+    for name, argv in {**PROFILES[profile], **(MILLION if million else {})}.items():
         print(f"[make_report] {name}: {SCRIPTS[name]} {' '.join(argv)}", file=sys.stderr,
               flush=True)
         with open(os.path.join(RESULTS, f"{name}.jsonl"), "w") as f:
@@ -211,7 +215,7 @@ def render(profile):
             out.append(f"| {r['runs']:,} | {r['wall_s']} | {fmt(p.get('predicted_s'))} | "
                        f"{r['peak_rss_mib']} | {r['runs_per_s']} |")
         ex = rows("scaling", "scaling_extrapolation")
-        if ex:
+        if ex and not rows("scaling_1m", "scaling_prediction"):  # measured below instead
             out.append(f"\nExtrapolated 1,000,000 runs: {ex[0]['predicted_s']:.0f} s.")
         sd = rows("scaling", "scaling_devices")
         if sd:
@@ -223,6 +227,16 @@ def render(profile):
         ax.loglog([r["runs"] for r in sr], [r["peak_rss_mib"] for r in sr], marker="s",
                   label="peak RSS [MiB]")
         out += _finish(fig, ax, "scaling", "runs", "", "scaling")
+    big = rows("scaling_1m", "scaling_prediction")
+    if big:
+        out += ["", "### The 1,000,000-run sweep (`make_report.py --million`)", "",
+                "Fitted on the two smaller points (fixed cost + computed runs / marginal rate, "
+                "the padded last chunk counted); the largest point checks the prediction.", "",
+                "| runs | wall [s] | predicted [s] | wall / predicted | peak RSS [MiB] | fitted |",
+                "|---|---|---|---|---|---|"]
+        rss = {r["runs"]: r["peak_rss_mib"] for r in rows("scaling_1m", "scaling_runs")}
+        out += [f"| {r['runs']:,} | {r['wall_s']} | {r['predicted_s']} | {r['ratio']} | "
+                f"{rss.get(r['runs'], '—')} | {'yes' if r['fitted'] else 'no'} |" for r in big]
     notes = os.path.join(HERE, "REPORT_NOTES.md")
     if os.path.exists(notes):
         with open(notes) as f:
@@ -236,10 +250,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--from-results", action="store_true")
+    ap.add_argument("--million", action="store_true",
+                    help="also run the 1,000,000-run sweep through the CLI (≈ 30 min here)")
     args = ap.parse_args()
     profile = "quick" if args.quick else "full"
     if not args.from_results:
-        run_all(profile)
+        run_all(profile, args.million)
     render(profile)
 
 

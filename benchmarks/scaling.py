@@ -7,13 +7,18 @@ should be linear, memory flat), and versus the number of host CPU devices.
 Each point is a fresh `python -m quadhybrid.cli sweep` process on the nominal take-off sweep
 (float32) into a temporary directory, with a persistent compilation cache shared by the
 points (so compile time, reported by the first point, does not pollute the others); peak RSS
-is the child's ru_maxrss (os.wait4). Predicted time = runs / (runs/s of the largest point's
-run phase) + the fixed cost of the smallest point. Prints JSON lines.
+is the child's ru_maxrss (os.wait4). Predicted time = fixed cost + computed runs / marginal
+rate, fitted on the points but the largest (when there are three or more, so the largest
+checks the prediction); computed runs count the padded last chunk. Prints JSON lines.
+
+The issue's 1,000,000-run check: `python benchmarks/scaling.py --runs 4096 16384 1000000
+--devices` (about half an hour on 2 cores).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import subprocess
 import sys
@@ -29,12 +34,14 @@ def sweep(cfg_text, runs, chunk, env, tmp):
         f.write(cfg_text)
     out = os.path.join(tmp, f"out_{runs}_{time.time_ns()}")
     t0 = time.perf_counter()
-    p = subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", "sweep", path, "--out", out,
-                          "--runs", str(runs), "--chunk", str(chunk)],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    log = p.stdout.read().decode()
+    with tempfile.TemporaryFile() as logf:  # a file, not a pipe: a long log cannot block
+        p = subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", "sweep", path, "--out",
+                              out, "--runs", str(runs), "--chunk", str(chunk)],
+                             stdout=logf, stderr=subprocess.STDOUT, env=env)
+        _, status, ru = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t0
+        logf.seek(0)
+        log = logf.read().decode()
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f"sweep of {runs} runs failed:\n{log}")
     return wall, ru.ru_maxrss / 1024  # MiB (Linux reports KiB)
@@ -43,7 +50,7 @@ def sweep(cfg_text, runs, chunk, env, tmp):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, nargs="+", default=[1000, 10000, 100000])
-    ap.add_argument("--devices", type=int, nargs="+", default=[1, 2, 4])
+    ap.add_argument("--devices", type=int, nargs="*", default=[1, 2, 4])
     ap.add_argument("--device-runs", type=int, default=4000)
     ap.add_argument("--chunk", type=int, default=4096)
     args = ap.parse_args()
@@ -67,17 +74,27 @@ def main():
             c.emit({"bench": "scaling_runs", "runs": n, "chunk": args.chunk,
                     "wall_s": round(wall, 2), "peak_rss_mib": round(rss),
                     "runs_per_s": round(n / wall, 1)})
-        if len(points) >= 2:
-            (n0, w0), (n1, w1) = points[0], points[-1]
-            rate = (n1 - n0) / (w1 - w0)
-            fixed = w0 - n0 / rate
+        # Fit wall = fixed + computed / rate, where computed counts the padded last chunk
+        # (every chunk is computed at full width), on every point but the largest when there
+        # are three or more: the largest then checks the prediction (issue 5: within ±20 %).
+        def computed(n):
+            return math.ceil(n / args.chunk) * args.chunk
+
+        distinct = list({computed(n): (n, w) for n, w in reversed(points)}.values())[::-1]
+        fit = distinct[:-1] if len(distinct) >= 3 else distinct  # one point per computed size
+        if len(fit) >= 2:
+            (n0, w0), (n1, w1) = fit[0], fit[-1]
+            rate = (computed(n1) - computed(n0)) / (w1 - w0)
+            fixed = w0 - computed(n0) / rate
             for n, w in points:
-                pred = fixed + n / rate
+                pred = fixed + computed(n) / rate
                 c.emit({"bench": "scaling_prediction", "runs": n, "wall_s": round(w, 2),
                         "predicted_s": round(pred, 2), "ratio": round(w / pred, 3),
-                        "marginal_runs_per_s": round(rate, 1), "fixed_s": round(fixed, 2)})
-            c.emit({"bench": "scaling_extrapolation", "runs": 1_000_000,
-                    "predicted_s": round(fixed + 1e6 / rate, 1)})
+                        "marginal_runs_per_s": round(rate, 1), "fixed_s": round(fixed, 2),
+                        "fitted": (n, w) in fit})
+            if points[-1][0] < 1_000_000:
+                c.emit({"bench": "scaling_extrapolation", "runs": 1_000_000,
+                        "predicted_s": round(fixed + computed(1_000_000) / rate, 1)})
         for d in args.devices:
             e = dict(env, QUADHYBRID_CPU_DEVICES=str(d))
             sweep(cfg_text, min(args.chunk, args.device_runs), args.chunk, e, tmp)  # compile
