@@ -317,8 +317,8 @@ def _cmd_replay(args) -> int:
 
     with open(os.path.join(args.dir, "manifest.json")) as f:
         swept_flags = json.load(f)["versions"].get("xla_flags", "")
-    if (NO_FMA_FLAG in swept_flags) != (NO_FMA_FLAG in os.environ.get("XLA_FLAGS", "")):
-        print(f"note: the sweep and this replay differ in {NO_FMA_FLAG} (FMA contraction): "
+    if NO_FMA_FLAG not in swept_flags or NO_FMA_FLAG not in os.environ.get("XLA_FLAGS", ""):
+        print(f"note: the sweep or this replay ran without {NO_FMA_FLAG} (FMA contraction on): "
               "continuous metrics may differ in the last bits")
     n_dev = len(jax.local_devices())
     width = math.ceil(cfg.chunk / n_dev) * n_dev
