@@ -129,10 +129,7 @@ _EXP_P32 = (1.9875691500e-4, 1.3981999507e-3, 8.3334519073e-3, 4.1665795894e-2,
 
 def _polevl(z, coefs):
     """Horner with the coefficients from the highest power down (Cephes' order)."""
-    acc = jnp.asarray(coefs[0], z.dtype)
-    for c in coefs[1:]:
-        acc = acc * z + c
-    return acc
+    return _horner(z, coefs[::-1])
 
 
 def _exp_poly(x):
