@@ -2,8 +2,8 @@
 plain numpy arrays (what a peer implementation receives) and the engine's own metrics.
 
 Every peer gets exactly the engine's sampled parameters and force-sensor noise: the noise of
-run i at sample k is NoisySensor.noise(fold_in(sim_key_i, k)), as the engine draws it, held
-constant over the step [k dt, (k+1) dt).
+run i at sample k is integrate.sensor_draws(sensor_i, sim_key_i, n_steps)[k], as the engine
+draws it, held constant over the step [k dt, (k+1) dt).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from quadhybrid.config import parse_config  # noqa: E402
+from quadhybrid.integrate import sensor_draws  # noqa: E402
 from quadhybrid.sweep import build_run_inputs, make_chunk_fn  # noqa: E402
 
 TAKEOFF = """
@@ -60,9 +61,7 @@ def run_inputs(cfg, indices):
 
     def one(i):
         params, ctrl, sensor, mode0, xi0, _, key, s = build_run_inputs(cfg, i)
-        ks = jax.vmap(lambda k: jax.random.fold_in(key, k))(jnp.arange(n_steps))
-        noise = jax.vmap(lambda k: sensor.noise(k, xi0.dtype))(ks)
-        return s, noise
+        return s, sensor_draws(sensor, key, n_steps, xi0.dtype)
 
     s, noise = jax.jit(jax.vmap(one))(jnp.asarray(indices, jnp.int32))
     out = {k: np.asarray(v) for k, v in s.items()}

@@ -54,6 +54,19 @@ def _f(x, like):
     return jnp.asarray(x, jnp.result_type(like))
 
 
+def _by_law(ctrl, cs, law, of):
+    """of(k) for the static law k, or, with law None, every law's of(k) selected by
+    ctrl.law(cs) (leaf by leaf; the selected values are the same bits as of(k) alone)."""
+    if law is not None:
+        return of(law)
+    outs = [of(k) for k in range(ctrl.laws)]
+    idx = ctrl.law(cs)
+    sel = outs[-1]
+    for k in range(ctrl.laws - 2, -1, -1):
+        sel = jax.tree_util.tree_map(lambda a, b, k=k: jnp.where(idx == k, a, b), outs[k], sel)
+    return sel
+
+
 @pytree_dataclass
 class TLGains:
     """TL gains (Sec. VII: K_P = 40, K_D = 2 for both α and θ)."""
@@ -235,15 +248,25 @@ class Takeoff(Controller):
         return (polynomial_jet((a0, ad0, 0.5 * acc0), tau)
                 + (acc1 - acc0) * ramp_jet(tau, self.design.t_ramp, 2))
 
+    laws = 3  # THETA_ONLY, ALPHA_THETA, FREE_FLIGHT: the phase is the law's index
+
+    def law(self, cs: TakeoffState):
+        return cs.phase
+
+    def _reference_of(self, k, t, cs: TakeoffState, x_com, params: Params):
+        """The reference of law k (a static int) at time t."""
+        if k == THETA_ONLY:
+            _, ad = contact_coordinates(x_com, params)
+            return tl_theta_only_inversion(self.theta_jet(t), _f(self.design.f_sum_tilt, t), ad,
+                                           params)
+        if k == ALPHA_THETA:
+            return tl_inversion(self.alpha_jet(cs.alpha_anchor, t, params), self.theta_jet(t),
+                                params)
+        return _ff_anchored(cs.ff_anchor, t, params)
+
     def references(self, t, cs: TakeoffState, x_com, params: Params):
         """(θ-only ref, (α, θ) ref, FF ref) at time t for controller state cs."""
-        _, ad = contact_coordinates(x_com, params)
-        f_sum = _f(self.design.f_sum_tilt, t)
-        th = self.theta_jet(t)
-        r0 = tl_theta_only_inversion(th, f_sum, ad, params)
-        r1 = tl_inversion(self.alpha_jet(cs.alpha_anchor, t, params), th, params)
-        r2 = _ff_anchored(cs.ff_anchor, t, params)
-        return r0, r1, r2
+        return tuple(self._reference_of(k, t, cs, x_com, params) for k in range(self.laws))
 
     def init(self, params, mode0, x_com0):
         z = jnp.zeros_like(x_com0[0])
@@ -278,28 +301,35 @@ class Takeoff(Controller):
             chatter=cs.chatter + (latched & (raw != cs.raw)).astype(jnp.int32),
             raw=raw, t_latch=jnp.where(latch, t, cs.t_latch))
 
-    def output(self, t, mode, meas, cs: TakeoffState, params):
-        r0, r1, r2 = self.references(t, cs, meas.x_com, params)
-        u0 = tl_theta_law(meas.x_com, r0, _f(self.design.f_sum_tilt, t), self.tl_gains, params)
-        u1 = tl_alpha_theta_law(meas.x_com, r1, self.tl_gains, params)
-        u2 = ff_law(meas.x_com, r2, self.ff_gains, params)
-        return jnp.where(cs.phase == FREE_FLIGHT, u2, jnp.where(cs.phase == ALPHA_THETA, u1, u0))
+    def _output_of(self, k, t, meas, cs: TakeoffState, params):
+        ref = self._reference_of(k, t, cs, meas.x_com, params)
+        if k == THETA_ONLY:
+            return tl_theta_law(meas.x_com, ref, _f(self.design.f_sum_tilt, t), self.tl_gains,
+                                params)
+        if k == ALPHA_THETA:
+            return tl_alpha_theta_law(meas.x_com, ref, self.tl_gains, params)
+        return ff_law(meas.x_com, ref, self.ff_gains, params)
 
-    def reference(self, t, cs: TakeoffState, x_com, params):
+    def output(self, t, mode, meas, cs: TakeoffState, params, law=None):
+        """u (2,) [N] of the phase's law; law=k (static) evaluates law k alone."""
+        return _by_law(self, cs, law, lambda k: self._output_of(k, t, meas, cs, params))
+
+    def _reference_com(self, k, t, cs: TakeoffState, x_com, params):
+        r = self._reference_of(k, t, cs, x_com, params)
+        if k == THETA_ONLY:  # α is not tracked: x*, ẋ* are reported as the measured ones
+            tracked = jnp.asarray([False, False, True, True, True, True])
+            return (_com_of_tl_ref(r, params).at[0].set(x_com[0]).at[1].set(x_com[1]), r.u,
+                    tracked)
+        xi = _com_of_tl_ref(r, params) if k == ALPHA_THETA else r.xi
+        return xi, r.u, jnp.ones(6, bool)
+
+    def reference(self, t, cs: TakeoffState, x_com, params, law=None):
         """(x_com* (6,), u* (2,), tracked (6,) bool) of the active phase, for plots and tubes.
 
         In the θ-only phase α is not tracked: x*, ẋ* are reported as the measured ones.
+        law=k (static) evaluates phase k's alone.
         """
-        r0, r1, r2 = self.references(t, cs, x_com, params)
-        c0 = _com_of_tl_ref(r0, params).at[0].set(x_com[0]).at[1].set(x_com[1])
-        c1 = _com_of_tl_ref(r1, params)
-        ph = cs.phase
-        xi = jnp.where(ph == FREE_FLIGHT, r2.xi, jnp.where(ph == ALPHA_THETA, c1, c0))
-        u = jnp.where(ph == FREE_FLIGHT, r2.u, jnp.where(ph == ALPHA_THETA, r1.u, r0.u))
-        tracked = jnp.where(ph == THETA_ONLY,
-                            jnp.asarray([False, False, True, True, True, True]),
-                            jnp.ones(6, bool))
-        return xi, u, tracked
+        return _by_law(self, cs, law, lambda k: self._reference_com(k, t, cs, x_com, params))
 
 
 # --- Landing -------------------------------------------------------------------------------
@@ -379,29 +409,38 @@ class Landing(Controller):
         _, ad = contact_coordinates(x_com, params)
         return tl_theta_only_inversion(theta_jet, f_sum, ad, params), f_sum
 
-    def output(self, t, mode, meas, cs: LandingState, params):
-        x_com = meas.x_com
-        u_ff = ff_law(x_com, self.approach(cs.start, t, params), self.ff_gains, params)
+    laws = 2  # 0: the FF approach; 1: touchdown (TL/LL)
+
+    def law(self, cs: LandingState):
+        return (cs.phase == TOUCHDOWN).astype(jnp.int32)
+
+    def _output_of(self, k, t, mode, x_com, cs: LandingState, params):
+        if k == 0:
+            return ff_law(x_com, self.approach(cs.start, t, params), self.ff_gains, params)
         r_tl, f_sum = self._touchdown_refs(t, cs, x_com, params)
         u_tl = tl_theta_law(x_com, r_tl, f_sum, self.tl_gains, params)
-        u_ll = jnp.stack([f_sum / 2, f_sum / 2])
-        u_td = jnp.where(mode == TL, u_tl, u_ll)
-        return jnp.where(cs.phase == FREE_FLIGHT, u_ff, u_td)
+        return jnp.where(mode == TL, u_tl, jnp.stack([f_sum / 2, f_sum / 2]))
 
-    def reference(self, t, cs: LandingState, x_com, params):
-        """(x_com* (6,), u* (2,), tracked (6,) bool): the approach until touchdown (all tracked),
-        then the touchdown phase's θ reference, for plots only (nothing tracked)."""
-        ref = self.approach(cs.start, t, params)
-        r_tl, f_sum = self._touchdown_refs(t, cs, x_com, params)
-        landed = _com_of_tl_ref(r_tl, params).at[0].set(x_com[0]).at[1].set(x_com[1])
-        ff = cs.phase == FREE_FLIGHT
-        xi = jnp.where(ff, ref.xi, landed)
-        u = jnp.where(ff, ref.u, jnp.stack([f_sum / 2, f_sum / 2]))
+    def output(self, t, mode, meas, cs: LandingState, params, law=None):
+        """u (2,) [N] of the phase's law; law=k (static) evaluates law k alone."""
+        return _by_law(self, cs, law, lambda k: self._output_of(k, t, mode, meas.x_com, cs, params))
+
+    def _reference_com(self, k, t, cs: LandingState, x_com, params):
+        if k == 0:
+            ref = self.approach(cs.start, t, params)
+            return ref.xi, ref.u, jnp.ones(6, bool)
         # After touchdown nothing is tracked against a reference: the TL→LL approach drives
         # θ* below 0 on purpose and the landed vehicle rests at θ = 0; the landing's outcome
         # is judged by its transitions and final state instead.
-        tracked = jnp.where(ff, jnp.ones(6, bool), jnp.zeros(6, bool))
-        return xi, u, tracked
+        r_tl, f_sum = self._touchdown_refs(t, cs, x_com, params)
+        landed = _com_of_tl_ref(r_tl, params).at[0].set(x_com[0]).at[1].set(x_com[1])
+        return landed, jnp.stack([f_sum / 2, f_sum / 2]), jnp.zeros(6, bool)
+
+    def reference(self, t, cs: LandingState, x_com, params, law=None):
+        """(x_com* (6,), u* (2,), tracked (6,) bool): the approach until touchdown (all tracked),
+        then the touchdown phase's θ reference, for plots only (nothing tracked); law=k
+        (static) evaluates phase k's alone."""
+        return _by_law(self, cs, law, lambda k: self._reference_com(k, t, cs, x_com, params))
 
 
 # --- ε-robustness of the designed maneuvers (Sec. IV) ----------------------------------------

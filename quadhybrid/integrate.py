@@ -19,6 +19,12 @@ is "any run of the batch needs it"), so a batch pays for them only on the steps 
 crosses a guard; inside the branch a `vmap` selects per run. (A `lax.cond` with a batched
 predicate would become a select and cost every run both branches every step.)
 
+The controller's laws get the same treatment (`by_law`): a hybrid controller's output selects
+among its phases' laws, and the main path evaluates, law by law under batch-level conditions,
+only the laws some run of the batch is in: one law on most steps, where the whole batch is in
+the same phase (the take-off's three laws, all evaluated per run, were half the step's cost).
+The sensor's randomness is drawn `DRAW_BLOCK` samples at a time per run.
+
 Guard surfaces used for localisation, per mode (the event when a value becomes >= 0):
   LL: F_Z (-> FF), F_τ (-> TL);
   TL: F_Z (-> FF), −θ (-> LL: the other foot touches down), θ − (π/2 − γ) (overturn);
@@ -144,7 +150,7 @@ class _Ctx(NamedTuple):
     params: Params
     controller: Any
     sensor: Any
-    draw: Any  # sensor.draw(fold_in(run key, k), dtype): the sample's randomness
+    draw: Any  # the sample's randomness (see DRAW_BLOCK)
 
 
 # --- Controller and sensor evaluation ------------------------------------------------------
@@ -158,17 +164,58 @@ def _sense(ctx, t, mode, xi, u_prev):
     return ctx.sensor(ctx.draw, t, mode, xi, u_prev, ctx.params)
 
 
-def _output(ctx, t, mode, xi, u_prev, cstate):
+def _laws(controller) -> int:
+    """How many laws the controller's output selects among (signals.Controller.laws)."""
+    return int(getattr(type(controller), "laws", 1))
+
+
+def _control(ctx, t, md, meas, cstate, law=None):
+    """The controller's output, clipped; law (a static int) evaluates that law alone."""
+    c = ctx.controller
+    u = c.output(t, md, meas, cstate, ctx.params) if law is None else c.output(
+        t, md, meas, cstate, ctx.params, law=law)
+    return _clip(u, ctx.params)
+
+
+def _output(ctx, t, mode, xi, u_prev, cstate, law=None):
     md, meas = _sense(ctx, t, mode, xi, u_prev)
-    return _clip(ctx.controller.output(t, md, meas, cstate, ctx.params), ctx.params)
+    return _control(ctx, t, md, meas, cstate, law)
 
 
 def _sample(ctx, t, mode, xi, u_prev, cstate):
     """Controller update then output at a sample instant: (u, cstate)."""
     md, meas = _sense(ctx, t, mode, xi, u_prev)
     cstate = ctx.controller.update(t, md, meas, cstate, ctx.params)
-    u = _clip(ctx.controller.output(t, md, meas, cstate, ctx.params), ctx.params)
-    return u, cstate
+    return _control(ctx, t, md, meas, cstate), cstate
+
+
+def by_law(controller, cstate, live, fn, *args):
+    """fn(law, *args) evaluated law by law: fn(k, *args) for each law k that some live run of
+    the batch is in (a batch-level condition, so absent laws cost nothing), each run taking
+    the result of its own law, controller.law(cstate). controller and cstate are batched (B,),
+    live (B,) bool; fn returns batched (B, ...) leaves. A one-law controller: fn(None, *args).
+
+    Under vmap a per-run switch would run every law for every run; here a step runs one law
+    when the whole batch agrees, which is most steps. A run's result does not depend on which
+    other laws ran beside it: its law is always computed by the same branch (the same compiled
+    code, FMA contraction or not) and then only selected. Non-live runs in an absent law get
+    zeros.
+    """
+    n = _laws(controller)
+    if n == 1:
+        return fn(None, *args)
+    law = jax.vmap(lambda c, cs: c.law(cs))(controller, cstate)
+    branches = [lambda *a, k=k: fn(k, *a) for k in range(n)]
+    shapes = jax.eval_shape(lambda *a: fn(0, *a), *args)
+    init = jax.tree_util.tree_map(lambda sd: jnp.zeros(sd.shape, sd.dtype), shapes)
+
+    def body(k, acc):
+        def run(acc):
+            return _select_runs(law == k, lax.switch(k, branches, *args), acc)
+
+        return lax.cond(jnp.any(live & (law == k)), run, lambda acc: acc, acc)
+
+    return lax.fori_loop(0, n, body, init)
 
 
 # --- Flow -------------------------------------------------------------------------------------
@@ -183,18 +230,18 @@ def _project(mode, xi, params):
     return jnp.where(mode == TL, tl, jnp.where(mode == LL, ll, xi))
 
 
-def _rk4(cfg, ctx, mode, t, xi, h, u, cstate, compact=False):
+def _rk4(cfg, ctx, mode, t, xi, h, u, cstate, compact=False, law=None):
     """One classical RK4 step of length h in `mode`; u is the held input (ZOH) or the input
     the sensor reads (continuous law).
 
     compact=True runs the four stages in a loop: the same arithmetic, but the controller is
     traced once instead of four times (the event path has many RK4 calls; compile time
-    scales with program size). The hot path keeps the stages unrolled.
+    scales with program size). The hot path keeps the stages unrolled. law: as in `_control`.
     """
     p = ctx.params
 
     def f(tt, x):
-        uu = u if cfg.zoh else _output(ctx, tt, mode, x, u, cstate)
+        uu = u if cfg.zoh else _output(ctx, tt, mode, x, u, cstate, law)
         return flow(mode, x, uu, p)
 
     if compact:
@@ -215,8 +262,8 @@ def _rk4(cfg, ctx, mode, t, xi, h, u, cstate, compact=False):
     return _project(mode, xi + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4), p)
 
 
-def _input_at(cfg, ctx, t, mode, xi, u, cstate):
-    return u if cfg.zoh else _output(ctx, t, mode, xi, u, cstate)
+def _input_at(cfg, ctx, t, mode, xi, u, cstate, law=None):
+    return u if cfg.zoh else _output(ctx, t, mode, xi, u, cstate, law)
 
 
 # --- Guards as the engine applies them ---------------------------------------------------------
@@ -475,9 +522,31 @@ def _event_step(cfg, ctx, run: RunState, t, xi):
 _CTX_AXES = _Ctx(params=0, controller=0, sensor=0, draw=0)
 
 
+#: Samples per block of sensor randomness: sample k's draw is entry k % DRAW_BLOCK of
+#: sensor.draw(fold_in(run key, k // DRAW_BLOCK), dtype, DRAW_BLOCK). Drawing a block at once
+#: costs a fraction of a PRNG call per sample instead of several (threefry is a loop on the
+#: CPU); the stream depends on this constant, so changing it changes every noisy dataset.
+DRAW_BLOCK = 64
+
+
+def _block(sensor, key, b, dtype):
+    """The sensor's randomness for block b of a run: leaves with a leading axis DRAW_BLOCK."""
+    return sensor.draw(jax.random.fold_in(key, b), dtype, DRAW_BLOCK)
+
+
 def _draw(sensor, key, k, dtype):
-    """The sensor's randomness for sample k of a run (one draw per sample)."""
-    return sensor.draw(jax.random.fold_in(key, k), dtype)
+    """The sensor's randomness for sample k of a run (k a scalar)."""
+    block = _block(sensor, key, k // DRAW_BLOCK, dtype)
+    return jax.tree_util.tree_map(lambda a: a[k % DRAW_BLOCK], block)
+
+
+def sensor_draws(sensor, key, n: int, dtype):
+    """The sensor's randomness for samples 0..n−1 of a run, as the engine draws it (leaves with
+    a leading axis n): what an independent implementation needs to reproduce a noisy run."""
+    nb = -(-n // DRAW_BLOCK)
+    blocks = jax.vmap(lambda b: _block(sensor, key, b, dtype))(jnp.arange(nb))
+    return jax.tree_util.tree_map(lambda a: a.reshape((nb * DRAW_BLOCK,) + a.shape[2:])[:n],
+                                  blocks)
 
 
 def _select_runs(pred_b, a, b):
@@ -505,10 +574,6 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
 
     vm = jax.vmap
 
-    def ctx_at(k):
-        return _Ctx(params, controller, sensor,
-                    vm(lambda s, key: _draw(s, key, k, dtype))(sensor, keys))
-
     def init_run(p, ctrl, sens, mode, xi, key, dxi):
         ctx = _Ctx(p, ctrl, sens, _draw(sens, key, 0, dtype))
         x_com = to_com(mode, xi, p)
@@ -523,17 +588,23 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
     dxi0 = jnp.zeros_like(xi0) if dxi0 is None else dxi0
     runs = vm(init_run)(params, controller, sensor, mode0, xi0, keys, dxi0)
 
-    def step(carry, k):
+    def step(carry, k, draw):
         runs, acc = carry
         t = k.astype(dtype) * dt
-        ctx = ctx_at(k)
+        ctx = _Ctx(params, controller, sensor, draw)
 
         def per_run(fn):  # vmap over runs; ctx's controller and sensor are shared
             return vm(fn, in_axes=(_CTX_AXES, 0))
 
-        # 1. sample
+        # 1. sample: the update for every run, then only the law(s) the batch is in
         def do_sample(r):
-            return per_run(lambda c, r: _sample(c, t, r.mode, r.xi, r.u, r.cstate))(ctx, r)
+            md, meas = per_run(lambda c, r: _sense(c, t, r.mode, r.xi, r.u))(ctx, r)
+            cs = vm(lambda c, md, m, cs: c.controller.update(t, md, m, cs, c.params),
+                    in_axes=(_CTX_AXES, 0, 0, 0))(ctx, md, meas, r.cstate)
+            u = by_law(controller, cs, r.status == Status.FINISHED, lambda law, c, md, m, cs: vm(
+                lambda c, md, m, cs: _control(c, t, md, m, cs, law),
+                in_axes=(_CTX_AXES, 0, 0, 0))(c, md, m, cs), ctx, md, meas, cs)
+            return u, cs
 
         if cfg.hold == 1:
             u, cs = do_sample(runs)
@@ -551,11 +622,16 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         runs, xi = _batch_cond(need, settle_all, lambda c, r: (r, r.xi), ctx, runs)
         runs = runs._replace(xi=xi)
         record = (t, runs.mode, runs.xi, runs.u, runs.cstate)
-        # 3. flow
-        cand = per_run(lambda c, r: _rk4(cfg, c, r.mode, t, r.xi, dt, r.u, r.cstate))(ctx, runs)
-        u_end = vm(lambda c, r, x: _input_at(cfg, c, t + dt, r.mode, x, r.u, r.cstate),
-                   in_axes=(_CTX_AXES, 0, 0))(ctx, runs, cand)
-        s = vm(_surfaces)(runs.mode, cand, u_end, params)
+        # 3. flow, with the law(s) of the runs whose step is kept (live before the settle)
+
+        def flow_all(law, c, r):
+            cand = per_run(lambda c, r: _rk4(cfg, c, r.mode, t, r.xi, dt, r.u, r.cstate,
+                                             law=law))(c, r)
+            u_end = vm(lambda c, r, x: _input_at(cfg, c, t + dt, r.mode, x, r.u, r.cstate, law),
+                       in_axes=(_CTX_AXES, 0, 0))(c, r, cand)
+            return cand, vm(_surfaces)(r.mode, cand, u_end, c.params)
+
+        cand, s = by_law(controller, runs.cstate, live, flow_all, ctx, runs)
         event = jnp.any(s >= 0, axis=-1) & (runs.status == Status.FINISHED)
         # 4. events
         # Runs without an event keep exactly the main path's result (bit for bit), so a run
@@ -578,9 +654,31 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         out = record if cfg.save else None
         return (new_runs, acc), out
 
+    def skip(carry, k):  # a step past n_steps in the last block: nothing happens
+        runs = carry[0]
+        out = (k.astype(dtype) * dt, runs.mode, runs.xi, runs.u, runs.cstate)
+        return carry, out if cfg.save else None
+
+    def block(carry, b):  # one block of steps with its sensor randomness, drawn at once
+        draws = vm(lambda s, key: _block(s, key, b, dtype))(sensor, keys)
+
+        def inner(carry, j):
+            k = b * DRAW_BLOCK + j
+            draw = jax.tree_util.tree_map(lambda a: a[:, j], draws)
+            if cfg.n_steps % DRAW_BLOCK == 0:
+                return step(carry, k, draw)
+            return lax.cond(k < cfg.n_steps, lambda c: step(c, k, draw), lambda c: skip(c, k),
+                            carry)
+
+        return lax.scan(inner, carry, jnp.arange(DRAW_BLOCK, dtype=jnp.int32),
+                        unroll=cfg.unroll)
+
     acc0 = monitor.init(runs, params) if monitor is not None else None
-    (runs, acc), rec = lax.scan(step, (runs, acc0), jnp.arange(cfg.n_steps, dtype=jnp.int32),
-                                unroll=cfg.unroll)
+    n_blocks = -(-cfg.n_steps // DRAW_BLOCK)
+    (runs, acc), rec = lax.scan(block, (runs, acc0), jnp.arange(n_blocks, dtype=jnp.int32))
+    if cfg.save:  # (n_blocks, DRAW_BLOCK, B, ...) -> (n_steps, B, ...)
+        rec = jax.tree_util.tree_map(
+            lambda a: a.reshape((n_blocks * DRAW_BLOCK,) + a.shape[2:])[:cfg.n_steps], rec)
     return runs, acc, rec
 
 

@@ -12,15 +12,22 @@ compiled simulation is reused whenever only values change. It implements
 and calling it, `controller(t, mode_detected, meas, cstate, params) -> (u, cstate)`, does both.
 The engine clips u to [F_min, F_max].
 
+A controller whose output selects among several laws (a hybrid controller's phases) may say so:
+the class attribute `laws` (a static int, default 1), `law(cstate)` -> () int32 in [0, laws),
+and `output(..., law=k)` evaluating law k alone. The engine's main path then evaluates, on each
+step, only the laws some running run of its batch is in, each alone, and gives each run its own
+law's result (`integrate.by_law`): one law on most steps instead of all of them.
+
 A sensor maps the true hybrid state to what the controller sees:
 
-    sensor.draw(key, dtype)                          -> draw  (the sample's randomness, a PyTree)
+    sensor.draw(key, dtype, n)                       -> draws (the randomness of n samples, a
+                                                                PyTree with leading axis n)
     sensor(draw, t, mode, xi, u_prev, params)        -> (mode_detected, Measurement)
 
-`key` is the run's PRNG key folded with the step index, so noise is reproducible per run. The
-engine draws once per sample and reuses the draw at every Runge-Kutta stage of that step (the
-noise is held over the sample period; drawing it again at each stage gave the same values at
-six times the cost).
+`key` is the run's PRNG key folded with the index of a block of `integrate.DRAW_BLOCK`
+samples, so noise is reproducible per run and independent of the batch. The engine draws one
+block at a time and reuses a sample's draw at every Runge-Kutta stage of that step (the noise
+is held over the sample period).
 """
 
 from __future__ import annotations
@@ -47,6 +54,12 @@ class Measurement(NamedTuple):
 
 class Controller:
     """Base class of controllers; subclasses are `pytree_dataclass`es."""
+
+    laws = 1  #: number of control laws `output` selects among (see the module docstring)
+
+    def law(self, cstate):
+        """The index () int32 of the law `output` applies in controller state `cstate`."""
+        return jnp.zeros((), jnp.int32)
 
     def init(self, params, mode0, x_com0):
         return ()
@@ -81,7 +94,7 @@ def constant_input(f1, f2, dtype=None) -> ConstantInput:
 class PerfectSensor:
     """Noise-free sensing: the detected mode is the true mode and F̂_Z = F_Z(θ, u_prev)."""
 
-    def draw(self, key, dtype):
+    def draw(self, key, dtype, n=None):
         return ()
 
     def __call__(self, draw, t, mode, xi, u_prev, params):
@@ -113,14 +126,15 @@ class NoisySensor:
     bias: float = 0.0
     contact_tol: float = 1e-3
 
-    def noise(self, key, dtype):
+    def noise(self, key, dtype, shape=()):
+        """Noise samples n [N] of `shape`, independent draws from `key`."""
         ku, kg = jax.random.split(key)
-        return (self.bias + self.uniform * jax.random.uniform(ku, (), dtype, -1.0, 1.0)
-                + self.gaussian * jax.random.normal(kg, (), dtype))
+        return (self.bias + self.uniform * jax.random.uniform(ku, shape, dtype, -1.0, 1.0)
+                + self.gaussian * jax.random.normal(kg, shape, dtype))
 
-    def draw(self, key, dtype):
-        """The sample's noise n [N] (a scalar of `dtype`)."""
-        return self.noise(key, dtype)
+    def draw(self, key, dtype, n=None):
+        """The noise of n samples [N], shape (n,) (a scalar with n None)."""
+        return self.noise(key, dtype, () if n is None else (n,))
 
     def __call__(self, draw, t, mode, xi, u_prev, params):
         x_com = to_com(mode, xi, params)

@@ -22,7 +22,7 @@ from jax.scipy.special import ndtr, ndtri
 
 from .config import AXES, SweepConfig
 from .control import ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff, TakeoffDesign, TLGains
-from .integrate import SimConfig, Status, _run
+from .integrate import SimConfig, Status, _run, by_law
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
 from .signals import NoisySensor
@@ -158,13 +158,15 @@ class Metrics:
                     err_tl_law=jnp.zeros((B, 3), dt))
 
     def update(self, acc: _Acc, k, t, before, after, params):
+        """The accumulators after step k (references evaluated law by law, integrate.by_law)."""
         dtype = after.xi.dtype
         t_new = t  # the step's start: `before` is the state there, after this instant's jumps
         tol = jnp.asarray(self.tol, dtype)
 
-        def one(ctrl, p, run):
+        def one(law, ctrl, p, run):
             x_com = to_com(run.mode, run.xi, p)
-            ref, _, tracked = ctrl.reference(t_new, run.cstate, x_com, p)
+            ref, _, tracked = (ctrl.reference(t_new, run.cstate, x_com, p) if law is None else
+                               ctrl.reference(t_new, run.cstate, x_com, p, law=law))
             e = jnp.where(tracked, x_com - ref, 0.0)[jnp.asarray([0, 2, 4])]
             fz = force_z(x_com[4], run.u, p)
             (h1, _), (h2, _) = foot_heights(x_com, p)
@@ -174,7 +176,10 @@ class Metrics:
 
         # Errors of the state at the step start against the reference at the step start
         # (`before` is that state after this instant's jumps).
-        e, fz, low, sat, th = jax.vmap(one)(self.controller, params, before)
+        e, fz, low, sat, th = by_law(
+            self.controller, before.cstate, before.status == Status.FINISHED,
+            lambda law, c, p, r: jax.vmap(lambda *a: one(law, *a))(c, p, r),
+            self.controller, params, before)
         live = before.status == Status.FINISHED
         check = live & (t_new >= self.t_start)
         ae = jnp.abs(e)

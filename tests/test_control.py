@@ -127,6 +127,80 @@ def test_noise_is_reproducible_per_key():
     assert abs(gauss.std() - 2.0) < 0.1
 
 
+@pytest.mark.parametrize("maneuver", ["takeoff", "landing"])
+def test_one_law_alone_equals_the_selected_output(maneuver, dtype):
+    # The engine evaluates only the laws its batch is in (integrate.by_law); each must be the
+    # same arithmetic as the full output, which selects the phase's law, for the output and
+    # for the reference the tube is measured against. Equal to rounding: this process keeps
+    # XLA's FMA contraction (the CLI turns it off), which rounds the two programs' products
+    # differently, by an ulp of an intermediate here and there; 256 ulp of 1 bounds that
+    # and is far below any difference between two laws.
+    B = 256
+    rng = np.random.default_rng(1)
+    p = qh.paper_params(dtype)
+    x = jnp.asarray(rng.normal(size=(B, 6)) * [0.1, 0.2, 0.1, 0.2, 0.2, 0.5]
+                    + [0, 0, 1.0, 0, 0.25, 0], dtype)
+    t = jnp.asarray(rng.uniform(0, 3, size=B), dtype)
+    mode = jnp.asarray(rng.integers(0, 3, size=B), jnp.int32)
+    ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype),
+                                  C.Takeoff() if maneuver == "takeoff" else C.Landing())
+    cs = jax.vmap(lambda xx: ctrl.init(p, qh.TL, xx))(x)
+    if maneuver == "takeoff":  # anchors away from zero, so that every law is exercised
+        cs = cs._replace(alpha_anchor=cs.alpha_anchor + jnp.asarray([0.9, 0.01, 0, 0.2], dtype),
+                         ff_anchor=cs.ff_anchor.at[:, 0].set(1.5))
+        phases = [C.THETA_ONLY, C.ALPHA_THETA, C.FREE_FLIGHT]
+    else:
+        cs = cs._replace(touchdown=jnp.tile(jnp.asarray([1.0, 0.1, -0.2, 4.0, 0], dtype), (B, 1)))
+        phases = [C.FREE_FLIGHT, C.TOUCHDOWN]
+    meas = qh.Measurement(x_com=x, f_z=jnp.zeros((B,), dtype))
+
+    def both(law):
+        def one(tt, md, m, c, xx):
+            kw = {} if law is None else {"law": law}
+            return ctrl.output(tt, md, m, c, p, **kw), ctrl.reference(tt, c, xx, p, **kw)
+        return jax.jit(jax.vmap(one))
+
+    for k, ph in enumerate(phases):
+        c = cs._replace(phase=jnp.full((B,), ph, jnp.int32))
+        assert int(ctrl.law(jax.tree_util.tree_map(lambda a: a[0], c))) == k
+        full, alone = both(None)(t, mode, meas, c, x), both(k)(t, mode, meas, c, x)
+        tol = 256 * float(jnp.finfo(dtype).eps)
+        for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(alone)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol)
+        assert np.isfinite(np.asarray(full[0])).all()
+
+
+def test_engine_reads_the_documented_noise_stream():
+    # A controller that keeps what its force sensor read: in LL at θ = 0 under constant
+    # forces, F̂_Z − F_Z is the noise of each sample, which must be sample k of
+    # integrate.sensor_draws (blocks of DRAW_BLOCK draws; 150 steps end inside a block).
+    from quadhybrid._pytree import pytree_dataclass
+    from quadhybrid.integrate import DRAW_BLOCK, sensor_draws
+
+    @pytree_dataclass
+    class Recorder(qh.ConstantInput):
+        def init(self, params, mode0, x_com0):
+            return jnp.zeros((), x_com0.dtype)
+
+        def update(self, t, mode, meas, cstate, params):
+            return meas.f_z
+
+    u = jnp.asarray([1.0, 1.0])  # F_Z = 2 − m g < 0, F_τ < 0: stays landed
+    sensor = NoisySensor(uniform=0.5, gaussian=0.2, bias=0.1)
+    key = jax.random.key(11)
+    n = 150
+    tr = qh.simulate(P, qh.LL, XI_LANDED, Recorder(u=u), n * DT, DT, sensor=sensor, key=key)
+    assert int(tr.transitions.count) == 0
+    read = np.asarray(tr.cstate[:-1]) - float(model.force_z(0.0, u, P))
+    expected = np.asarray(sensor_draws(sensor, key, n, jnp.float64))
+    # f_z = F_Z + n, then minus F_Z: exact to a few ulp of |F_Z| ≈ 2.8 N.
+    np.testing.assert_allclose(read, expected, rtol=0, atol=1e-14)
+    assert len(np.unique(expected)) == n and np.abs(expected - 0.1).max() <= 0.5 + 0.2 * 6
+    # Block b is drawn from fold_in(key, b): its first sample is the block's first entry.
+    b1 = np.asarray(sensor.draw(jax.random.fold_in(key, 1), jnp.float64, DRAW_BLOCK))
+    np.testing.assert_array_equal(expected[DRAW_BLOCK:2 * DRAW_BLOCK], b1)
+
+
 def test_nominal_landing_ends_landed_at_rest():
     tr = qh.simulate(P, qh.FF, XI_HOVER, C.Landing(), T_LAND, DT, sensor=NoisySensor())
     assert int(tr.status) == qh.Status.FINISHED
