@@ -229,14 +229,34 @@ def render(profile):
         out += _finish(fig, ax, "scaling", "runs", "", "scaling")
     big = rows("scaling_1m", "scaling_prediction")
     if big:
+        # The throughput's prediction: the CLI's fixed cost (the fit's) plus the computed runs
+        # (whole chunks of 4096) at the rate throughput.py measured for the same program
+        # (float32, 4096 runs a chunk, 2 devices, 2000 steps a run).
+        tp = [r for r in rows("throughput_2dev", "throughput")
+              if r["precision"] == "float32" and r["batch"] == 4096]
+        rate = tp[0]["runs_per_s"] if tp else None
+
+        def from_throughput(r):
+            if rate is None:
+                return None, None
+            pred = r["fixed_s"] + -(-r["runs"] // 4096) * 4096 / rate
+            return round(pred, 1), round(r["wall_s"] / pred, 3)
+
         out += ["", "### The 1,000,000-run sweep (`make_report.py --million`)", "",
-                "Fitted on the two smaller points (fixed cost + computed runs / marginal rate, "
-                "the padded last chunk counted); the largest point checks the prediction.", "",
-                "| runs | wall [s] | predicted [s] | wall / predicted | peak RSS [MiB] | fitted |",
-                "|---|---|---|---|---|---|"]
+                "Two predictions: fitted on the two smaller CLI points (fixed cost + computed "
+                "runs / marginal rate, the padded last chunk counted), and from the throughput "
+                "(the same fixed cost + computed runs at throughput.py's float32 rate for "
+                f"4096-run chunks on 2 devices, {fmt(rate)} runs/s); the largest point checks "
+                "them.", "",
+                "| runs | wall [s] | fitted prediction [s] | wall / fitted | throughput "
+                "prediction [s] | wall / throughput | peak RSS [MiB] | fitted |",
+                "|---|---|---|---|---|---|---|---|"]
         rss = {r["runs"]: r["peak_rss_mib"] for r in rows("scaling_1m", "scaling_runs")}
-        out += [f"| {r['runs']:,} | {r['wall_s']} | {r['predicted_s']} | {r['ratio']} | "
-                f"{rss.get(r['runs'], '—')} | {'yes' if r['fitted'] else 'no'} |" for r in big]
+        for r in big:
+            pt, rt = from_throughput(r)
+            out.append(f"| {r['runs']:,} | {r['wall_s']} | {r['predicted_s']} | {r['ratio']} | "
+                       f"{fmt(pt)} | {fmt(rt)} | {rss.get(r['runs'], '—')} | "
+                       f"{'yes' if r['fitted'] else 'no'} |")
     notes = os.path.join(HERE, "REPORT_NOTES.md")
     if os.path.exists(notes):
         with open(notes) as f:
