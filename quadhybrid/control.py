@@ -264,10 +264,6 @@ class Takeoff(Controller):
                                 params)
         return _ff_anchored(cs.ff_anchor, t, params)
 
-    def references(self, t, cs: TakeoffState, x_com, params: Params):
-        """(θ-only ref, (α, θ) ref, FF ref) at time t for controller state cs."""
-        return tuple(self._reference_of(k, t, cs, x_com, params) for k in range(self.laws))
-
     def init(self, params, mode0, x_com0):
         z = jnp.zeros_like(x_com0[0])
         i0 = jnp.zeros((), jnp.int32)
