@@ -127,13 +127,13 @@ def tl_alpha_theta_law(x_com, ref: TLRef, gains: TLGains, params: Params):
 def ff_law(x_com, ref: FFRef, gains: FFGains, params: Params):
     """FF controller of eq. (17): u = (F1, F2) [N]."""
     x, xd, z, zd, th, thd = x_com
-    xs, xds, zs, zds, ths, thds = ref.xi
-    u_star = (ref.u[0] + ref.u[1]) * trig.cos(ths)
+    xs, xds, zs, zds, _, thds = ref.xi
+    u_star = (ref.u[0] + ref.u[1]) * ref.cos_theta
     v_star = ref.u[0] - ref.u[1]
     u_tilde = -gains.k1 * (z - zs) - gains.k2 * (zd - zds)                     # eq. (17)
     xi2 = (xd - xds) + gains.lam1 * _sat(gains.K1 / gains.lam1 * (x - xs))    # eq. (17)
     theta_out = gains.lam2 * _sat(gains.K2 / gains.lam2 * xi2)                # eq. (17)
-    v_tilde = -gains.KP * (gains.KD * (thd - thds) + trig.tan(th) - trig.tan(ths)
+    v_tilde = -gains.KP * (gains.KD * (thd - thds) + trig.tan(th) - ref.tan_theta
                            + theta_out)                                        # eq. (17)
     u_cmd, v_cmd = u_star + u_tilde, v_star + v_tilde
     f_sum = u_cmd / trig.cos(th)            # u = (F1 + F2) cos θ, v = F1 − F2 (Sec. V-C)

@@ -99,11 +99,14 @@ def derivatives(f, t, order: int):
 # --- FF-single (Sec. IV-B) ---------------------------------------------------------------------
 
 class FFRef(NamedTuple):
-    """FF reference at one time: state ξ* = (x, ẋ, z, ż, θ, θ̇)* (6,), θ̈* and u* = (F1*, F2*)."""
+    """FF reference at one time: state ξ* = (x, ẋ, z, ż, θ, θ̇)* (6,), θ̈*, u* = (F1*, F2*),
+    and cos θ*, tan θ* (which eq. 17 uses; from the inversion's N, D without trigonometry)."""
 
     xi: jax.Array
     theta_dd: jax.Array
     u: jax.Array
+    cos_theta: jax.Array
+    tan_theta: jax.Array
 
 
 def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
@@ -124,10 +127,11 @@ def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
     num = Nd * D - N * Dd
     thd = num / R
     thdd = ((Ndd * D - N * Ddd) * R - num * 2 * (N * Nd + D * Dd)) / R**2
-    f_sum = D / trig.cos(th)                           # Sec. IV-B, F1* + F2*
+    f_sum = jnp.sqrt(R)     # Sec. IV-B, F1* + F2* = D / cos θ*, and cos atan2(N, D) = D / √R
     f_diff = v.J / v.r * thdd                         # Sec. IV-B, F1* − F2*
     return FFRef(xi=jnp.stack([x, xd, z, zd, th, thd]), theta_dd=thdd,
-                 u=jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2]))
+                 u=jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2]),
+                 cos_theta=D / f_sum, tan_theta=N / D)
 
 
 # --- TL-single (Sec. IV-A) -----------------------------------------------------------------

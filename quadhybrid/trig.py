@@ -109,11 +109,13 @@ def cos(x):
 
 
 def tan(x):
-    """tan x (library tan, or sin x / cos x from the polynomials)."""
-    x = jnp.asarray(x)
-    if _LIBRARY:
-        return jnp.tan(x)
-    s, c = sincos(x)
+    """tan x as sin x / cos x (library or polynomial sin and cos).
+
+    Not the library tan: the equations take tan of angles whose sin and cos they also use, so
+    the quotient shares them (XLA's common-subexpression elimination) and costs a divide;
+    XLA's float32 tan on the CPU costs about five float32 sines.
+    """
+    s, c = sincos(jnp.asarray(x))
     return s / c
 
 
