@@ -23,7 +23,12 @@ The controller's laws get the same treatment (`by_law`): a hybrid controller's o
 among its phases' laws, and the main path evaluates, law by law under batch-level conditions,
 only the laws some run of the batch is in: one law on most steps, where the whole batch is in
 the same phase (the take-off's three laws, all evaluated per run, were half the step's cost).
-The sensor's randomness is drawn `DRAW_BLOCK` samples at a time per run.
+The flow of the main path goes mode by mode the same way (`_by_mode`: TL's flow costs six
+times FF's), and the monitor's reading is taken in the flow's law branch, where its reference
+is the first stage's. The every-step guard check is screened: it leaves out the accelerations,
+which decide only at the ground's rounding scale, and runs the full check only on the steps
+where some run is there. The sensor's randomness is drawn `DRAW_BLOCK` samples at a time per
+run (`draw_batch`: knowing the batch, a noise source that no run uses is not drawn).
 
 Guard surfaces used for localisation, per mode (the event when a value becomes >= 0):
   LL: F_Z (-> FF), F_τ (-> TL);
@@ -255,11 +260,49 @@ def _rk4(cfg, ctx, mode, t, xi, h, u, cstate, compact=False, law=None):
 
         _, acc = lax.fori_loop(0, 4, stage, (jnp.zeros_like(xi), jnp.zeros_like(xi)))
         return _project(mode, xi + h * acc, p)
+    return _project(mode, _rk4_stages(f, t, xi, h), p)
+
+
+def _rk4_stages(f, t, xi, h):
+    """The classical RK4 combination of four unrolled stages of ξ̇ = f(t, ξ) (any batch shape
+    of ξ, t and h scalars)."""
     k1 = f(t, xi)
     k2 = f(t + h / 2, xi + (h / 2) * k1)
     k3 = f(t + h / 2, xi + (h / 2) * k2)
     k4 = f(t + h, xi + h * k3)
-    return _project(mode, xi + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4), p)
+    return xi + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+_MODE_FLOWS = ((LL, model.flow_ll), (TL, model.flow_tl), (FF, flow_ff))
+
+
+def _flow_by_mode(modes, live, xi, u, params):
+    """The flow of a batch (xi (B, 6), u (B, 2), modes and live (B,)), mode by mode under
+    batch-level conditions, like `by_law`: a mode no live run is in costs nothing (the fused
+    flow computes all three for every run, and TL's is six times FF's). Each mode's flow
+    always runs through the same branch, so a run's ξ̇ does not depend on its batch-mates'
+    modes. Non-live runs in an absent mode get zeros."""
+    out = jnp.zeros_like(xi)
+    for m, fm in _MODE_FLOWS:
+        sel = modes == m
+
+        def run(out, sel=sel, fm=fm):
+            return jnp.where(sel[:, None], jax.vmap(fm)(xi, u, params), out)
+
+        out = lax.cond(jnp.any(sel & live), run, lambda out: out, out)
+    return out
+
+
+def _rk4_batch(cfg, ctx, modes, live, t, xi, h, u, cstate, law):
+    """`_rk4` of a whole batch (every argument with a leading axis B but t, h), the flow by
+    `_flow_by_mode`: the main path's step. live (B,) bool as in `by_law`."""
+    def f(tt, x):
+        uu = u if cfg.zoh else jax.vmap(
+            lambda c, m, x, u, cs: _output(c, tt, m, x, u, cs, law),
+            in_axes=(_CTX_AXES, 0, 0, 0, 0))(ctx, modes, x, u, cstate)
+        return _flow_by_mode(modes, live, x, uu, ctx.params)
+
+    return jax.vmap(_project)(modes, _rk4_stages(f, t, xi, h), ctx.params)
 
 
 def _input_at(cfg, ctx, t, mode, xi, u, cstate, law=None):
@@ -303,12 +346,17 @@ def _ff_contact_target(xi, params):
     return target, status.astype(jnp.int32)
 
 
-def _instant(mode, xi, u, params):
+def _instant(mode, xi, u, params, screen=False):
     """(target mode, status) of the guards that hold at this instant, with the priorities.
 
     These are the paper's guards G (Sec. II-B.5, via `model.guard`) plus the ground rules of
     MODEL_NOTES: a foot at the ground moving (or accelerating) into it is an impact whatever
     F_Z is, and θ <= 0 in TL with the foot P1 moving down is an impact into LL.
+
+    screen=True: the main path's every-step check, without the accelerations (θ̈ in TL, the
+    lower foot's in FF; a TL flow's worth of work). They decide only when the velocity is at
+    the ground's rounding scale, and the result has a third entry, `undecided`, that says so:
+    where it is False the (target, status) are those of the full check.
     """
     v = params.vehicle
     i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
@@ -320,19 +368,22 @@ def _instant(mode, xi, u, params):
     ll_tl = (torque_contact(th, u, params) > _torque_tol(xi, params)) | (th > 0)
     ll_target = jnp.where(model._g_ll_ff(xi, u, params), FF, jnp.where(ll_tl, TL, LL))
     # TL: FF before LL; the impact of P1 also when F_τ >= 0 (then LL -> TL follows).
-    _, thdd = tl_accelerations(xi, u, params)
+    thdd = jnp.zeros_like(th) if screen else tl_accelerations(xi, u, params)[1]
     p1_down = (xi[5] < 0) | ((xi[5] <= 0) & (thdd < 0))
     tl_to_ll = model._g_tl_ll(xi, u, params) | ((th <= 0) & p1_down)
     tl_target = jnp.where(model._g_tl_ff(xi, u, params), FF, jnp.where(tl_to_ll, LL, TL))
     tl_status = jnp.where((tl_target == TL) & (th >= theta_max(v)), Status.OVERTURNED, ok)
     # FF: contact of the lower foot moving into the ground (LL before TL by the level test).
     low, low_d, p2 = _lowest_foot(xi, params)
-    acc = flow_ff(xi, u, params)
-    low_dd = jnp.where(p2,
-                       acc[3] - v.ell * (trig.cos(th + v.gamma) * acc[5]
-                                         - trig.sin(th + v.gamma) * xi[5] ** 2),
-                       acc[3] + v.ell * (trig.cos(v.gamma - th) * acc[5]
-                                         + trig.sin(v.gamma - th) * xi[5] ** 2))
+    if screen:
+        low_dd = jnp.zeros_like(th)
+    else:
+        acc = flow_ff(xi, u, params)
+        low_dd = jnp.where(p2,
+                           acc[3] - v.ell * (trig.cos(th + v.gamma) * acc[5]
+                                             - trig.sin(th + v.gamma) * xi[5] ** 2),
+                           acc[3] + v.ell * (trig.cos(v.gamma - th) * acc[5]
+                                             + trig.sin(v.gamma - th) * xi[5] ** 2))
     # Tolerances at rounding scale: right after a jump into FF the foot is on the ground with
     # zero vertical velocity in exact arithmetic, and rounding must not read as an impact.
     eps = 64 * jnp.finfo(xi.dtype).eps
@@ -344,7 +395,13 @@ def _instant(mode, xi, u, params):
     ff_status = jnp.where(into, c_status, ok)
     target = jnp.where(mode == LL, ll_target, jnp.where(mode == TL, tl_target, ff_target))
     status = jnp.where(mode == TL, tl_status, jnp.where(mode == FF, ff_status, ok))
-    return i32(target), i32(status)
+    if not screen:
+        return i32(target), i32(status)
+    # where the zeroed accelerations could change the answer: θ̈ when θ <= 0 and θ̇ = 0 in TL;
+    # the foot's acceleration when it is at the ground with |ḣ| within v_tol in FF
+    undecided = jnp.where(mode == TL, (th <= 0) & (xi[5] == 0),
+                          (mode == FF) & (low <= tol) & (jnp.abs(low_d) <= v_tol))
+    return i32(target), i32(status), undecided
 
 
 def _event_target(mode, idx, xi, params):
@@ -415,9 +472,13 @@ def _settle(cfg, ctx, run: RunState, t, xi):
     return run, xi
 
 
-def _needs_settle(run: RunState, xi, params):
-    target, status = _instant(run.mode, xi, run.u, params)
-    return (run.status == Status.FINISHED) & ((target != run.mode) | (status != 0))
+def _needs_settle(run: RunState, xi, params, screen=False):
+    """Whether a guard holds for the run at this instant (screen: `_instant`'s, with the
+    `undecided` flag as a second result)."""
+    target, status, *undecided = _instant(run.mode, xi, run.u, params, screen)
+    live = run.status == Status.FINISHED
+    need = live & ((target != run.mode) | (status != 0))
+    return (need, live & undecided[0]) if screen else need
 
 
 # --- Event localisation ---------------------------------------------------------------------
@@ -534,6 +595,16 @@ def _block(sensor, key, b, dtype):
     return sensor.draw(jax.random.fold_in(key, b), dtype, DRAW_BLOCK)
 
 
+def _block_batch(sensor, keys, b, dtype):
+    """`_block` for every run of a batch (sensor leaves and keys (B,)): through the sensor's
+    `draw_batch(keys, dtype, n)` where it has one (the same numbers, drawn knowing the whole
+    batch), else vmapped."""
+    if hasattr(type(sensor), "draw_batch"):
+        keys_b = jax.vmap(lambda key: jax.random.fold_in(key, b))(keys)
+        return sensor.draw_batch(keys_b, dtype, DRAW_BLOCK)
+    return jax.vmap(lambda s, key: _block(s, key, b, dtype))(sensor, keys)
+
+
 def _draw(sensor, key, k, dtype):
     """The sensor's randomness for sample k of a run (k a scalar)."""
     block = _block(sensor, key, k // DRAW_BLOCK, dtype)
@@ -614,7 +685,9 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         runs = runs._replace(u=_select_runs(live, u, runs.u),
                              cstate=_select_runs(live, cs, runs.cstate))
         # 2. settle the jumps of this instant
-        need = vm(_needs_settle)(runs, runs.xi, params)
+        need, undecided = vm(lambda r, p: _needs_settle(r, r.xi, p, True))(runs, params)
+        need = _batch_cond(undecided, lambda r: vm(_needs_settle)(r, r.xi, params),
+                           lambda r: need, runs)
         def settle_all(c, r):
             settled, xi_s = per_run(lambda c, r: _settle(cfg, c, r, t, r.xi))(c, r)
             return _select_runs(need, settled, r), jnp.where(need[:, None], xi_s, r.xi)
@@ -625,13 +698,16 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         # 3. flow, with the law(s) of the runs whose step is kept (live before the settle)
 
         def flow_all(law, c, r):
-            cand = per_run(lambda c, r: _rk4(cfg, c, r.mode, t, r.xi, dt, r.u, r.cstate,
-                                             law=law))(c, r)
+            cand = _rk4_batch(cfg, c, r.mode, live, t, r.xi, dt, r.u, r.cstate, law)
             u_end = vm(lambda c, r, x: _input_at(cfg, c, t + dt, r.mode, x, r.u, r.cstate, law),
                        in_axes=(_CTX_AXES, 0, 0))(c, r, cand)
-            return cand, vm(_surfaces)(r.mode, cand, u_end, c.params)
+            # the monitor's reading at t, in the same branch: its reference is the first
+            # stage's (one evaluation, by common-subexpression elimination)
+            seen = None if monitor is None else per_run(
+                lambda c, r: monitor.observe(law, t, c.controller, r, c.params))(c, r)
+            return cand, vm(_surfaces)(r.mode, cand, u_end, c.params), seen
 
-        cand, s = by_law(controller, runs.cstate, live, flow_all, ctx, runs)
+        cand, s, seen = by_law(controller, runs.cstate, live, flow_all, ctx, runs)
         event = jnp.any(s >= 0, axis=-1) & (runs.status == Status.FINISHED)
         # 4. events
         # Runs without an event keep exactly the main path's result (bit for bit), so a run
@@ -650,7 +726,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
             t_stop=jnp.where(bad, t + dt, new_runs.t_stop),
         )
         if monitor is not None:
-            acc = monitor.update(acc, k, t, runs, new_runs, params)
+            acc = monitor.update(acc, k, t, runs, new_runs, params, seen)
         out = record if cfg.save else None
         return (new_runs, acc), out
 
@@ -660,7 +736,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         return carry, out if cfg.save else None
 
     def block(carry, b):  # one block of steps with its sensor randomness, drawn at once
-        draws = vm(lambda s, key: _block(s, key, b, dtype))(sensor, keys)
+        draws = _block_batch(sensor, keys, b, dtype)
 
         def inner(carry, j):
             k = b * DRAW_BLOCK + j

@@ -136,6 +136,22 @@ class NoisySensor:
         """The noise of n samples [N], shape (n,) (a scalar with n None)."""
         return self.noise(key, dtype, () if n is None else (n,))
 
+    def draw_batch(self, keys, dtype, n):
+        """`draw(keys[i], dtype, n)` for every run i of a batched sensor (leaves (B,)): (B, n).
+
+        The same numbers; the Gaussian draws (the costlier half) are skipped, under a
+        batch-level condition, when no run of the batch has a Gaussian part (its term is
+        then 0 · N(0, 1) = 0)."""
+        ku, kg = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
+        u = jax.vmap(lambda k: jax.random.uniform(k, (n,), dtype, -1.0, 1.0))(ku)
+        base = self.bias[:, None] + self.uniform[:, None] * u
+
+        def gauss(base):
+            return base + self.gaussian[:, None] * jax.vmap(
+                lambda k: jax.random.normal(k, (n,), dtype))(kg)
+
+        return jax.lax.cond(jnp.any(self.gaussian != 0), gauss, lambda base: base, base)
+
     def __call__(self, draw, t, mode, xi, u_prev, params):
         x_com = to_com(mode, xi, params)
         f_z = force_z(x_com[4], u_prev, params) + draw

@@ -22,7 +22,7 @@ from jax.scipy.special import ndtr, ndtri
 
 from .config import AXES, SweepConfig
 from .control import ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff, TakeoffDesign, TLGains
-from .integrate import SimConfig, Status, _run, by_law
+from .integrate import RunState, SimConfig, Status, _run, by_law
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
 from .signals import NoisySensor
@@ -157,29 +157,36 @@ class Metrics:
                     min_clearance=inf, tl_in_ff=jnp.zeros((B,), jnp.int32), theta_max=-inf,
                     err_tl_law=jnp.zeros((B, 3), dt))
 
-    def update(self, acc: _Acc, k, t, before, after, params):
-        """The accumulators after step k (references evaluated law by law, integrate.by_law)."""
+    def observe(self, law, t, ctrl, run: RunState, params):
+        """What step k's accumulators read of one run at the step start t (`run` is the state
+        there, after this instant's jumps), with the reference of law `law` (a static int, or
+        None: the run's own): tube errors (x, z, θ) (3,), F_Z [N], the lower foot's height [m],
+        saturation (bool) and θ [rad].
+
+        The engine evaluates it in the flow's law branch (integrate.by_law), where the
+        reference at t is the one the first Runge-Kutta stage computes anyway."""
+        x_com = to_com(run.mode, run.xi, params)
+        ref, _, tracked = (ctrl.reference(t, run.cstate, x_com, params) if law is None else
+                           ctrl.reference(t, run.cstate, x_com, params, law=law))
+        e = jnp.where(tracked, x_com - ref, 0.0)[jnp.asarray([0, 2, 4])]
+        fz = force_z(x_com[4], run.u, params)
+        (h1, _), (h2, _) = foot_heights(x_com, params)
+        v = params.vehicle
+        sat = jnp.any((run.u <= v.f_min) | (run.u >= v.f_max))
+        return e, fz, jnp.minimum(h1, h2), sat, x_com[4]
+
+    def update(self, acc: _Acc, k, t, before, after, params, observed=None):
+        """The accumulators after step k; `observed`: `observe` of every run of the batch
+        (batched), or None to evaluate it here law by law (integrate.by_law)."""
         dtype = after.xi.dtype
         t_new = t  # the step's start: `before` is the state there, after this instant's jumps
         tol = jnp.asarray(self.tol, dtype)
-
-        def one(law, ctrl, p, run):
-            x_com = to_com(run.mode, run.xi, p)
-            ref, _, tracked = (ctrl.reference(t_new, run.cstate, x_com, p) if law is None else
-                               ctrl.reference(t_new, run.cstate, x_com, p, law=law))
-            e = jnp.where(tracked, x_com - ref, 0.0)[jnp.asarray([0, 2, 4])]
-            fz = force_z(x_com[4], run.u, p)
-            (h1, _), (h2, _) = foot_heights(x_com, p)
-            v = p.vehicle
-            sat = jnp.any((run.u <= v.f_min) | (run.u >= v.f_max))
-            return e, fz, jnp.minimum(h1, h2), sat, x_com[4]
-
-        # Errors of the state at the step start against the reference at the step start
-        # (`before` is that state after this instant's jumps).
-        e, fz, low, sat, th = by_law(
-            self.controller, before.cstate, before.status == Status.FINISHED,
-            lambda law, c, p, r: jax.vmap(lambda *a: one(law, *a))(c, p, r),
-            self.controller, params, before)
+        if observed is None:
+            observed = by_law(
+                self.controller, before.cstate, before.status == Status.FINISHED,
+                lambda law, c, p, r: jax.vmap(lambda *a: self.observe(law, t, *a))(c, p, r),
+                self.controller, params, before)
+        e, fz, low, sat, th = observed
         live = before.status == Status.FINISHED
         check = live & (t_new >= self.t_start)
         ae = jnp.abs(e)

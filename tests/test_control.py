@@ -229,6 +229,23 @@ def test_engine_reads_the_documented_noise_stream():
     np.testing.assert_array_equal(expected[DRAW_BLOCK:2 * DRAW_BLOCK], b1)
 
 
+@pytest.mark.parametrize("gaussian", [(0.0, 0.0, 0.0), (0.0, 0.3, 0.0)], ids=["off", "mixed"])
+def test_batched_draws_are_the_per_run_draws(gaussian):
+    # The engine draws a batch's noise through NoisySensor.draw_batch, which skips the Gaussian
+    # draws when no run has a Gaussian part: its numbers must be each run's own draw, exactly
+    # (with the Gaussian part off, 0 · N adds an exact zero).
+    dtype = jnp.float64
+    sensors = NoisySensor(uniform=jnp.asarray([0.5, 0.2, 0.0], dtype),
+                          gaussian=jnp.asarray(gaussian, dtype),
+                          bias=jnp.asarray([0.1, 0.0, -0.2], dtype),
+                          contact_tol=jnp.full((3,), 1e-3, dtype))
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(5), i))(jnp.arange(3))
+    batched = np.asarray(jax.jit(lambda s, k: s.draw_batch(k, dtype, 64))(sensors, keys))
+    alone = np.asarray(jax.jit(jax.vmap(lambda s, k: s.draw(k, dtype, 64)))(sensors, keys))
+    np.testing.assert_array_equal(batched, alone)
+    np.testing.assert_array_equal(batched[2], -0.2)  # run 2: bias only, no random part
+
+
 def test_nominal_landing_ends_landed_at_rest():
     tr = qh.simulate(P, qh.FF, XI_HOVER, C.Landing(), T_LAND, DT, sensor=NoisySensor())
     assert int(tr.status) == qh.Status.FINISHED

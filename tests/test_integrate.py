@@ -261,3 +261,37 @@ def test_nonfinite_input_is_flagged_not_returned():
     tr = _drop(thrust=float("nan"), t_final=T)
     assert int(tr.status) == qh.Status.NONFINITE
     assert np.all(np.isfinite(tr.xi))
+
+
+def test_the_screened_guard_check_agrees_with_the_full_one_where_it_decides():
+    # The main path checks the guards at every step without the accelerations (θ̈, the lower
+    # foot's); where its `undecided` flag is False its answer must be the full check's. States
+    # drawn at and near the ground, with velocities exactly zero and at rounding scale, where
+    # the accelerations decide, and forces on both sides of every guard.
+    from quadhybrid.integrate import _instant
+
+    rng = np.random.default_rng(3)
+    n = 4096
+    mode = rng.integers(0, 3, n)
+    th = rng.choice([0.0, -1e-12, 0.05, -0.05, 0.3, 1.2], n) * (rng.random(n) < 0.8)
+    thd = rng.choice([0.0, 1e-14, -1e-14, 0.5, -0.5], n)
+    zd = rng.choice([0.0, 1e-14, -1e-14, 0.2, -0.2], n)
+    beta = float(E.beta)
+    z_ff = beta + ELL * np.sin(GAM + np.abs(th)) + rng.choice([0.0, 1e-15, 1e-3, -1e-3], n)
+    z = np.where(mode == qh.FF, z_ff, beta + ELL * np.sin(th + GAM))
+    xi = np.stack([rng.normal(size=n), rng.normal(size=n), z, zd, th, thd], axis=1)
+    u = rng.uniform(0.0, 0.8 * M * G, (n, 2))
+    args = (jnp.asarray(mode, jnp.int32), jnp.asarray(xi), jnp.asarray(u))
+    full = jax.jit(jax.vmap(lambda m, x, u: _instant(m, x, u, P)))(*args)
+    screened = jax.jit(jax.vmap(lambda m, x, u: _instant(m, x, u, P, True)))(*args)
+    decided = ~np.asarray(screened[2])
+    differ = np.zeros(n, bool)
+    for a, b in zip(full, screened[:2]):
+        differ |= np.asarray(a) != np.asarray(b)
+    assert differ.any()  # the accelerations matter somewhere: a screen without the flag fails
+    for a, b in zip(full, screened[:2]):
+        np.testing.assert_array_equal(np.asarray(a)[decided], np.asarray(b)[decided])
+    # not vacuous: guards fire, in every mode, and some states are left to the full check
+    fired = np.asarray(full[0]) != mode
+    assert all(fired[mode == m].any() and (~fired[mode == m]).any() for m in range(3))
+    assert 0 < (~decided).sum() < n // 2
