@@ -170,8 +170,9 @@ def test_one_law_alone_equals_the_selected_output(maneuver, dtype):
         assert np.isfinite(np.asarray(full[0])).all()
 
 
-def test_a_run_does_not_depend_on_the_laws_of_its_batch_mates():
-    # The engine runs, per step, only the laws some run of the batch is in (integrate.by_law).
+def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
+    # The engine runs, per step, only the laws some run of the batch is in (integrate.by_law),
+    # and, in the flow, only the modes (integrate._by_mode).
     # The same 8 take-offs beside two different sets of 8 others (another λH and other noise
     # keys, so the batch is mixed on other steps and in other laws) must come out bit for bit
     # the same: one compiled program, so only the batch's composition differs. In this process
@@ -193,6 +194,10 @@ def test_a_run_does_not_depend_on_the_laws_of_its_batch_mates():
     # The other runs really change the batch's law pattern (steps where the batch is mixed).
     mixed_a = (phase_a.min(axis=0) != phase_a.max(axis=0))
     mixed_b = (phase_b.min(axis=0) != phase_b.max(axis=0))
+    assert mixed_a.any() and (mixed_a != mixed_b).any()
+    mode_a, mode_b = np.asarray(a.mode), np.asarray(b.mode)
+    mixed_a = (mode_a.min(axis=0) != mode_a.max(axis=0))
+    mixed_b = (mode_b.min(axis=0) != mode_b.max(axis=0))
     assert mixed_a.any() and (mixed_a != mixed_b).any()
     for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
         np.testing.assert_array_equal(np.asarray(leaf_a)[:8], np.asarray(leaf_b)[:8])
