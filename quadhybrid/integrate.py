@@ -273,9 +273,6 @@ def _rk4_stages(f, t, xi, h):
     return xi + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-_MODE_FLOWS = ((LL, model.flow_ll), (TL, model.flow_tl), (FF, flow_ff))
-
-
 def _flow_by_mode(modes, live, xi, u, params):
     """The flow of a batch (xi (B, 6), u (B, 2), modes and live (B,)), mode by mode under
     batch-level conditions, like `by_law`: a mode no live run is in costs nothing (the fused
@@ -283,7 +280,7 @@ def _flow_by_mode(modes, live, xi, u, params):
     always runs through the same branch, so a run's ξ̇ does not depend on its batch-mates'
     modes. Non-live runs in an absent mode get zeros."""
     out = jnp.zeros_like(xi)
-    for m, fm in _MODE_FLOWS:
+    for m, fm in enumerate(model.FLOWS):
         sel = modes == m
 
         def run(out, sel=sel, fm=fm):

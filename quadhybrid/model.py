@@ -162,15 +162,18 @@ def flow_ll(xi, u, params: Params):
     return jnp.stack([ad, -e.lam_h * ad / v.m, zero, zero, zero, zero])  # eq. (7)
 
 
+FLOWS = (flow_ll, flow_tl, flow_ff)  #: the flow maps indexed by mode (LL, TL, FF)
+
+
 def flow(mode, xi, u, params: Params):
     """The flow map f(q, ξ, u) → ξ̇ (Sec. II-B.3), `mode` a traced or static int."""
-    return lax.switch(mode, (flow_ll, flow_tl, flow_ff), xi, u, params)
+    return lax.switch(mode, FLOWS, xi, u, params)
 
 
 def flow_fused(mode, xi, u, params: Params):
     """`flow` as a select over all three modes: what `vmap` makes of the switch anyway, but a
     smaller program (no branch bodies) — the form the batched engine uses."""
-    ll, tl, ff = (f(xi, u, params) for f in (flow_ll, flow_tl, flow_ff))
+    ll, tl, ff = (f(xi, u, params) for f in FLOWS)
     return jnp.where(mode == FF, ff, jnp.where(mode == TL, tl, ll))
 
 
