@@ -5,8 +5,9 @@ should be linear, memory flat), and versus the number of host CPU devices.
                                  [--device-runs 4000] [--chunk 4096]
 
 Each point is a fresh `python -m quadhybrid.cli sweep` process on the nominal take-off sweep
-(float32) into a temporary directory, with a persistent compilation cache shared by the
-points (so compile time, reported by the first point, does not pollute the others); peak RSS
+(float32) into a temporary directory, with the CLI's persistent compilation cache in a fresh
+directory shared by the points (so compile time, reported by the first point, does not
+pollute the others: they measure what a user's later sweeps cost); peak RSS
 is the child's ru_maxrss (os.wait4). Predicted time = fixed cost + computed runs / marginal
 rate, fitted on the points but the largest (when there are three or more, so the largest
 checks the prediction); computed runs count the padded last chunk. Prints JSON lines.
@@ -60,9 +61,10 @@ def main():
     cfg_text = c.TAKEOFF.format(runs=1000, chunk=args.chunk, seed=0, precision="float32",
                                 t_final=2.0, dt=0.001)
     with tempfile.TemporaryDirectory() as tmp:
-        env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=os.path.join(tmp, "cache"),
-                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1",
-                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+        # The CLI's own compilation cache, in a fresh directory: the first point compiles,
+        # the others read it back, as a user's second sweep does.
+        env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+        env["QUADHYBRID_CACHE_DIR"] = os.path.join(tmp, "cache")
         # Warm the cache (compile) with the default device count.
         wall0, rss0 = sweep(cfg_text, min(args.chunk, args.runs[0]), args.chunk, env, tmp)
         c.emit({"bench": "scaling_warmup", "runs": min(args.chunk, args.runs[0]),

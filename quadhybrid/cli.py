@@ -22,6 +22,35 @@ def _setup_jax(precision: str):
     return jnp.float64 if precision == "float64" else jnp.float32
 
 
+def _compile_cache() -> None:
+    """Turn on JAX's persistent compilation cache, so that a sweep program compiled once (tens
+    of seconds on a small CPU) is read back from disk by the next run of the same program: the
+    same config shape (chunk, precision, dt, t_final, controller) and devices, any seed,
+    parameters or noise amplitudes (those are traced values). The cache is keyed by the
+    program, the XLA flags and the JAX version, so a hit runs the very same compiled code
+    (the same bits). Where: QUADHYBRID_CACHE_DIR, else $XDG_CACHE_HOME/quadhybrid/xla (or
+    ~/.cache/quadhybrid/xla); QUADHYBRID_CACHE_DIR=off turns it off. A JAX_COMPILATION_CACHE_DIR
+    already set is left as it is. The cache directory must be writable by this user only:
+    JAX loads what it finds there as code."""
+    import os
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    where = os.environ.get("QUADHYBRID_CACHE_DIR")
+    if where is None:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"),
+                                                                ".cache")
+        where = os.path.join(base, "quadhybrid", "xla")
+    if where.strip().lower() in ("", "off", "0", "false", "none"):
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", where)
+    # only programs that took a while to compile (the sweep's, the event path's), not every
+    # small helper
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def _positive(name):
     def parse(text):
         try:
@@ -458,6 +487,7 @@ def main(argv=None) -> int:
     from .devices import configure
 
     configure()  # one CPU device per core, no FMA contraction (bit-identical for any count)
+    _compile_cache()
     try:
         return args.func(args)
     except (UsageError, ValueError, FileNotFoundError) as err:

@@ -552,11 +552,13 @@ def contact_height_nominal(theta, params: Params):
     return params.nominal.beta_bar + v.ell * trig.sin(theta + v.gamma)
 
 
+@jax.jit
 def tracking_errors(ctrl, traj, params: Params):
     """Tracking errors of a simulated single run: (err (n+1, 6), x_ref (n+1, 6), u_ref (n+1, 2)).
 
     err = x_com − x_com* on the components the active phase tracks, 0 elsewhere (see the
-    controllers' `reference`).
+    controllers' `reference`). Compiled (once per controller type and trajectory length):
+    op by op, the reference of every law at every sample took seconds.
     """
     ref = jax.vmap(lambda t, cs, x: ctrl.reference(t, cs, x, params))(
         traj.t, traj.cstate, traj.x_com)

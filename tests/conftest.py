@@ -28,13 +28,24 @@ def dtype(request):
     return request.param
 
 
+@pytest.fixture(scope="session", autouse=True)
+def cli_cache_dir(tmp_path_factory):
+    """The CLI's compilation cache (QUADHYBRID_CACHE_DIR) in a directory of the session, not
+    the user's ~/.cache, for every CLI subprocess the tests start; shared by the session, so
+    that a subprocess does not recompile a sweep program another one compiled."""
+    cache = tmp_path_factory.mktemp("xla_cache")
+    saved = {k: os.environ.get(k) for k in ("QUADHYBRID_CACHE_DIR", "JAX_COMPILATION_CACHE_DIR")}
+    os.environ["QUADHYBRID_CACHE_DIR"] = str(cache)
+    os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)  # it would take precedence
+    yield cache
+    for k, v in saved.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
 @pytest.fixture(scope="session")
-def cache_env(tmp_path_factory):
-    """Environment for CLI subprocesses: a persistent compilation cache shared by the session,
-    so that each subprocess does not recompile the same sweep program."""
-    cache = tmp_path_factory.mktemp("jax_cache")
-    env = dict(os.environ)
-    env.update(JAX_COMPILATION_CACHE_DIR=str(cache),
-               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="1",
-               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
-    return env
+def cache_env(cli_cache_dir):
+    """Environment for CLI subprocesses: the session's compilation cache."""
+    return dict(os.environ, QUADHYBRID_CACHE_DIR=str(cli_cache_dir))

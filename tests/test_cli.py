@@ -59,3 +59,30 @@ def test_simulate_takeoff_writes_figure_and_trajectory_and_refuses_overwrite(tmp
 def test_simulate_landing_bad_height():
     r = run("simulate", "landing", "--height", "1.0")
     assert r.returncode == 2 and "--height 1.0 must be above the landed height" in r.stderr
+
+
+def test_the_compile_cache_goes_where_the_environment_says(monkeypatch, tmp_path):
+    import jax
+
+    from quadhybrid import cli
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+        monkeypatch.setenv("QUADHYBRID_CACHE_DIR", str(tmp_path / "xla"))
+        cli._compile_cache()
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "xla")
+        jax.config.update("jax_compilation_cache_dir", before)
+        monkeypatch.setenv("QUADHYBRID_CACHE_DIR", "off")  # turned off: nothing set
+        cli._compile_cache()
+        assert jax.config.jax_compilation_cache_dir == before
+        monkeypatch.delenv("QUADHYBRID_CACHE_DIR")
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+        cli._compile_cache()
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "xdg" / "quadhybrid" / "xla")
+        jax.config.update("jax_compilation_cache_dir", before)
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))  # the user's wins
+        cli._compile_cache()
+        assert jax.config.jax_compilation_cache_dir == before
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)

@@ -212,6 +212,22 @@ def test_same_results_for_another_chunk_size(reference_sweep, tmp_path, cache_en
     assert_same(dataset(out), ref)
 
 
+def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sweep, tmp_path,
+                                                                    cache_env, cli_cache_dir):
+    # The reference sweep compiled its program into the CLI's cache (QUADHYBRID_CACHE_DIR);
+    # the same config again must find every program that took over a second to compile there
+    # (no new entry written) and give the same bits.
+    _, ref, _ = reference_sweep
+    before = set(os.listdir(cli_cache_dir))
+    assert before, "the CLI wrote nothing to its compilation cache"
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
+            env=dict(cache_env, QUADHYBRID_CPU_DEVICES="1"))
+    assert r.returncode == 0, r.stderr
+    assert set(os.listdir(cli_cache_dir)) == before
+    assert_same(dataset(out), ref)
+
+
 def test_same_results_on_four_devices(reference_sweep, tmp_path, cache_env):
     _, ref, _ = reference_sweep
     env = dict(cache_env, XLA_FLAGS="--xla_force_host_platform_device_count=4")
