@@ -116,13 +116,29 @@ def emit(obj):
     print(json.dumps(obj), flush=True)
 
 
-def floor_fn(n_steps, dt, dtype):
+FLOOR_FORMS = ("engine", "scalar", "scalar_poly")
+
+
+def floor_compiled(n_steps, dt, dtype, params, xi0, form="engine"):
     """The floor: the bare FF rollout, RK4 of eq. (2) (model.flow_ff) under a PD hover law,
-    no guards, no supervisor, no metrics, in the engine's formulation (per-run function,
-    vmapped over the batch, lax.scan over the steps, nothing stored). fn(params (B,),
-    xi0 (B, 6)) -> final state (B, 6)."""
+    no guards, no supervisor, no metrics, compiled for params (leaves (B,)) and xi0 (B, 6):
+    fn(params, xi0) -> final state (B, 6).
+
+    form "engine": the engine's formulation (per-run function of the state vector (6,),
+    vmapped over the batch, lax.scan over the steps, nothing stored), so engine / floor is
+    the cost of the hybrid machinery. "scalar": the same arithmetic with the scan carrying
+    the state as six (B,) arrays, one per component (model.flow_ff's vector is unstacked at
+    once, and XLA folds the stack away). "scalar_poly": that, with trig's polynomial sin/cos
+    (trig.use_library(False) while tracing). The two scalar forms measure what the state
+    layout and the library trigonometry cost on this machine."""
+    from jax import lax
+
     from quadhybrid import model
     from quadhybrid import trig
+
+    if form not in FLOOR_FORMS:
+        raise ValueError(f"floor form {form!r}: expected one of {FLOOR_FORMS}")
+    h = jnp.asarray(dt, dtype)
 
     def hover(xi, p):
         v = p.vehicle
@@ -131,21 +147,35 @@ def floor_fn(n_steps, dt, dtype):
         f_diff = -(20.0 * th + 4.0 * thd + 0.2 * xd + 0.05 * x)
         return jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2])
 
-    def run(p, xi):
-        h = jnp.asarray(dt, dtype)
+    def f(p, x):  # x: a (6,) vector or a tuple of six scalars, like the result
+        k = model.flow_ff(x, hover(x, p), p)
+        return k if form == "engine" else tuple(k[i] for i in range(6))
 
-        def f(x):
-            return model.flow_ff(x, hover(x, p), p)
+    def rk4(p, x):
+        tm = jax.tree_util.tree_map
+        k1 = f(p, x)
+        k2 = f(p, tm(lambda a, b: a + h / 2 * b, x, k1))
+        k3 = f(p, tm(lambda a, b: a + h / 2 * b, x, k2))
+        k4 = f(p, tm(lambda a, b: a + h * b, x, k3))
+        return tm(lambda a, b1, b2, b3, b4: a + h / 6 * (b1 + 2 * b2 + 2 * b3 + b4),
+                  x, k1, k2, k3, k4)
 
-        def step(x, _):
-            k1 = f(x)
-            k2 = f(x + h / 2 * k1)
-            k3 = f(x + h / 2 * k2)
-            k4 = f(x + h * k3)
-            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+    if form == "engine":
+        def run(p, xi):
+            return lax.scan(lambda x, _: (rk4(p, x), None), xi, None, length=n_steps)[0]
 
-        return lax.scan(step, xi, None, length=n_steps)[0]
+        fn = jax.jit(jax.vmap(run))
+    else:
+        def batch(p, xi0):
+            cols = tuple(xi0[:, i] for i in range(6))
+            out = lax.scan(lambda x, _: (jax.vmap(rk4)(p, x), None), cols, None,
+                           length=n_steps)[0]
+            return jnp.stack(out, axis=-1)
 
-    from jax import lax
-
-    return jax.jit(jax.vmap(run))
+        fn = jax.jit(batch)
+    lib = trig.using_library()
+    trig.use_library(lib and form != "scalar_poly")  # at trace time, then the caller's again
+    try:
+        return fn.lower(params, xi0).compile()
+    finally:
+        trig.use_library(lib)

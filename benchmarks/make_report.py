@@ -22,7 +22,8 @@ FIGS = os.path.join(HERE, "report")
 
 PROFILES = {
     "quick": {
-        "throughput_1dev": ["--batches", "256", "1024", "4096", "--repeats", "2"],
+        "throughput_1dev": ["--batches", "256", "1024", "4096", "--repeats", "2",
+                            "--floor-forms", "engine", "scalar", "scalar_poly"],
         "throughput_2dev": ["--batches", "1024", "4096", "--repeats", "2", "--devices", "2",
                             "--no-floor"],
         "throughput_unroll": ["--batches", "1024", "--precision", "float32", "--unroll", "1",
@@ -34,10 +35,13 @@ PROFILES = {
         "accuracy": ["--dts", "0.004", "0.002", "0.001", "--runs", "1", "--batch", "256"],
         "scaling": ["--runs", "1000", "4000", "16000", "--devices", "1", "2", "4",
                     "--device-runs", "4096"],
+        "profile_f32": ["--precision", "float32", "--batch", "2048"],
+        "profile_f64": ["--precision", "float64", "--batch", "2048"],
     },
     "full": {
         "throughput_1dev": ["--batches", "256", "1024", "4096", "16384", "65536",
-                            "--repeats", "3"],
+                            "--repeats", "3", "--floor-forms", "engine", "scalar",
+                            "scalar_poly"],
         "throughput_2dev": ["--batches", "1024", "4096", "16384", "65536", "--repeats", "3",
                             "--devices", "2", "--no-floor"],
         "throughput_unroll": ["--batches", "4096", "--precision", "float32", "--unroll", "1",
@@ -48,30 +52,46 @@ PROFILES = {
                       "--diffrax-batch", "256", "--repeats", "3"],
         "accuracy": ["--dts", "0.004", "0.002", "0.001", "0.0005", "--runs", "2"],
         "scaling": ["--runs", "1000", "10000", "100000", "1000000", "--devices", "1", "2", "4"],
+        "profile_f32": ["--precision", "float32", "--batch", "4096"],
+        "profile_f64": ["--precision", "float64", "--batch", "4096"],
     },
 }
 SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py",
            "throughput_unroll": "throughput.py", "peers_f64": "peers.py",
            "peers_f32": "peers.py", "accuracy": "accuracy.py", "scaling": "scaling.py",
-           "scaling_1m": "scaling.py"}
+           "scaling_1m": "scaling.py", "profile_f32": "profile_step.py",
+           "profile_f64": "profile_step.py"}
 # The issue's 1,000,000-run sweep (about half an hour on 2 cores): --million adds it to a
 # profile; its prediction is fitted on the two smaller points only.
 MILLION = {"scaling_1m": ["--runs", "4096", "16384", "1000000", "--devices"]}
 
 
-def run_all(profile, million=False):
+def run_all(profile, million=False, only=None):
+    """Run the profile's benchmarks (only those named in `only`, if given), each writing
+    results/<name>.jsonl; a failed one stops the run and leaves the others' files as they
+    were."""
     os.makedirs(RESULTS, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=os.path.dirname(HERE) + os.pathsep
                + os.environ.get("PYTHONPATH", ""))
-    for name, argv in {**PROFILES[profile], **(MILLION if million else {})}.items():
+    todo = {**PROFILES[profile], **(MILLION if million else {})}
+    for name in only or ():
+        if name not in todo:
+            raise SystemExit(f"make_report.py: --only {name!r} is not a benchmark of the "
+                             f"{profile} profile (expected one of {', '.join(todo)})")
+    for name, argv in todo.items():
+        if only and name not in only:
+            continue
         print(f"[make_report] {name}: {SCRIPTS[name]} {' '.join(argv)}", file=sys.stderr,
               flush=True)
-        with open(os.path.join(RESULTS, f"{name}.jsonl"), "w") as f:
+        path = os.path.join(RESULTS, f"{name}.jsonl")
+        with open(path + ".part", "w") as f:
             r = subprocess.run([sys.executable, os.path.join(HERE, SCRIPTS[name]), *argv],
                                stdout=f, stderr=subprocess.PIPE, env=env, text=True)
         if r.returncode != 0:
             print(r.stderr[-3000:], file=sys.stderr)
+            os.remove(path + ".part")
             raise SystemExit(f"{name} failed (exit {r.returncode})")
+        os.replace(path + ".part", path)
 
 
 def load(name):
@@ -92,6 +112,11 @@ def fmt(x, digits=3):
     if isinstance(x, float):
         return f"{x:.{digits}g}"
     return str(x)
+
+
+def _shape_cell(text):
+    """An HLO output shape for a table: a condition's or loop's tuple by its length."""
+    return text if not text.startswith("(") else f"tuple of {text.count('[')} arrays"
 
 
 def _finish(fig, ax, name, xlabel, ylabel, alt):
@@ -153,6 +178,50 @@ def render(profile):
         ax.set_yscale("log")
         out += _finish(fig, ax, "throughput", "batch (runs per call)", "run-steps / s",
                        "throughput vs batch")
+    ff = [r for r in t1 if r.get("floor_scalar_run_steps_per_s")]
+    if ff:
+        out += ["", "The floor in three formulations (one device): the engine's (a per-run "
+                "function of the state vector, vmapped), the same arithmetic with the state "
+                "as six (B,) arrays, and that with polynomial sin/cos "
+                "(`_common.floor_compiled`):", "",
+                "| precision | batch | engine's form | six (B,) arrays | and polynomial "
+                "sin/cos | engine / best floor |", "|---|---|---|---|---|---|"]
+        for r in ff:
+            best = max(r["floor_run_steps_per_s"], r["floor_scalar_run_steps_per_s"],
+                       r.get("floor_scalar_poly_run_steps_per_s") or 0)
+            poly = r.get("floor_scalar_poly_run_steps_per_s")
+            out.append(f"| {r['precision']} | {r['batch']} | {r['floor_run_steps_per_s']:,} | "
+                       f"{r['floor_scalar_run_steps_per_s']:,} | "
+                       f"{'—' if poly is None else f'{poly:,}'} | "
+                       f"{best / r['run_steps_per_s']:.0f} |")
+    # Where a step's time goes.
+    prof = [(rows(n, "profile"), rows(n, "profile_class"), rows(n, "profile_top"))
+            for n in ("profile_f32", "profile_f64")]
+    if any(p for p, _, _ in prof):
+        out += ["", "## Where a step's time goes (`benchmarks/profile_step.py`)", "",
+                "XLA's own per-kernel timings of one traced take-off chunk (one device): "
+                "every kernel the CPU runtime executed, self time (nested kernels "
+                "subtracted).", "",
+                "| precision | batch | kernels per step | µs per step | ns per run-step | "
+                "time in kernels < 2 µs |", "|---|---|---|---|---|---|"]
+        for p, _, _ in prof:
+            for r in p:
+                out.append(f"| {r['precision']} | {r['batch']} | {r['kernels_per_step']} | "
+                           f"{r['us_per_step']} | {r['ns_per_run_step']} | "
+                           f"{r['share_in_kernels_under_2us']:.0%} |")
+        for p, cls, top in prof:
+            if not cls:
+                continue
+            out += ["", f"{cls[0]['precision']}, by kind of kernel and the layout of its "
+                    "output:", "", "| kernel | share | per step | µs each |",
+                    "|---|---|---|---|"]
+            out += [f"| {r['class']} | {r['share']:.1%} | {r['per_step']} | {r['us_each']} |"
+                    for r in cls]
+            out += ["", "| top kernels | output | fused ops | share | µs each | per step | "
+                    "from |", "|---|---|---|---|---|---|---|"]
+            out += [f"| {r['kernel']} | `{_shape_cell(r['shape'])}` | {r['fused_ops']} | "
+                    f"{r['share']:.1%} | "
+                    f"{r['us_each']} | {r['per_step']} | `{r['from']}` |" for r in top]
     # Peers.
     out += ["", "## Against the peers (same closed loop, dt, inputs and metrics)", ""]
     for name in ("peers_f64", "peers_f32"):
@@ -214,6 +283,16 @@ def render(profile):
             p = pred.get(r["runs"], {})
             out.append(f"| {r['runs']:,} | {r['wall_s']} | {fmt(p.get('predicted_s'))} | "
                        f"{r['peak_rss_mib']} | {r['runs_per_s']} |")
+        wu = rows("scaling", "scaling_warmup")
+        fit = [r for r in rows("scaling", "scaling_prediction") if r["fitted"]]
+        if wu and fit:
+            out.append(f"\nThe first sweep compiles: {wu[0]['runs']:,} runs took "
+                       f"{wu[0]['wall_s']} s. Every later one reads the compiled programs "
+                       "from the persistent compilation cache (the CLI's own, "
+                       "`QUADHYBRID_CACHE_DIR`), which leaves a fixed cost of "
+                       f"{fit[0]['fixed_s']} s (start-up, tracing the programs to find them "
+                       "in the cache, the report and its worst-run replays) and "
+                       f"{fit[0]['marginal_runs_per_s']:,} runs/s after it.")
         ex = rows("scaling", "scaling_extrapolation")
         if ex and not rows("scaling_1m", "scaling_prediction"):  # measured below instead
             out.append(f"\nExtrapolated 1,000,000 runs: {ex[0]['predicted_s']:.0f} s.")
@@ -272,10 +351,15 @@ def main():
     ap.add_argument("--from-results", action="store_true")
     ap.add_argument("--million", action="store_true",
                     help="also run the 1,000,000-run sweep through the CLI (≈ 30 min here)")
+    ap.add_argument("--only", nargs="+", metavar="NAME",
+                    help="run only these benchmarks (e.g. profile_f32 throughput_1dev), then "
+                         "render from their new and the others' kept results")
     args = ap.parse_args()
     profile = "quick" if args.quick else "full"
+    if args.from_results and args.only:
+        raise SystemExit("make_report.py: --from-results runs nothing; drop --only")
     if not args.from_results:
-        run_all(profile, args.million)
+        run_all(profile, args.million, args.only)
     render(profile)
 
 

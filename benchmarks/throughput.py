@@ -9,7 +9,9 @@ unroll and device count; compile time apart.
 shards each chunk over them. Prints one JSON object per line (machine first); times are
 medians with min and max over the repeats, each call fenced by block_until_ready; compile
 time is lower().compile() on its own. The ratio engine / floor is the cost per run-step of
-the hybrid machinery (guards, events, supervisor, references, metrics).
+the hybrid machinery (guards, events, supervisor, references, metrics). --floor-forms engine
+scalar scalar_poly adds the same floor with the state as six (B,) arrays, and with polynomial
+sin/cos: what the state layout and the trigonometry cost apart from the hybrid machinery.
 """
 
 from __future__ import annotations
@@ -31,6 +33,9 @@ def main():
     ap.add_argument("--t-final", type=float, default=2.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-floor", action="store_true")
+    ap.add_argument("--floor-forms", nargs="+", default=["engine"],
+                    choices=["engine", "scalar", "scalar_poly"],
+                    help="the floor's formulations (benchmarks/_common.floor_compiled)")
     args = ap.parse_args()
     import jax
 
@@ -76,13 +81,24 @@ def main():
                         sh = NamedSharding(Mesh(np.asarray(jax.local_devices()), ("runs",)),
                                            PartitionSpec("runs"))
                         p, xi0 = jax.device_put((p, xi0), sh)
-                    floor = c.floor_fn(sim.n_steps, cfg.dt, dtype)
-                    fc = floor.lower(p, xi0).compile()
-                    fmed, flo, fhi, _ = c.timed(lambda: jax.block_until_ready(fc(p, xi0)),
-                                                args.repeats)
-                    row.update({"floor_run_steps_per_s": round(steps / fmed),
-                                "floor_s_median": round(fmed, 4),
-                                "engine_over_floor": round(med / fmed, 1)})
+                    first = None
+                    for form in args.floor_forms:
+                        fc = c.floor_compiled(sim.n_steps, cfg.dt, dtype, p, xi0, form)
+                        # a floor call is short (tens of ms): more repeats than the engine's
+                        fmed, flo, fhi, end = c.timed(
+                            lambda: jax.block_until_ready(fc(p, xi0)), max(args.repeats, 9))
+                        key = "floor" if form == "engine" else f"floor_{form}"
+                        row.update({f"{key}_run_steps_per_s": round(steps / fmed),
+                                    f"{key}_s_median": round(fmed, 4),
+                                    f"engine_over_{key}": round(med / fmed, 1)})
+                        # the forms compute the same rollout: their final states agree
+                        # (bit for bit without FMA but for the polynomial sin/cos)
+                        end = np.asarray(end)
+                        if first is None:
+                            first = end
+                        else:
+                            row[f"{key}_max_dev_from_{args.floor_forms[0]}"] = float(
+                                np.max(np.abs(end - first)))
                 c.emit(row)
 
 

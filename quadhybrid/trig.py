@@ -30,9 +30,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library"]
+__all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library", "using_library"]
 
 _LIBRARY = os.environ.get("QUADHYBRID_POLY_TRIG", "0") != "1"
+
+
+def using_library() -> bool:
+    """Whether traces use jnp's library functions (True) or the polynomials (False)."""
+    return _LIBRARY
 
 
 def use_library(flag: bool) -> None:

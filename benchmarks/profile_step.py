@@ -1,0 +1,184 @@
+"""Where a step of the sweep engine spends its time: XLA's own per-kernel timings of one chunk.
+
+    python benchmarks/profile_step.py [--precision float32] [--batch 2048] [--t-final 0.5]
+                                      [--devices 1] [--top 12]
+
+Compiles the nominal take-off chunk (as throughput.py), runs it once warm, then once under
+`jax.profiler` with a Perfetto trace, and reads the trace's events: each is one kernel ("thunk")
+XLA's CPU runtime executed, a fused loop over the batch, a copy, a condition or a loop.
+Self time is an event's duration less that of the events nested inside it. Prints JSON lines
+(machine first):
+
+- `profile`: run-steps, thunks per step, µs per step, ns per run-step, and the share of the
+  time in kernels shorter than 2 µs (the per-kernel cost of the runtime, not the arithmetic);
+- `profile_class`: self time by kind of kernel and the layout of its output: a fused loop
+  over (B,) arrays, over run-major (B, k) arrays (k components of a run side by side, so a
+  component is a strided slice), over component-major (k, B) arrays, conditions, loops,
+  copies, and the rest;
+- `profile_top`: the kernels with the most self time, with their output shape, how many HLO
+  operations each fuses, and the JAX operation it came from.
+
+The timings come from the profiler, so they include its overhead (the wall time of the
+traced call is printed beside that of the plain one). This is the measurement behind the
+report's "what bounds the engine".
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import os
+import re
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+def self_times(events):
+    """{name: (self µs, count)} of complete ('X') trace events, nesting per thread by time."""
+    by_thread = collections.defaultdict(list)
+    for e in events:
+        by_thread[(e.get("pid"), e.get("tid"))].append(e)
+    self_us = collections.Counter()
+    count = collections.Counter()
+    for es in by_thread.values():
+        es.sort(key=lambda e: (e["ts"], -e["dur"]))
+        stack = []
+        for e in es:
+            while stack and stack[-1]["ts"] + stack[-1]["dur"] <= e["ts"]:
+                stack.pop()
+            if stack:
+                self_us[stack[-1]["name"]] -= e["dur"]
+            self_us[e["name"]] += e["dur"]
+            count[e["name"]] += 1
+            stack.append(e)
+    return {k: (self_us[k], count[k]) for k in count}
+
+
+def hlo_index(text):
+    """{instruction name: (output shape, opcode, op_name, fused op count)} of an HLO dump."""
+    bodies = {}
+    for m in re.finditer(r"^%([\w.\-]+) .*?^}", text, re.M | re.S):
+        bodies[m.group(1)] = len(re.findall(r"= \S+ [a-z][\w\-]*\(", m.group(0)))
+    out = {}
+    inst = re.compile(r"^\s+(?:ROOT )?%([\w.\-]+) = (\(.*?\)|\S+) ([a-z][\w\-]*)\((.*)$", re.M)
+    for m in inst.finditer(text):
+        name, shape, op, rest = m.groups()
+        calls = re.search(r"calls=%([\w.\-]+)", rest)
+        op_name = re.search(r'op_name="([^"]*)"', rest)
+        out[name] = (shape, op, op_name.group(1) if op_name else "",
+                     bodies.get(calls.group(1), 0) if calls and op == "fusion" else 1)
+    return out
+
+
+def classify(name, shape, op, batch):
+    """Kind of kernel and layout of its output, with B the per-device batch."""
+    if name.startswith("end: "):
+        return "runtime: kernel completion"
+    if op in ("conditional", "while", "call"):
+        return op
+    if op == "copy" or op.startswith("copy"):
+        return "copy"
+    dims = re.match(r"\w+\[([\d,]*)\]", shape)
+    if op != "fusion" or dims is None:
+        return "other"
+    d = [int(x) for x in dims.group(1).split(",") if x]
+    if d == [batch]:
+        return "fusion (B,)"
+    if len(d) == 2 and d[0] == batch:
+        return "fusion (B, k) run-major"
+    if len(d) == 2 and d[1] == batch:
+        return "fusion (k, B) component-major"
+    if batch in d:
+        return "fusion, other batched"
+    return "fusion, unbatched (scalars, counters)"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--precision", default="float32", choices=["float32", "float64"])
+    ap.add_argument("--batch", type=int, default=2048)
+    ap.add_argument("--t-final", type=float, default=0.5)
+    ap.add_argument("--devices", type=int, default=1)
+    ap.add_argument("--top", type=int, default=12)
+    args = ap.parse_args()
+    if args.batch <= 0 or args.t_final <= 0 or args.devices <= 0:
+        raise SystemExit("profile_step.py: --batch, --t-final and --devices must be positive, "
+                         f"got {args.batch}, {args.t_final}, {args.devices}")
+    import jax
+
+    from quadhybrid.devices import configure
+
+    configure(args.devices)
+    import _common as c
+    import jax.numpy as jnp
+
+    c.emit({"bench": "machine", **c.machine()})
+    n_dev = len(jax.local_devices())
+    B = -(-args.batch // n_dev) * n_dev
+    cfg = c.takeoff_config(B, args.precision, t_final=args.t_final)
+    fn, sim = c.make_chunk_fn(cfg, n_dev)
+    dtype = jnp.float64 if args.precision == "float64" else jnp.float32
+    idx = jnp.arange(B, dtype=jnp.int32)
+    u = jnp.zeros((B, 0), dtype)
+    compiled = fn.lower(idx, u).compile()
+    index = hlo_index(compiled.as_text())
+    jax.block_until_ready(compiled(idx, u))
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(idx, u))
+    plain = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        jax.profiler.start_trace(tmp, create_perfetto_trace=True)
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(idx, u))
+        traced = time.perf_counter() - t0
+        jax.profiler.stop_trace()
+        files = glob.glob(os.path.join(tmp, "**", "*perfetto_trace.json.gz"), recursive=True)
+        if not files:
+            raise SystemExit("profile_step.py: the profiler wrote no Perfetto trace "
+                             f"under {tmp}; this JAX build cannot be profiled this way")
+        with gzip.open(files[0]) as f:
+            trace = json.load(f)
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    # kernels only: the runtime's own spans and Python frames (names with '$') are containers
+    # Python frames ('$…'), the client's and the executor's spans contain the kernels;
+    # "end: X" marks the runtime's completion of kernel X (counted apart)
+    kernels = [e for e in events if e.get("ph") == "X" and "dur" in e
+               and not e["name"].startswith(("$", "ThunkExecutor", "CommonPjRt", "Pjit"))]
+    st = self_times(kernels)
+    total = sum(v for v, _ in st.values())
+    n = sim.n_steps
+    B_dev = B // n_dev
+    short = sum(v for v, k in st.values() if v / k < 2.0)
+    c.emit({"bench": "profile", "precision": args.precision, "batch": B, "devices": n_dev,
+            "steps": n, "wall_s_plain": round(plain, 4), "wall_s_traced": round(traced, 4),
+            "kernels_per_step": round(sum(k for name, (_, k) in st.items()
+                                          if not name.startswith("end: ")) / n / n_dev, 1),
+            "us_per_step": round(total / n / n_dev, 1),
+            "ns_per_run_step": round(total * 1e3 / (n * B), 1),
+            "share_in_kernels_under_2us": round(short / total, 3)})
+    classes = collections.defaultdict(lambda: [0.0, 0])
+    for name, (v, k) in st.items():
+        shape, op, _, _ = index.get(name, ("", "other", "", 0))
+        cl = classify(name, shape, op, B_dev)
+        classes[cl][0] += v
+        classes[cl][1] += k
+    for cl, (v, k) in sorted(classes.items(), key=lambda kv: -kv[1][0]):
+        c.emit({"bench": "profile_class", "precision": args.precision, "class": cl,
+                "share": round(v / total, 3), "per_step": round(k / n / n_dev, 1),
+                "us_each": round(v / k, 2)})
+    for name, (v, k) in sorted(st.items(), key=lambda kv: -kv[1][0])[:args.top]:
+        shape, op, op_name, size = index.get(name, ("?", "?", "", 0))
+        c.emit({"bench": "profile_top", "precision": args.precision, "kernel": name,
+                "shape": shape, "fused_ops": size, "share": round(v / total, 4),
+                "us_each": round(v / k, 1), "per_step": round(k / n / n_dev, 2),
+                "from": re.sub(r"(jit\(local\)/|closed_call/)", "", op_name)[-90:]})
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,97 @@
+"""The benchmarks' own measuring tools: the profile's self times and HLO reading, and the floor's
+formulations (they must compute the same rollout, or their ratio measures nothing)."""
+
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "benchmarks"))
+
+import _common  # noqa: E402
+import profile_step  # noqa: E402
+
+from quadhybrid.params import paper_params  # noqa: E402
+
+
+def _ev(name, ts, dur, tid=1):
+    return {"name": name, "ph": "X", "ts": ts, "dur": dur, "pid": 1, "tid": tid}
+
+
+def test_self_time_is_the_duration_less_the_nested_kernels():
+    # A [0, 100] holds B [10, 40] and C [50, 60]; B holds B2 [15, 20]; D follows A; E runs on
+    # another thread at the same time as A. Self times by hand: A 100 - 30 - 10 = 60,
+    # B 30 - 5 = 25, B2 5, C 10, D 10, E 50; D twice counts twice.
+    events = [_ev("A", 0, 100), _ev("B", 10, 30), _ev("B2", 15, 5), _ev("C", 50, 10),
+              _ev("D", 120, 10), _ev("D", 140, 10), _ev("E", 0, 50, tid=2)]
+    st = profile_step.self_times(events)
+    assert st == {"A": (60, 1), "B": (25, 1), "B2": (5, 1), "C": (10, 1), "D": (20, 2),
+                  "E": (50, 1)}
+
+
+HLO = """HloModule m
+
+%fused_computation.7 (param_0: f32[8,6]) -> f32[8] {
+  %param_0 = f32[8,6]{1,0} parameter(0)
+  %slice = f32[8,1]{1,0} slice(%param_0), slice={[0:8], [2:3]}
+  %bitcast = f32[8]{0} bitcast(%slice)
+  ROOT %sine = f32[8]{0} sine(%bitcast)
+}
+
+ENTRY %main (p: f32[8,6]) -> f32[8] {
+  %p = f32[8,6]{1,0} parameter(0)
+  %sine_fusion = f32[8]{0} fusion(%p), kind=kLoop, calls=%fused_computation.7, metadata={op_name="jit(f)/sin"}
+  %cond.3 = (f32[8]{0}, f32[8,6]{1,0}, /*index=2*/s32[8]{0}) conditional(%x, %a, %b), branch_computations={%b0, %b1}
+  ROOT %copy.1 = f32[6,8]{1,0} copy(%p)
+}
+"""
+
+
+def test_the_hlo_index_reads_fusions_tuple_shapes_and_layout_classes():
+    idx = profile_step.hlo_index(HLO)
+    # the fusion: its output, its opcode, the JAX op it came from, and 4 fused instructions
+    # (parameter, slice, bitcast, sine)
+    assert idx["sine_fusion"] == ("f32[8]{0}", "fusion", "jit(f)/sin", 4)
+    # a tuple shape with an "/*index=2*/" comment (an '=' inside the shape) is still read
+    assert idx["cond.3"][1] == "conditional"
+    assert idx["cond.3"][0].startswith("(f32[8]{0}")
+    assert profile_step.classify("sine_fusion", "f32[8]{0}", "fusion", 8) == "fusion (B,)"
+    assert profile_step.classify("x", "f32[8,6]{1,0}", "fusion", 8) == "fusion (B, k) run-major"
+    assert profile_step.classify("x", "f32[6,8]{1,0}", "fusion", 8) == (
+        "fusion (k, B) component-major")
+    assert profile_step.classify("cond.3", idx["cond.3"][0], "conditional", 8) == "conditional"
+    assert profile_step.classify("end: sine_fusion", "", "other", 8) == (
+        "runtime: kernel completion")
+
+
+@pytest.fixture(scope="module")
+def floor_inputs():
+    B = 3
+    p = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)), paper_params(jnp.float64))
+    hover = [0.0, 0.0, 1.5, 0.0, 0.0, 0.0]  # the hover law's equilibrium (x, z, θ = 0, 1.5, 0)
+    xi0 = jnp.asarray([hover, [0.1, 0.0, 1.4, 0.0, 0.05, 0.0], [-0.2, 0.3, 1.6, -0.1, -0.1, 0.2]],
+                      jnp.float64)
+    return p, xi0
+
+
+def test_the_floor_forms_compute_the_same_rollout(floor_inputs):
+    p, xi0 = floor_inputs
+    ends = {form: np.asarray(_common.floor_compiled(40, 1e-3, jnp.float64, p, xi0, form)(p, xi0))
+            for form in _common.FLOOR_FORMS}
+    # Closed form: at the equilibrium the hover law gives F1 + F2 = m g / cos 0 = m g and
+    # F1 - F2 = 0, so eq. (2) gives zero acceleration and the state does not move, exactly.
+    for form, end in ends.items():
+        np.testing.assert_array_equal(end[0], xi0[0], err_msg=form)
+        assert np.all(np.abs(end[1:] - np.asarray(xi0[1:])) > 0)  # the others do move
+    # The same arithmetic in another layout (and, for scalar_poly, sin/cos within a few ulp
+    # of the library's): 40 RK4 steps of a stable loop keep the difference at rounding level;
+    # 1e-12 leaves three orders of magnitude above float64's 2.2e-16 per operation.
+    for form in ("scalar", "scalar_poly"):
+        np.testing.assert_allclose(ends[form], ends["engine"], rtol=0, atol=1e-12,
+                                   err_msg=form)
+    with pytest.raises(ValueError, match="floor form 'bogus'"):
+        _common.floor_compiled(4, 1e-3, jnp.float64, p, xi0, "bogus")
