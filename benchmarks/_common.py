@@ -173,9 +173,7 @@ def floor_compiled(n_steps, dt, dtype, params, xi0, form="engine"):
             return jnp.stack(out, axis=-1)
 
         fn = jax.jit(batch)
-    lib = trig.using_library()
-    trig.use_library(lib and form != "scalar_poly")  # at trace time, then the caller's again
-    try:
+    if form != "scalar_poly":
+        return fn.lower(params, xi0).compile()  # the caller's trigonometry
+    with trig.library(False):  # at trace time
         return fn.lower(params, xi0).compile()
-    finally:
-        trig.use_library(lib)

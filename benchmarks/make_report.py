@@ -178,7 +178,8 @@ def render(profile):
         ax.set_yscale("log")
         out += _finish(fig, ax, "throughput", "batch (runs per call)", "run-steps / s",
                        "throughput vs batch")
-    ff = [r for r in t1 if r.get("floor_scalar_run_steps_per_s")]
+    ff = [r for r in t1 if r.get("floor_scalar_run_steps_per_s")
+          and r.get("floor_run_steps_per_s")]
     if ff:
         out += ["", "The floor in three formulations (one device): the engine's (a per-run "
                 "function of the state vector, vmapped), the same arithmetic with the state "
@@ -201,14 +202,18 @@ def render(profile):
         out += ["", "## Where a step's time goes (`benchmarks/profile_step.py`)", "",
                 "XLA's own per-kernel timings of one traced take-off chunk (one device): "
                 "every kernel the CPU runtime executed, self time (nested kernels "
-                "subtracted).", "",
-                "| precision | batch | kernels per step | µs per step | ns per run-step | "
-                "time in kernels < 2 µs |", "|---|---|---|---|---|---|"]
+                "subtracted); the profiler adds ≈ 20 % to the wall time.", "",
+                "| precision | batch | kernels per step | of them fused loops over the batch | "
+                "µs per step | ns per run-step | time in kernels < 2 µs | time in the "
+                "runtime's completion markers |", "|---|---|---|---|---|---|---|---|"]
         for p, _, _ in prof:
             for r in p:
                 out.append(f"| {r['precision']} | {r['batch']} | {r['kernels_per_step']} | "
+                           f"{fmt(r.get('batched_fusions_per_step'))} | "
                            f"{r['us_per_step']} | {r['ns_per_run_step']} | "
-                           f"{r['share_in_kernels_under_2us']:.0%} |")
+                           f"{r['share_in_kernels_under_2us']:.0%} | "
+                           + (f"{r['share_in_completion_markers']:.0%} |"
+                              if "share_in_completion_markers" in r else "— |"))
         for p, cls, top in prof:
             if not cls:
                 continue

@@ -9,12 +9,14 @@ XLA's CPU runtime executed, a fused loop over the batch, a copy, a condition or 
 Self time is an event's duration less that of the events nested inside it. Prints JSON lines
 (machine first):
 
-- `profile`: run-steps, thunks per step, µs per step, ns per run-step, and the share of the
-  time in kernels shorter than 2 µs (the per-kernel cost of the runtime, not the arithmetic);
-- `profile_class`: self time by kind of kernel and the layout of its output: a fused loop
-  over (B,) arrays, over run-major (B, k) arrays (k components of a run side by side, so a
-  component is a strided slice), over component-major (k, B) arrays, conditions, loops,
-  copies, and the rest;
+- `profile`: run-steps, kernels per step (instructions of the compiled program; the
+  runtime's "end: X" completion markers are timed apart) and how many of them are fused
+  loops over the batch, µs per step, ns per run-step, and the share of the time in kernels
+  shorter than 2 µs (the per-kernel cost of the runtime, not the arithmetic);
+- `profile_class`: self time by kind of kernel and the layout of its output in memory: a
+  fused loop over (B,) arrays, over run-major (B, k) arrays (B the major dimension: a run's
+  k values side by side, so a component is a strided slice), over component-major ones (B
+  minor), conditions, loops, copies, and the rest;
 - `profile_top`: the kernels with the most self time, with their output shape, how many HLO
   operations each fuses, and the JAX operation it came from.
 
@@ -77,23 +79,28 @@ def hlo_index(text):
 
 
 def classify(name, shape, op, batch):
-    """Kind of kernel and layout of its output, with B the per-device batch."""
+    """Kind of kernel and the layout of its output in memory, with B the per-device batch: a
+    two-dimensional output is run-major when B is its major (outer) dimension, so a run's k
+    values lie side by side, and component-major when B is its minor one ({…} in HLO lists
+    the dimensions minor first)."""
     if name.startswith("end: "):
         return "runtime: kernel completion"
     if op in ("conditional", "while", "call"):
         return op
     if op == "copy" or op.startswith("copy"):
         return "copy"
-    dims = re.match(r"\w+\[([\d,]*)\]", shape)
-    if op != "fusion" or dims is None:
+    m = re.match(r"\w+\[([\d,]*)\](?:\{([\d,]*)\})?", shape)
+    if op != "fusion" or m is None:
         return "other"
-    d = [int(x) for x in dims.group(1).split(",") if x]
+    d = [int(x) for x in m.group(1).split(",") if x]
+    minor_first = [int(x) for x in (m.group(2) or "").split(",") if x] or list(
+        range(len(d)))[::-1]  # no layout given: row-major
     if d == [batch]:
         return "fusion (B,)"
-    if len(d) == 2 and d[0] == batch:
-        return "fusion (B, k) run-major"
-    if len(d) == 2 and d[1] == batch:
-        return "fusion (k, B) component-major"
+    if len(d) == 2 and batch in d:
+        b = d.index(batch)
+        return ("fusion, component-major (B minor)" if minor_first[0] == b
+                else "fusion, run-major (B major)")
     if batch in d:
         return "fusion, other batched"
     return "fusion, unbatched (scalars, counters)"
@@ -154,14 +161,21 @@ def main():
     total = sum(v for v, _ in st.values())
     n = sim.n_steps
     B_dev = B // n_dev
-    short = sum(v for v, k in st.values() if v / k < 2.0)
+    # kernels: the events that are instructions of the compiled program (not the runtime's
+    # completion markers, nor spans the HLO does not name)
+    prog = {name: vk for name, vk in st.items() if name in index}
+    short = sum(v for v, k in prog.values() if v / k < 2.0)
+    batched = sum(k for name, (_, k) in prog.items() if index[name][1] == "fusion"
+                  and re.search(rf"[\[,]{B_dev}[\],]", index[name][0]))
     c.emit({"bench": "profile", "precision": args.precision, "batch": B, "devices": n_dev,
             "steps": n, "wall_s_plain": round(plain, 4), "wall_s_traced": round(traced, 4),
-            "kernels_per_step": round(sum(k for name, (_, k) in st.items()
-                                          if not name.startswith("end: ")) / n / n_dev, 1),
+            "kernels_per_step": round(sum(k for _, k in prog.values()) / n / n_dev, 1),
+            "batched_fusions_per_step": round(batched / n / n_dev, 1),
             "us_per_step": round(total / n / n_dev, 1),
             "ns_per_run_step": round(total * 1e3 / (n * B), 1),
-            "share_in_kernels_under_2us": round(short / total, 3)})
+            "share_in_kernels_under_2us": round(short / total, 3),
+            "share_in_completion_markers": round(sum(
+                v for name, (v, _) in st.items() if name.startswith("end: ")) / total, 3)})
     classes = collections.defaultdict(lambda: [0.0, 0])
     for name, (v, k) in st.items():
         shape, op, _, _ = index.get(name, ("", "other", "", 0))

@@ -43,6 +43,12 @@ def _compile_cache() -> None:
         where = os.path.join(base, "quadhybrid", "xla")
     if where.strip().lower() in ("", "off", "0", "false", "none"):
         return
+    where = os.path.abspath(os.path.expanduser(where))
+    try:
+        os.makedirs(where, mode=0o700, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"QUADHYBRID_CACHE_DIR={where}: cannot create the compilation cache "
+                         f"there ({err.strerror}); set another directory, or off") from None
     import jax
 
     jax.config.update("jax_compilation_cache_dir", where)
@@ -487,8 +493,8 @@ def main(argv=None) -> int:
     from .devices import configure
 
     configure()  # one CPU device per core, no FMA contraction (bit-identical for any count)
-    _compile_cache()
     try:
+        _compile_cache()
         return args.func(args)
     except (UsageError, ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)

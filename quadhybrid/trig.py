@@ -24,20 +24,16 @@ angles has long since overturned. inf and NaN give NaN. Derivatives are exact id
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library", "using_library"]
+__all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library", "library"]
 
 _LIBRARY = os.environ.get("QUADHYBRID_POLY_TRIG", "0") != "1"
-
-
-def using_library() -> bool:
-    """Whether traces use jnp's library functions (True) or the polynomials (False)."""
-    return _LIBRARY
 
 
 def use_library(flag: bool) -> None:
@@ -45,6 +41,17 @@ def use_library(flag: bool) -> None:
     later traces only."""
     global _LIBRARY
     _LIBRARY = bool(flag)
+
+
+@contextlib.contextmanager
+def library(flag: bool):
+    """`use_library(flag)` for the traces inside a `with` block, then the previous choice."""
+    before = _LIBRARY
+    use_library(flag)
+    try:
+        yield
+    finally:
+        use_library(before)
 
 
 # π/2 split in three parts whose leading parts have trailing zero bits (k * part exact).

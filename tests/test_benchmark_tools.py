@@ -60,9 +60,15 @@ def test_the_hlo_index_reads_fusions_tuple_shapes_and_layout_classes():
     assert idx["cond.3"][1] == "conditional"
     assert idx["cond.3"][0].startswith("(f32[8]{0}")
     assert profile_step.classify("sine_fusion", "f32[8]{0}", "fusion", 8) == "fusion (B,)"
-    assert profile_step.classify("x", "f32[8,6]{1,0}", "fusion", 8) == "fusion (B, k) run-major"
+    # the layout, not the logical shape, decides: {minor, ..., major}
+    assert profile_step.classify("x", "f32[8,6]{1,0}", "fusion", 8) == (
+        "fusion, run-major (B major)")
     assert profile_step.classify("x", "f32[6,8]{1,0}", "fusion", 8) == (
-        "fusion (k, B) component-major")
+        "fusion, component-major (B minor)")
+    assert profile_step.classify("x", "f32[8,2]{0,1}", "fusion", 8) == (
+        "fusion, component-major (B minor)")
+    assert profile_step.classify("x", "f32[2,8]{0,1}", "fusion", 8) == (
+        "fusion, run-major (B major)")
     assert profile_step.classify("cond.3", idx["cond.3"][0], "conditional", 8) == "conditional"
     assert profile_step.classify("end: sine_fusion", "", "other", 8) == (
         "runtime: kernel completion")
@@ -80,8 +86,13 @@ def floor_inputs():
 
 def test_the_floor_forms_compute_the_same_rollout(floor_inputs):
     p, xi0 = floor_inputs
-    ends = {form: np.asarray(_common.floor_compiled(40, 1e-3, jnp.float64, p, xi0, form)(p, xi0))
-            for form in _common.FLOOR_FORMS}
+    compiled = {form: _common.floor_compiled(40, 1e-3, jnp.float64, p, xi0, form)
+                for form in _common.FLOOR_FORMS}
+    ends = {form: np.asarray(fn(p, xi0)) for form, fn in compiled.items()}
+    # the polynomial form really is one: no library sine or cosine in its program
+    text = compiled["scalar_poly"].as_text()
+    assert " sine(" not in text and " cosine(" not in text
+    assert " cosine(" in compiled["scalar"].as_text()
     # Closed form: at the equilibrium the hover law gives F1 + F2 = m g / cos 0 = m g and
     # F1 - F2 = 0, so eq. (2) gives zero acceleration and the state does not move, exactly.
     for form, end in ends.items():

@@ -84,5 +84,11 @@ def test_the_compile_cache_goes_where_the_environment_says(monkeypatch, tmp_path
         monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))  # the user's wins
         cli._compile_cache()
         assert jax.config.jax_compilation_cache_dir == before
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+        (tmp_path / "a_file").write_text("")
+        monkeypatch.setenv("QUADHYBRID_CACHE_DIR", str(tmp_path / "a_file" / "xla"))
+        with pytest.raises(cli.UsageError, match="QUADHYBRID_CACHE_DIR=.*a_file/xla"):
+            cli._compile_cache()
+        assert jax.config.jax_compilation_cache_dir == before
     finally:
         jax.config.update("jax_compilation_cache_dir", before)

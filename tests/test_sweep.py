@@ -215,15 +215,17 @@ def test_same_results_for_another_chunk_size(reference_sweep, tmp_path, cache_en
 def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sweep, tmp_path,
                                                                     cache_env, cli_cache_dir):
     # The reference sweep compiled its program into the CLI's cache (QUADHYBRID_CACHE_DIR);
-    # the same config again must find every program that took over a second to compile there
-    # (no new entry written) and give the same bits.
+    # the same config again must read the sweep program back (JAX logs the hit when it logs
+    # compiles), write no new entry, and give the same bits.
     _, ref, _ = reference_sweep
     before = set(os.listdir(cli_cache_dir))
-    assert before, "the CLI wrote nothing to its compilation cache"
+    assert any(name.startswith("jit_local") for name in before), sorted(before)
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
-            env=dict(cache_env, QUADHYBRID_CPU_DEVICES="1"))
+            env=dict(cache_env, QUADHYBRID_CPU_DEVICES="1", JAX_LOG_COMPILES="1"))
     assert r.returncode == 0, r.stderr
+    assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
+    assert "Error reading persistent compilation cache" not in r.stderr
     assert set(os.listdir(cli_cache_dir)) == before
     assert_same(dataset(out), ref)
 

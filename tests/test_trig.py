@@ -24,14 +24,11 @@ def test_polynomial_sincos_within_a_few_ulp():
 
 
 def test_polynomial_derivative_is_the_exact_identity_and_switch_works():
-    trig.use_library(False)
-    try:
+    with trig.library(False):
         g = jax.grad(trig.sin)(0.3)
         assert g == trig.cos(0.3)                      # d sin = cos dx, exactly
         assert np.isnan(float(trig.sin(jnp.inf))) and np.isnan(float(trig.cos(jnp.nan)))
         assert abs(float(trig.tan(0.7)) - np.tan(0.7)) <= 4 * np.spacing(1.0)
-    finally:
-        trig.use_library(True)
     assert float(trig.sin(0.3)) == float(jnp.sin(0.3))  # the default is the library's
 
 
@@ -71,10 +68,7 @@ def test_polynomial_atan2_within_cephes_accuracy_in_every_quadrant():
 
 
 def test_polynomial_exp_atan2_derivatives_are_the_exact_identities():
-    trig.use_library(False)
-    try:
+    with trig.library(False):
         assert jax.grad(trig.exp)(0.3) == trig.exp(0.3)
         gy, gx = jax.grad(trig.atan2, argnums=(0, 1))(0.3, -0.7)
         assert gy == -0.7 / (0.7**2 + 0.3**2) and gx == -0.3 / (0.7**2 + 0.3**2)
-    finally:
-        trig.use_library(True)
