@@ -8,6 +8,7 @@ draws it, held constant over the step [k dt, (k+1) dt).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import statistics
@@ -129,7 +130,7 @@ def floor_compiled(n_steps, dt, dtype, params, xi0, form="engine"):
     the cost of the hybrid machinery. "scalar": the same arithmetic with the scan carrying
     the state as six (B,) arrays, one per component (model.flow_ff's vector is unstacked at
     once, and XLA folds the stack away). "scalar_poly": that, with trig's polynomial sin/cos
-    (trig.use_library(False) while tracing). The two scalar forms measure what the state
+    (trig.library(False) while tracing). The two scalar forms measure what the state
     layout and the library trigonometry cost on this machine."""
     from jax import lax
 
@@ -173,7 +174,6 @@ def floor_compiled(n_steps, dt, dtype, params, xi0, form="engine"):
             return jnp.stack(out, axis=-1)
 
         fn = jax.jit(batch)
-    if form != "scalar_poly":
-        return fn.lower(params, xi0).compile()  # the caller's trigonometry
-    with trig.library(False):  # at trace time
+    # trigonometry is chosen at trace time: the polynomials, or the caller's choice
+    with trig.library(False) if form == "scalar_poly" else contextlib.nullcontext():
         return fn.lower(params, xi0).compile()

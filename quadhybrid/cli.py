@@ -37,6 +37,7 @@ def _compile_cache() -> None:
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return
     where = os.environ.get("QUADHYBRID_CACHE_DIR")
+    source = "QUADHYBRID_CACHE_DIR=" if where is not None else "the default cache directory "
     if where is None:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"),
                                                                 ".cache")
@@ -47,8 +48,9 @@ def _compile_cache() -> None:
     try:
         os.makedirs(where, mode=0o700, exist_ok=True)
     except OSError as err:
-        raise UsageError(f"QUADHYBRID_CACHE_DIR={where}: cannot create the compilation cache "
-                         f"there ({err.strerror}); set another directory, or off") from None
+        raise UsageError(f"{source}{where}: cannot create the compilation cache there "
+                         f"({err.strerror}); set QUADHYBRID_CACHE_DIR to another directory, "
+                         "or to off") from None
     import jax
 
     jax.config.update("jax_compilation_cache_dir", where)
