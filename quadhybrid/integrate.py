@@ -16,8 +16,12 @@ Scheme (one step of length dt from t_k = k dt):
 
 Steps 2 and 4 are expensive and rare. They run under a *batch-level* `lax.cond` (the predicate
 is "any run of the batch needs it"), so a batch pays for them only on the steps where some run
-crosses a guard; inside the branch a `vmap` selects per run. (A `lax.cond` with a batched
-predicate would become a select and cost every run both branches every step.)
+crosses a guard, and inside the branch only the runs that cross are computed: they are
+gathered into groups of `settle_group` / `event_group` rows, each group vmapped, and
+scattered back (`_on_runs`). (A `lax.cond` with a batched predicate would become a select and
+cost every run both branches every step; computing the whole batch on such a step cost the
+take-off sweep a third of its time, its lift-offs falling on a tenth of the steps, a few
+runs each.)
 
 The controller's laws get the same treatment (`by_law`): a hybrid controller's output selects
 among its phases' laws, and the main path evaluates, law by law under batch-level conditions,
@@ -94,6 +98,8 @@ class SimConfig(NamedTuple):
     zoh: bool = False           #: hold u between samples (else evaluate the law at each stage)
     save: bool = True           #: keep the trajectory
     unroll: int = 1             #: lax.scan unroll factor (a benchmark knob; 1 is fastest here)
+    settle_group: int = 16      #: runs gathered per group for the jumps at a step's start
+    event_group: int = 128      #: runs gathered per group for event localisation
 
 
 def make_config(t_final: float, dt: float, **kw) -> SimConfig:
@@ -628,6 +634,41 @@ def _batch_cond(pred_b, true_fn, false_fn, *args):
     return lax.cond(jnp.any(pred_b), true_fn, false_fn, *args)
 
 
+def _on_runs(pred_b, fn, args, out, group):
+    """`out` with fn's result in the rows where pred_b holds: fn (per run, vmapped here) runs
+    on those rows only, gathered `group` at a time, so a step where a few runs of the batch
+    cross a guard computes those runs' jumps, not the whole batch's.
+
+    pred_b (B,) bool; args and out PyTrees with a leading axis B; fn(*row of args) returns a
+    PyTree like a row of out. Each group runs under a batch-level condition (no group runs on
+    a step where pred_b holds nowhere), in a scan of fixed length, so reverse mode still
+    differentiates through it. A run's result does not depend on the rows it is gathered with
+    (the same per-run code; filler rows repeat the last row and are dropped by the scatter
+    that writes the results back).
+    """
+    B = pred_b.shape[0]
+    G = min(group, B)
+    n_groups = -(-B // G)
+    count = jnp.sum(pred_b, dtype=jnp.int32)
+    tmap = jax.tree_util.tree_map
+
+    def groups(out):
+        order = jnp.nonzero(pred_b, size=n_groups * G, fill_value=B)[0]  # rows first, then B
+
+        def body(out, g):
+            def run(out):
+                idx = lax.dynamic_slice_in_dim(order, g * G, G)
+                rows = tmap(lambda a: a[jnp.minimum(idx, B - 1)], args)
+                res = jax.vmap(fn)(*rows)
+                return tmap(lambda o, r: o.at[idx].set(r, mode="drop"), out, res)
+
+            return lax.cond(g * G < count, run, lambda o: o, out), None
+
+        return lax.scan(body, out, jnp.arange(n_groups, dtype=jnp.int32))[0]
+
+    return lax.cond(count > 0, groups, lambda o: o, out)
+
+
 def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=None,
          dxi0=None):
     """Simulate a batch: every leaf of params, controller and sensor, and mode0, xi0, keys
@@ -685,11 +726,8 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         need, undecided = vm(lambda r, p: _needs_settle(r, r.xi, p, True))(runs, params)
         need = _batch_cond(undecided, lambda r: vm(_needs_settle)(r, r.xi, params),
                            lambda r: need, runs)
-        def settle_all(c, r):
-            settled, xi_s = per_run(lambda c, r: _settle(cfg, c, r, t, r.xi))(c, r)
-            return _select_runs(need, settled, r), jnp.where(need[:, None], xi_s, r.xi)
-
-        runs, xi = _batch_cond(need, settle_all, lambda c, r: (r, r.xi), ctx, runs)
+        runs, xi = _on_runs(need, lambda c, r: _settle(cfg, c, r, t, r.xi), (ctx, runs),
+                            (runs, runs.xi), cfg.settle_group)
         runs = runs._replace(xi=xi)
         record = (t, runs.mode, runs.xi, runs.u, runs.cstate)
         # 3. flow, with the law(s) of the runs whose step is kept (live before the settle)
@@ -709,11 +747,8 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         # 4. events
         # Runs without an event keep exactly the main path's result (bit for bit), so a run
         # never depends on whether another run of its chunk crossed a guard.
-        def events_all(c, r):
-            ev_runs, ev_xi = per_run(lambda c, r: _event_step(cfg, c, r, t, r.xi))(c, r)
-            return _select_runs(event, ev_runs, r), jnp.where(event[:, None], ev_xi, cand)
-
-        new_runs, xi_new = _batch_cond(event, events_all, lambda c, r: (r, cand), ctx, runs)
+        new_runs, xi_new = _on_runs(event, lambda c, r: _event_step(cfg, c, r, t, r.xi),
+                                    (ctx, runs), (runs, cand), cfg.event_group)
         xi_new = jnp.where(live[:, None], xi_new, runs.xi)
         finite = jnp.all(jnp.isfinite(xi_new), axis=-1)
         bad = (~finite) & (new_runs.status == Status.FINISHED)

@@ -295,3 +295,39 @@ def test_the_screened_guard_check_agrees_with_the_full_one_where_it_decides():
     fired = np.asarray(full[0]) != mode
     assert all(fired[mode == m].any() and (~fired[mode == m]).any() for m in range(3))
     assert 0 < (~decided).sum() < n // 2
+
+
+def test_the_rare_paths_compute_exactly_the_selected_runs_group_by_group():
+    # `_on_runs` (the settle and event paths) gathers the runs that need the rare path into
+    # groups, computes them and scatters them back; every other row keeps `out`. Checked
+    # against a plain per-row loop: none, one, a full group, several groups with a partial
+    # last one, and all rows. rtol 1e-15 (a few ulp): the rows' arithmetic is the loop's, up
+    # to XLA's sine against libm's in the last bit.
+    from quadhybrid.integrate import _on_runs
+
+    B, G = 11, 4
+    x = jnp.linspace(0.3, 1.3, B)
+    y = jnp.arange(B, dtype=jnp.float64)
+
+    def fn(a, b):  # per run: two outputs, one a (2,) row
+        return a * a + b, jnp.stack([jnp.sin(a), b - 1])
+
+    out = (jnp.full(B, -7.0), jnp.zeros((B, 2)))
+    f = jax.jit(lambda pred, x, y: _on_runs(pred, fn, (x, y), out, G))
+    rng = np.random.default_rng(0)
+    for rows in ([], [5], [0, 3, 6, 10], sorted(rng.choice(B, 7, replace=False)), range(B)):
+        pred = np.zeros(B, bool)
+        pred[list(rows)] = True
+        got = f(jnp.asarray(pred), x, y)
+        want0, want1 = np.full(B, -7.0), np.zeros((B, 2))
+        for i in np.flatnonzero(pred):
+            a, b = float(x[i]), float(y[i])
+            want0[i], want1[i] = a * a + b, (math.sin(a), b - 1)
+        np.testing.assert_allclose(np.asarray(got[0]), want0, rtol=1e-15, atol=0)
+        np.testing.assert_allclose(np.asarray(got[1]), want1, rtol=1e-15, atol=0)
+    # Reverse mode goes through it (the engine's event-time gradients need it):
+    # d/dx_i sum(out0) = 2 x_i on the selected rows, 0 elsewhere.
+    pred = jnp.asarray(np.isin(np.arange(B), [1, 2, 7, 8, 9]))
+    g = jax.grad(lambda x: jnp.sum(_on_runs(pred, fn, (x, y), out, G)[0]))(x)
+    np.testing.assert_allclose(np.asarray(g), np.where(np.asarray(pred), 2 * np.asarray(x), 0.0),
+                               rtol=1e-15)
