@@ -200,12 +200,15 @@ def render(profile):
             for n in ("profile_f32", "profile_f64")]
     if any(p for p, _, _ in prof):
         out += ["", "## Where a step's time goes (`benchmarks/profile_step.py`)", "",
-                "XLA's own per-kernel timings of one traced take-off chunk (one device): "
+                "XLA's own per-kernel timings of the first 0.5 s of one traced take-off "
+                "chunk (one device; it holds the take-off's one event step, at 0.0115 s, "
+                "where every run tilts at once): "
                 "every kernel the CPU runtime executed, self time (nested kernels "
                 "subtracted); the profiler adds ≈ 20 % to the wall time.", "",
                 "| precision | batch | kernels per step | of them fused loops over the batch | "
                 "µs per step | ns per run-step | time in kernels < 2 µs | time in the "
-                "runtime's completion markers |", "|---|---|---|---|---|---|---|---|"]
+                "runtime's completion markers | steps the trace holds |",
+                "|---|---|---|---|---|---|---|---|---|"]
         for p, _, _ in prof:
             for r in p:
                 out.append(f"| {r['precision']} | {r['batch']} | {r['kernels_per_step']} | "
@@ -213,7 +216,8 @@ def render(profile):
                            f"{r['us_per_step']} | {r['ns_per_run_step']} | "
                            f"{r['share_in_kernels_under_2us']:.0%} | "
                            + (f"{r['share_in_completion_markers']:.0%} |"
-                              if "share_in_completion_markers" in r else "— |"))
+                              if "share_in_completion_markers" in r else "— |")
+                           + f" {fmt(r.get('recorded_share_of_steps'))} |")
         for p, cls, top in prof:
             if not cls:
                 continue

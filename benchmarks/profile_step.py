@@ -11,8 +11,11 @@ Self time is an event's duration less that of the events nested inside it. Print
 
 - `profile`: run-steps, kernels per step (instructions of the compiled program; the
   runtime's "end: X" completion markers are timed apart) and how many of them are fused
-  loops over the batch, µs per step, ns per run-step, and the share of the time in kernels
-  shorter than 2 µs (the per-kernel cost of the runtime, not the arithmetic);
+  loops over the batch, µs per step, ns per run-step, the share of the time in kernels
+  shorter than 2 µs (the per-kernel cost of the runtime, not the arithmetic), and the
+  share of the steps the trace holds (the median count per step of the batched fusions,
+  most of which run once a step: under 1 the profiler dropped events, and the numbers are
+  not to be read; a warning says so);
 - `profile_class`: self time by kind of kernel and the layout of its output in memory: a
   fused loop over (B,) arrays, over run-major (B, k) arrays (B the major dimension: a run's
   k values side by side, so a component is a strided slice), over component-major ones (B
@@ -165,13 +168,23 @@ def main():
     # completion markers, nor spans the HLO does not name)
     prog = {name: vk for name, vk in st.items() if name in index}
     short = sum(v for v, k in prog.values() if v / k < 2.0)
-    batched = sum(k for name, (_, k) in prog.items() if index[name][1] == "fusion"
-                  and re.search(rf"[\[,]{B_dev}[\],]", index[name][0]))
+    batched_k = [k for name, (_, k) in prog.items() if index[name][1] == "fusion"
+                 and re.search(rf"[\[,]{B_dev}[\],]", index[name][0])]
+    batched = sum(batched_k)
+    # Most batched fusions run once a step, so the median of their counts per step is the
+    # share of the steps the trace holds: 1.0, unless the profiler dropped events (its buffer
+    # holds a few hundred thousand; then the numbers are not to be read).
+    per = sorted(k / (n * n_dev) for k in batched_k)
+    recorded = round(per[len(per) // 2], 3) if per else None
+    if recorded is not None and recorded < 0.95:
+        print(f"profile_step.py: the trace holds only {recorded:.0%} of the steps (the "
+              "profiler dropped events); use a shorter --t-final", file=sys.stderr)
     c.emit({"bench": "profile", "precision": args.precision, "batch": B, "devices": n_dev,
             "steps": n, "wall_s_plain": round(plain, 4), "wall_s_traced": round(traced, 4),
             "kernels_per_step": round(sum(k for _, k in prog.values()) / n / n_dev, 1),
             "batched_fusions_per_step": round(batched / n / n_dev, 1),
             "us_per_step": round(total / n / n_dev, 1),
+            "recorded_share_of_steps": recorded,
             "ns_per_run_step": round(total * 1e3 / (n * B), 1),
             "share_in_kernels_under_2us": round(short / total, 3),
             "share_in_completion_markers": round(sum(

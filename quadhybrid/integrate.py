@@ -18,10 +18,12 @@ Steps 2 and 4 are expensive and rare. They run under a *batch-level* `lax.cond` 
 is "any run of the batch needs it"), so a batch pays for them only on the steps where some run
 crosses a guard, and inside the branch only the runs that cross are computed: they are
 gathered into groups of `settle_group` / `event_group` rows, each group vmapped, and
-scattered back (`_on_runs`). (A `lax.cond` with a batched predicate would become a select and
-cost every run both branches every step; computing the whole batch on such a step cost the
+scattered back (`_on_runs`), and an event round that no run of a group needs is skipped
+(`_event_steps`). (A `lax.cond` with a batched predicate would become a select and cost
+every run both branches every step; computing the whole batch on such a step cost the
 take-off sweep a third of its time, its lift-offs falling on a tenth of the steps, a few
-runs each.)
+runs each, and its one event step, where every run tilts at once, ran a third round of
+localisation that none needed.)
 
 The controller's laws get the same treatment (`by_law`): a hybrid controller's output selects
 among its phases' laws, and the main path evaluates, law by law under batch-level conditions,
@@ -548,37 +550,63 @@ def _localize(cfg, ctx, run: RunState, t, xi, h, fb):
     return tau, idx
 
 
-def _event_step(cfg, ctx, run: RunState, t, xi):
-    """The full step from (t, xi) with event handling; returns (run, xi at t + dt)."""
+class _EventCarry(NamedTuple):
+    run: Any          #: RunState
+    t: Any            #: start of the rest of the step [s]
+    xi: Any           #: state there
+    h: Any            #: length of the rest of the step [s]
+    done: Any         #: the step is complete (or the run stopped)
+    xi_end: Any       #: state at the step's end, once done
+
+
+def _event_round(cfg, ctx, c: _EventCarry) -> _EventCarry:
+    """One event round of a run's step: integrate the rest of the step; if a surface is
+    crossed, localise the event, take its reset and the jumps that follow. A run that is done
+    (or stopped) is left exactly as it is."""
+    run, t_s, xi_s, h = c.run, c.t, c.xi, c.h
+    active = (~c.done) & (run.status == Status.FINISHED)
+    cand = _rk4(cfg, ctx, run.mode, t_s, xi_s, h, run.u, run.cstate, compact=True)
+    s = _surfaces(run.mode, cand,
+                  _input_at(cfg, ctx, t_s + h, run.mode, cand, run.u, run.cstate), ctx.params)
+    hit = active & jnp.any(s >= 0)
+    finish = active & ~hit
+    tau, idx = _localize(cfg, ctx, run, t_s, xi_s, h, jnp.max(s))
+    xe = _rk4(cfg, ctx, run.mode, t_s, xi_s, tau, run.u, run.cstate, compact=True)
+    te = t_s + tau
+    target, status = _event_target(run.mode, idx, xe, ctx.params)
+    run_e, xe = _apply(cfg, ctx, run, te, xe, target, status, hit)
+    run_e, xe = _settle(cfg, ctx, run_e, te, xe)
+    run = _select(hit, run_e, run)
+    stopped = hit & (run.status != Status.FINISHED)
+    xi_end = jnp.where(finish, cand, jnp.where(stopped, xe, c.xi_end))
+    return _EventCarry(run, jnp.where(hit, te, t_s), jnp.where(hit, xe, xi_s),
+                       jnp.where(hit, h - tau, h), c.done | finish | stopped, xi_end)
+
+
+def _event_steps(cfg, ctx, runs: RunState, t, xi):
+    """The full step from (t, xi) with event handling, for a batch of runs (every leaf of ctx,
+    runs and xi with a leading axis); returns (runs, xi at t + dt).
+
+    Up to max_events rounds, each under a batch-level condition: a round in which every run
+    is done is skipped, which leaves them as the round would (`_event_round`). A run's step
+    with one event takes two rounds (to the event, then the rest of the step), so the third
+    is skipped on most event steps.
+    """
+    vm = jax.vmap
     dt = jnp.asarray(cfg.dt, xi.dtype)
+    c = _EventCarry(runs, jnp.broadcast_to(t, runs.status.shape).astype(xi.dtype), xi,
+                    jnp.broadcast_to(dt, runs.status.shape), runs.status != Status.FINISHED, xi)
 
-    def body(_, c):
-        run, t_s, xi_s, h, done, xi_end = c
-        active = (~done) & (run.status == Status.FINISHED)
-        cand = _rk4(cfg, ctx, run.mode, t_s, xi_s, h, run.u, run.cstate, compact=True)
-        s = _surfaces(run.mode, cand,
-                      _input_at(cfg, ctx, t_s + h, run.mode, cand, run.u, run.cstate),
-                      ctx.params)
-        hit = active & jnp.any(s >= 0)
-        finish = active & ~hit
-        tau, idx = _localize(cfg, ctx, run, t_s, xi_s, h, jnp.max(s))
-        xe = _rk4(cfg, ctx, run.mode, t_s, xi_s, tau, run.u, run.cstate, compact=True)
-        te = t_s + tau
-        target, status = _event_target(run.mode, idx, xe, ctx.params)
-        run_e, xe = _apply(cfg, ctx, run, te, xe, target, status, hit)
-        run_e, xe = _settle(cfg, ctx, run_e, te, xe)
-        run = _select(hit, run_e, run)
-        stopped = hit & (run.status != Status.FINISHED)
-        xi_end = jnp.where(finish, cand, jnp.where(stopped, xe, xi_end))
-        return (run, jnp.where(hit, te, t_s), jnp.where(hit, xe, xi_s),
-                jnp.where(hit, h - tau, h), done | finish | stopped, xi_end)
+    def round_(c, _):
+        active = (~c.done) & (c.run.status == Status.FINISHED)
+        return lax.cond(jnp.any(active), vm(lambda cx, c: _event_round(cfg, cx, c)),
+                        lambda cx, c: c, ctx, c), None
 
-    init = (run, t, xi, dt, run.status != Status.FINISHED, xi)
-    run, _, xi_s, _, done, xi_end = lax.fori_loop(0, cfg.max_events, body, init)
-    cap = (~done) & (run.status == Status.FINISHED)
-    run = run._replace(status=jnp.where(cap, Status.EVENT_CAP, run.status),
-                       t_stop=jnp.where(cap, t + dt, run.t_stop))
-    return run, jnp.where(cap, xi_s, xi_end)
+    c, _ = lax.scan(round_, c, None, length=cfg.max_events)
+    cap = (~c.done) & (c.run.status == Status.FINISHED)
+    runs = c.run._replace(status=jnp.where(cap, Status.EVENT_CAP, c.run.status),
+                          t_stop=jnp.where(cap, t + dt, c.run.t_stop))
+    return runs, jnp.where(cap[:, None], c.xi, c.xi_end)
 
 
 # --- The batched scan -----------------------------------------------------------------------
@@ -635,16 +663,17 @@ def _batch_cond(pred_b, true_fn, false_fn, *args):
 
 
 def _on_runs(pred_b, fn, args, out, group):
-    """`out` with fn's result in the rows where pred_b holds: fn (per run, vmapped here) runs
-    on those rows only, gathered `group` at a time, so a step where a few runs of the batch
-    cross a guard computes those runs' jumps, not the whole batch's.
+    """`out` with fn's result in the rows where pred_b holds: fn runs on those rows only,
+    gathered `group` at a time, so a step where a few runs of the batch cross a guard
+    computes those runs' jumps, not the whole batch's.
 
-    pred_b (B,) bool; args and out PyTrees with a leading axis B; fn(*row of args) returns a
-    PyTree like a row of out. Each group runs under a batch-level condition (no group runs on
-    a step where pred_b holds nowhere), in a scan of fixed length, so reverse mode still
-    differentiates through it. A run's result does not depend on the rows it is gathered with
-    (the same per-run code; filler rows repeat the last row and are dropped by the scatter
-    that writes the results back).
+    pred_b (B,) bool; args and out PyTrees with a leading axis B; fn maps G rows of args to
+    G rows of out, a row's result not depending on the other rows (a vmapped per-run
+    function, or one whose batch-level conditions only skip work that would leave the rows
+    unchanged). Each group runs under a batch-level condition (no group runs on a step where
+    pred_b holds nowhere), in a scan of fixed length, so reverse mode still differentiates
+    through it. Filler rows repeat the last row and are dropped by the scatter that writes
+    the results back.
     """
     B = pred_b.shape[0]
     G = min(group, B)
@@ -659,7 +688,7 @@ def _on_runs(pred_b, fn, args, out, group):
             def run(out):
                 idx = lax.dynamic_slice_in_dim(order, g * G, G)
                 rows = tmap(lambda a: a[jnp.minimum(idx, B - 1)], args)
-                res = jax.vmap(fn)(*rows)
+                res = fn(*rows)
                 return tmap(lambda o, r: o.at[idx].set(r, mode="drop"), out, res)
 
             return lax.cond(g * G < count, run, lambda o: o, out), None
@@ -726,7 +755,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         need, undecided = vm(lambda r, p: _needs_settle(r, r.xi, p, True))(runs, params)
         need = _batch_cond(undecided, lambda r: vm(_needs_settle)(r, r.xi, params),
                            lambda r: need, runs)
-        runs, xi = _on_runs(need, lambda c, r: _settle(cfg, c, r, t, r.xi), (ctx, runs),
+        runs, xi = _on_runs(need, vm(lambda c, r: _settle(cfg, c, r, t, r.xi)), (ctx, runs),
                             (runs, runs.xi), cfg.settle_group)
         runs = runs._replace(xi=xi)
         record = (t, runs.mode, runs.xi, runs.u, runs.cstate)
@@ -747,7 +776,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         # 4. events
         # Runs without an event keep exactly the main path's result (bit for bit), so a run
         # never depends on whether another run of its chunk crossed a guard.
-        new_runs, xi_new = _on_runs(event, lambda c, r: _event_step(cfg, c, r, t, r.xi),
+        new_runs, xi_new = _on_runs(event, lambda c, r: _event_steps(cfg, c, r, t, r.xi),
                                     (ctx, runs), (runs, cand), cfg.event_group)
         xi_new = jnp.where(live[:, None], xi_new, runs.xi)
         finite = jnp.all(jnp.isfinite(xi_new), axis=-1)

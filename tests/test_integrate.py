@@ -257,6 +257,23 @@ def test_jump_cap_on_endless_chain():
     assert float(tr.t_stop) == 0.0
 
 
+def test_event_cap_when_a_step_needs_more_event_rounds_than_allowed():
+    # The level drop's touchdown step takes two event rounds: to the touchdown, then the rest
+    # of the step in LL. With max_events = 1 the run ends there with EVENT_CAP at the step's
+    # end, having taken the touchdown at its closed-form time; with 2 it finishes.
+    t_c, _, _, _ = drop_closed_form(2.0, 0.5)
+    capped = _drop(max_events=1)
+    assert int(capped.status) == qh.Status.EVENT_CAP
+    k = math.ceil(t_c / DT)  # the step that holds the touchdown
+    assert float(capped.t_stop) == pytest.approx(k * DT, abs=1e-12)
+    assert int(capped.transitions.count) == 1
+    # event localisation to 1e-9 s (as in test_level_drop_matches_closed_form)
+    assert float(capped.transitions.t[0]) == pytest.approx(t_c, abs=1e-9)
+    two = _drop(max_events=2)
+    assert int(two.status) == qh.Status.FINISHED
+    assert int(two.transitions.count) == 1
+
+
 def test_nonfinite_input_is_flagged_not_returned():
     tr = _drop(thrust=float("nan"), t_final=T)
     assert int(tr.status) == qh.Status.NONFINITE
@@ -313,7 +330,7 @@ def test_the_rare_paths_compute_exactly_the_selected_runs_group_by_group():
         return a * a + b, jnp.stack([jnp.sin(a), b - 1])
 
     out = (jnp.full(B, -7.0), jnp.zeros((B, 2)))
-    f = jax.jit(lambda pred, x, y: _on_runs(pred, fn, (x, y), out, G))
+    f = jax.jit(lambda pred, x, y: _on_runs(pred, jax.vmap(fn), (x, y), out, G))
     rng = np.random.default_rng(0)
     for rows in ([], [5], [0, 3, 6, 10], sorted(rng.choice(B, 7, replace=False)), range(B)):
         pred = np.zeros(B, bool)
@@ -328,6 +345,6 @@ def test_the_rare_paths_compute_exactly_the_selected_runs_group_by_group():
     # Reverse mode goes through it (the engine's event-time gradients need it):
     # d/dx_i sum(out0) = 2 x_i on the selected rows, 0 elsewhere.
     pred = jnp.asarray(np.isin(np.arange(B), [1, 2, 7, 8, 9]))
-    g = jax.grad(lambda x: jnp.sum(_on_runs(pred, fn, (x, y), out, G)[0]))(x)
+    g = jax.grad(lambda x: jnp.sum(_on_runs(pred, jax.vmap(fn), (x, y), out, G)[0]))(x)
     np.testing.assert_allclose(np.asarray(g), np.where(np.asarray(pred), 2 * np.asarray(x), 0.0),
                                rtol=1e-15)
