@@ -200,11 +200,12 @@ def render(profile):
             for n in ("profile_f32", "profile_f64")]
     if any(p for p, _, _ in prof):
         out += ["", "## Where a step's time goes (`benchmarks/profile_step.py`)", "",
-                "XLA's own per-kernel timings of the first 0.5 s of one traced take-off "
-                "chunk (one device; it holds the take-off's one event step, at 0.0115 s, "
-                "where every run tilts at once): "
-                "every kernel the CPU runtime executed, self time (nested kernels "
-                "subtracted); the profiler adds ≈ 20 % to the wall time.", "",
+                "XLA's own per-kernel timings of the first "
+                f"{prof[0][0][0]['steps'] if prof[0][0] else '?'} steps of one traced "
+                "take-off chunk (one device; they hold the take-off's one event step, at "
+                "0.0115 s, where every run tilts at once): every kernel the CPU runtime "
+                "executed, self time (nested kernels subtracted); the profiler adds to the "
+                "wall time (the JSON lines give both walls).", "",
                 "| precision | batch | kernels per step | of them fused loops over the batch | "
                 "µs per step | ns per run-step | time in kernels < 2 µs | time in the "
                 "runtime's completion markers | steps the trace holds |",
