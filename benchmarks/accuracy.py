@@ -7,8 +7,9 @@
     varies, float64 and float32.
 (b) The closed loop: the noise-free nominal take-off (the sweep's program, all metrics)
     against a tight scipy reference (benchmarks/peer_numpy.run_scipy: RK45 at rtol 1e-10
-    between samples, guards as events): max tube error per component and the transition
-    times, as dt (= the sample period) varies; with the engine's run-steps/s at that dt.
+    between samples, guards as events, their rounding tolerances those of the engine's
+    precision): max tube error per component and the transition times, as dt (= the sample
+    period) varies; with the engine's run-steps/s at that dt.
 Prints JSON lines.
 """
 
@@ -77,7 +78,8 @@ def main():
             n_steps = int(round(cfg.t_final / dt))
             inp = c.run_inputs(cfg, range(args.runs))
             t0 = time.perf_counter()
-            ref = peer_numpy.run_scipy(inp, dt, n_steps)
+            # the guards' rounding tolerances of the engine's precision (run_scipy's docstring)
+            ref = peer_numpy.run_scipy(inp, dt, n_steps, guard_eps=float(jnp.finfo(dtype).eps))
             t_scipy = time.perf_counter() - t0
             compiled, sim, t_compile = c.engine(cfg)
             idx = jnp.arange(args.batch, dtype=jnp.int32)

@@ -202,8 +202,9 @@ def render(profile):
         out += ["", "## Where a step's time goes (`benchmarks/profile_step.py`)", "",
                 "XLA's own per-kernel timings of the first "
                 f"{prof[0][0][0]['steps'] if prof[0][0] else '?'} steps of one traced "
-                "take-off chunk (one device; they hold the take-off's one event step, at "
-                "0.0115 s, where every run tilts at once): every kernel the CPU runtime "
+                "take-off chunk (one device; they hold the take-off's one event step, where "
+                "every run tilts at once: at 0.0115 s in float32, 1.5e-5 s in float64, "
+                "the guards' tolerances scaling with the precision): every kernel the CPU runtime "
                 "executed, self time (nested kernels subtracted); the profiler adds to the "
                 "wall time (the JSON lines give both walls).", "",
                 "| precision | batch | kernels per step | of them fused loops over the batch | "

@@ -3,7 +3,7 @@ user would write by hand, without JAX, to compare the engine against.
 
     run_numpy(inp, dt, n_steps, dtype=np.float64, loc="engine")
                                                        vectorized numpy, fixed-step RK4
-    run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None)
+    run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None, guard_eps=None)
                                                        per-run loop, scipy solve_ivp (RK45)
     check(B=64, precision="float64", B_scipy=8, ...)   agreement with the engine (prints JSON)
     bench(batches=(1024, 4096), scipy_runs=4, ...)     timings (prints JSON)
@@ -926,11 +926,17 @@ def run_numpy(inp, dt, n_steps, dtype=np.float64, loc="engine"):
 _SURFACES_OF = {LL: (0, 1), TL: (0, 1, 2), FF: (0,)}  # the live entries of _surfaces per mode
 
 
-def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None):
+def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None, guard_eps=None):
     """The closed loop run by run with scipy.integrate.solve_ivp (RK45): one call per sample
     interval [k dt, (k+1) dt), the mode's guard surfaces as terminal events (direction +1), a
     restart after each reset. `runs`: the indices of inp to run (default all). Returns err_max
-    (len(runs), 3), seq, t, status, like run_numpy."""
+    (len(runs), 3), seq, t, status, like run_numpy.
+
+    guard_eps: the machine epsilon the guards' rounding tolerances scale with (a torque
+    within 64 eps m g ℓ is zero, `_torque_tol`), float64's by default. The engine's are its
+    precision's, so a reference for a float32 run passes float32's: the take-off's F_τ − tol
+    rises like t³ from t = 0, and the lift-off of the first foot moves from 1.5e-5 s
+    (float64's tolerance) to 11.5 ms (float32's)."""
     from scipy.integrate import solve_ivp
 
     dtype = np.dtype(np.float64)
@@ -942,6 +948,8 @@ def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None):
     with np.errstate(all="ignore"):
         for i in runs:
             P = Params(*(lam[k][i:i + 1] for k in Params.PER_RUN), dtype)
+            if guard_eps is not None:
+                P.eps = dtype.type(guard_eps)
             S = _init_state(None, dtype, P, D, 1)
             tr = [[]]
             err_max = np.zeros((3, 1), dtype)

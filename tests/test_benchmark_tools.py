@@ -106,3 +106,22 @@ def test_the_floor_forms_compute_the_same_rollout(floor_inputs):
                                    err_msg=form)
     with pytest.raises(ValueError, match="floor form 'bogus'"):
         _common.floor_compiled(4, 1e-3, jnp.float64, p, xi0, "bogus")
+
+
+def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_checks():
+    # The take-off's F_τ − 64 eps m g ℓ rises like c t³ from t = 0 (θ* starts with a C⁴ ramp),
+    # so the first foot lifts at t = (64 eps m g ℓ / c)^(1/3): float32's tolerance moves it by
+    # (eps32 / eps64)^(1/3) = 2^(29/3) ≈ 813 against float64's. The cubic holds near t = 0
+    # only (F_τ grows faster than t³ by 11 ms: the ramp's next terms), so 10 % of slack.
+    import peer_numpy
+
+    n = 20  # 20 ms at dt = 1 ms: past both lift-offs
+    inp = {"lam_x": np.array([0.5]), "lam_z": np.array([0.5]), "lam_h": np.array([8.0]),
+           "beta": np.array([1.0]), "noise": np.zeros((1, n))}
+    t = {}
+    for name, eps in (("f64", None), ("f32", float(np.finfo(np.float32).eps))):
+        ref = peer_numpy.run_scipy(inp, 1e-3, n, guard_eps=eps)
+        assert tuple(ref["seq"][0][:1]) == ((0, 1),), ref["seq"]  # LL -> TL
+        t[name] = ref["t"][0][0]
+    assert 0 < t["f64"] < 1e-4 and t["f32"] < 1.6e-2
+    assert t["f32"] / t["f64"] == pytest.approx(2 ** (29 / 3), rel=0.1)
