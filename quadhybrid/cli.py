@@ -333,7 +333,7 @@ def _cmd_replay(args) -> int:
 
     import quadhybrid as qh
     from . import control as C
-    from .sweep import build_run_inputs, make_chunk_fn, qmc_table
+    from .sweep import build_run_inputs, qmc_table, sweep_chunk_fn
 
     if not 0 <= args.run < cfg.total_runs:
         raise UsageError(f"--run {args.run} is not a run of this sweep (0..{cfg.total_runs - 1})")
@@ -359,10 +359,8 @@ def _cmd_replay(args) -> int:
               "continuous metrics may differ in the last bits")
     n_dev = len(jax.local_devices())
     width = math.ceil(cfg.chunk / n_dev) * n_dev
-    idx = np.full(width, args.run)
-    u = np.zeros((width, 0)) if qt is None else qt[idx % cfg.runs]
-    fn, _ = make_chunk_fn(cfg, n_dev)
-    out = jax.device_get(fn(jnp.asarray(idx, jnp.int32), jnp.asarray(u.astype(dtype))))
+    fn, _ = sweep_chunk_fn(cfg, n_dev)
+    out = fn(np.full(width, args.run))
     again = {k: v[0] for k, v in runner.chunk_rows(cfg, np.asarray([args.run]), out).items()}
     diff = []
     for k, v in stored.items():
@@ -383,7 +381,7 @@ def _cmd_replay(args) -> int:
     print("replayed metrics identical to the stored ones (bit for bit)")
     if args.plot:
         params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(
-            cfg, jnp.asarray(args.run, jnp.int32), None if qt is None else jnp.asarray(u[0]))
+            cfg, jnp.asarray(args.run, jnp.int32), None if qt is None else jnp.asarray(qt[args.run % cfg.runs].astype(dtype)))
         print("drawing the run: a single-run simulation (its curves may differ from the "
               "batched metrics in the last bits)")
         traj = qh.simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,

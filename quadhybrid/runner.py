@@ -216,7 +216,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     chunk is written; True ends the sweep there (a claim's sequential rule)."""
     import jax
 
-    from .sweep import make_chunk_fn, qmc_table
+    from .sweep import sweep_chunk_fn
 
     prepare_output(out_dir, cfg, force=force)
     devices = jax.local_devices()
@@ -231,17 +231,12 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     my_total = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine)
     if not todo:
         return 0, n_chunks
-    fn, _ = make_chunk_fn(cfg, n_dev)
-    table = qmc_table(cfg)
+    fn, _ = sweep_chunk_fn(cfg, n_dev)
     progress = None if quiet else _Progress(my_total, done_runs)
     try:
         for c in todo:
             idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
-            pad = np.concatenate([idx, np.full(width - len(idx), idx[-1])])
-            u = (np.zeros((width, 0)) if table is None else table[pad % cfg.runs])
-            dtype = np.float64 if cfg.precision == "float64" else np.float32
-            out = jax.device_get(fn(jax.numpy.asarray(pad, jax.numpy.int32),
-                                    jax.numpy.asarray(u.astype(dtype))))
+            out = fn(np.concatenate([idx, np.full(width - len(idx), idx[-1])]))
             rows = chunk_rows(cfg, idx, out)
             _write_part(part_path(out_dir, c), rows)
             if progress is not None:

@@ -27,7 +27,8 @@ from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
 from .signals import NoisySensor
 
-__all__ = ["Metrics", "make_chunk_fn", "sample_parameters", "build_run_inputs", "qmc_table",
+__all__ = ["Metrics", "make_chunk_fn", "sweep_chunk_fn", "make_sampler", "sample_parameters",
+           "build_run_inputs", "qmc_table",
            "intended_sequences", "analyse_transitions", "METRIC_COLUMNS"]
 
 
@@ -229,6 +230,38 @@ def _t_tl_law(cs):
 
 
 _PROGRAMS: dict = {}
+
+
+def make_sampler(cfg: SweepConfig):
+    """The sweep's sampling of a chunk, jitted: (indices (B,) int32, u_qmc (B, d)) -> dict
+    axis name -> (B,) values (`sample_parameters` per run; u_qmc the runs' rows of
+    `qmc_table`, d = 0 for plain random sampling). Small: it alone is compiled per
+    uncertainty spec."""
+    if qmc_table(cfg) is None:
+        return jax.jit(jax.vmap(lambda i, u: sample_parameters(cfg, i)))
+    return jax.jit(jax.vmap(lambda i, u: sample_parameters(cfg, i, u)))
+
+
+def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
+    """(run, SimConfig): run(indices (B,) ints) -> the per-run output dict (host arrays) of
+    the sweep's runs `indices` (B a multiple of n_devices). Their uncertain values are sampled
+    by `make_sampler`, then enter the simulation program as inputs (`make_chunk_fn`,
+    given=True), so that program is compiled once per static config (`static_key`): sweeps
+    that differ only in their uncertainty axes, run counts or sampling share it, in this
+    process and through a persistent compilation cache. The CLI's sweep, resume and replay go
+    through here."""
+    prog, sim = make_chunk_fn(cfg, n_devices, given=True)
+    sampler = make_sampler(cfg)
+    table = qmc_table(cfg)
+    dtype = np.float64 if cfg.precision == "float64" else np.float32
+
+    def run(indices):
+        idx = np.asarray(indices, np.int64)
+        u = np.zeros((len(idx), 0)) if table is None else table[idx % cfg.runs]
+        i = jnp.asarray(idx, jnp.int32)
+        return jax.device_get(prog(i, sampler(i, jnp.asarray(u.astype(dtype)))))
+
+    return run, sim
 
 
 def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1, given: bool = False, unroll: int = 1):

@@ -230,6 +230,31 @@ def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sw
     assert_same(dataset(out), ref)
 
 
+def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, tmp_path,
+                                                              cache_env, cli_cache_dir):
+    # The uncertainty enters the simulation program as inputs (sweep.sweep_chunk_fn): a config
+    # that differs only in its axes and run count reads the reference's program back from the
+    # cache (no new sweep program is written) and simulates its own values, not the
+    # reference's (lam_x in [2, 3] and noise 0.3 N occur nowhere in the reference).
+    _, ref, _ = reference_sweep
+    before = {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")}
+    text = (SMALL.format(chunk=16).replace("runs = 24", "runs = 8")
+            .replace("low = 0.5, high = 1.5", "low = 2.0, high = 3.0")
+            .replace("values = [0.0, 0.8]", "values = [0.0, 0.3]"))
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out),
+            env=dict(cache_env, QUADHYBRID_CPU_DEVICES="1", JAX_LOG_COMPILES="1"))
+    assert r.returncode == 0, r.stderr
+    assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
+    assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
+    d = dataset(out)
+    assert len(d["run"]) == 16
+    assert all(2.0 <= v <= 3.0 for v in d["lam_x"]) and max(ref["lam_x"]) <= 1.5
+    assert sorted(set(d["noise_uniform"])) == [0.0, pytest.approx(0.3)]
+    # A different plant: the tube errors differ from the reference's runs of the same index.
+    assert d["err_x"] != ref["err_x"][:16]
+
+
 def test_same_results_on_four_devices(reference_sweep, tmp_path, cache_env):
     _, ref, _ = reference_sweep
     env = dict(cache_env, XLA_FLAGS="--xla_force_host_platform_device_count=4")
