@@ -5,6 +5,9 @@ run indices of one chunk (shape (B,)) and, for quasi-random sampling, their unit
 (B, d), returning per-run metric arrays. Each run's PRNG key is fold_in(key(seed), run index)
 and everything about a run is computed from it and its index alone, so results do not depend
 on the chunk size, the position in the chunk or the number of devices. No trajectory is kept.
+The CLI runs its chunks through `sweep_chunk_fn`: the runs' uncertain values are sampled by a
+small program of their own (`make_sampler`) and enter the simulation program as inputs
+(`make_chunk_fn(..., given=True)`), which then depends on the static config alone.
 
 Runs are laid out cell-major: run i belongs to grid cell i // runs and is the (i % runs)-th
 Monte-Carlo sample of that cell.
@@ -235,11 +238,17 @@ _PROGRAMS: dict = {}
 def make_sampler(cfg: SweepConfig):
     """The sweep's sampling of a chunk, jitted: (indices (B,) int32, u_qmc (B, d)) -> dict
     axis name -> (B,) values (`sample_parameters` per run; u_qmc the runs' rows of
-    `qmc_table`, d = 0 for plain random sampling). Small: it alone is compiled per
-    uncertainty spec."""
-    if qmc_table(cfg) is None:
-        return jax.jit(jax.vmap(lambda i, u: sample_parameters(cfg, i)))
-    return jax.jit(jax.vmap(lambda i, u: sample_parameters(cfg, i, u)))
+    `qmc_table`, d = 0 for plain random sampling), every value in the sweep's precision, so
+    the simulation program's signature does not depend on the distributions. Small: it alone
+    is compiled per uncertainty spec."""
+    dtype = _dtype(cfg)
+    qmc = qmc_table(cfg) is not None
+
+    def one(i, u):  # in the sweep's dtype (a truncnormal's CDF bounds are float64 constants)
+        s = sample_parameters(cfg, i, u if qmc else None)
+        return {k: v.astype(dtype) for k, v in s.items()}
+
+    return jax.jit(jax.vmap(one))
 
 
 def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
