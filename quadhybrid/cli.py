@@ -381,8 +381,9 @@ def _cmd_replay(args) -> int:
         return 1
     print("replayed metrics identical to the stored ones (bit for bit)")
     if args.plot:
+        u_run = None if qt is None else jnp.asarray(qt[args.run % cfg.runs].astype(dtype))
         params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(
-            cfg, jnp.asarray(args.run, jnp.int32), None if qt is None else jnp.asarray(qt[args.run % cfg.runs].astype(dtype)))
+            cfg, jnp.asarray(args.run, jnp.int32), u_run)
         print("drawing the run: a single-run simulation (its curves may differ from the "
               "batched metrics in the last bits)")
         traj = qh.simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,

@@ -242,10 +242,9 @@ def make_sampler(cfg: SweepConfig):
     the simulation program's signature does not depend on the distributions. Small: it alone
     is compiled per uncertainty spec."""
     dtype = _dtype(cfg)
-    qmc = qmc_table(cfg) is not None
 
     def one(i, u):  # in the sweep's dtype (a truncnormal's CDF bounds are float64 constants)
-        s = sample_parameters(cfg, i, u if qmc else None)
+        s = sample_parameters(cfg, i, u if u.shape[-1] else None)  # d = 0: plain random
         return {k: v.astype(dtype) for k, v in s.items()}
 
     return jax.jit(jax.vmap(one))
