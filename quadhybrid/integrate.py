@@ -243,32 +243,32 @@ def _project(mode, xi, params):
     return jnp.where(mode == TL, tl, jnp.where(mode == LL, ll, xi))
 
 
-def _rk4(cfg, ctx, mode, t, xi, h, u, cstate, compact=False, law=None):
-    """One classical RK4 step of length h in `mode`; u is the held input (ZOH) or the input
-    the sensor reads (continuous law).
+def _rk4_dense(cfg, ctx, mode, t, xi, h, u, cstate, start=False):
+    """One classical RK4 step of length h in `mode` (the dense output ξ(h) of the step from
+    (t, xi)) and the input at its end, (t + h, ξ(h)): (ξ(h) (6,), u_end (2,)). u is the held
+    input (ZOH) or the input the sensor reads (continuous law). start (a traced bool): give
+    (xi, its input at t) instead, xi as it is (the dense output at h = 0 is xi projected).
 
-    compact=True runs the four stages in a loop: the same arithmetic, but the controller is
-    traced once instead of four times (the event path has many RK4 calls; compile time
-    scales with program size). The hot path keeps the stages unrolled. law: as in `_control`.
+    The event path's form: the four stages and the end point's input run in one loop, so the
+    controller is traced once instead of five times (the event path evaluates the dense output
+    in a loop of its own, and compile time scales with program size); the hot path's RK4 is
+    unrolled (`_rk4_batch`).
     """
     p = ctx.params
+    c = jnp.asarray([0.0, 0.5, 0.5, 1.0, 1.0], xi.dtype)
+    b = jnp.asarray([1.0, 2.0, 2.0, 1.0, 0.0], xi.dtype) / 6
 
-    def f(tt, x):
-        uu = u if cfg.zoh else _output(ctx, tt, mode, x, u, cstate, law)
-        return flow(mode, x, uu, p)
+    def stage(i, carry):  # i = 4: the end point, where only the input is wanted
+        k, acc, _ = carry
+        end = jnp.where(start, xi, _project(mode, xi + h * acc, p))
+        x = jnp.where(i == 4, end, xi + (c[i] * h) * k)
+        uu = u if cfg.zoh else _output(ctx, t + c[i] * h, mode, x, u, cstate)
+        k = flow(mode, x, uu, p)
+        return k, jnp.where(i == 4, acc, acc + b[i] * k), uu
 
-    if compact:
-        c = jnp.asarray([0.0, 0.5, 0.5, 1.0], xi.dtype)
-        b = jnp.asarray([1.0, 2.0, 2.0, 1.0], xi.dtype) / 6
-
-        def stage(i, carry):
-            k, acc = carry
-            k = f(t + c[i] * h, xi + (c[i] * h) * k)
-            return k, acc + b[i] * k
-
-        _, acc = lax.fori_loop(0, 4, stage, (jnp.zeros_like(xi), jnp.zeros_like(xi)))
-        return _project(mode, xi + h * acc, p)
-    return _project(mode, _rk4_stages(f, t, xi, h), p)
+    zeros = jnp.zeros_like(xi)
+    _, acc, u_end = lax.fori_loop(0, 5, stage, (zeros, zeros, jnp.zeros_like(u)))
+    return jnp.where(start, xi, _project(mode, xi + h * acc, p)), u_end
 
 
 def _rk4_stages(f, t, xi, h):
@@ -462,14 +462,23 @@ def _apply(cfg, ctx, run: RunState, t, xi, target, status, active):
     return run, xi_out
 
 
-def _settle(cfg, ctx, run: RunState, t, xi):
-    """Take the jumps that hold at instant t, with priorities, up to max_jumps."""
-    def body(_, carry):
+def _settle(cfg, ctx, run: RunState, t, xi, first=None):
+    """Take the jumps that hold at instant t, with priorities, up to max_jumps.
+
+    first=(target, status, active): a jump decided before them (an event's reset, `_apply`'s
+    arguments), taken as the loop's first iteration, so the event path traces one `_apply`.
+    """
+    def body(i, carry):
         run, xi = carry
         target, status = _instant(run.mode, xi, run.u, ctx.params)
-        return _apply(cfg, ctx, run, t, xi, target, status, run.status == Status.FINISHED)
+        active = run.status == Status.FINISHED
+        if first is not None:
+            target, status, active = (jnp.where(i == 0, a, b) for a, b in
+                                       zip(first, (target, status, active)))
+        return _apply(cfg, ctx, run, t, xi, target, status, active)
 
-    run, xi = lax.fori_loop(0, cfg.max_jumps, body, (run, xi))
+    n = cfg.max_jumps + (first is not None)
+    run, xi = lax.fori_loop(0, n, body, (run, xi))
     target, status = _instant(run.mode, xi, run.u, ctx.params)
     pending = (run.status == Status.FINISHED) & ((target != run.mode) | (status != 0))
     run = run._replace(status=jnp.where(pending, Status.JUMP_CAP, run.status),
@@ -488,31 +497,42 @@ def _needs_settle(run: RunState, xi, params, screen=False):
 
 # --- Event localisation ---------------------------------------------------------------------
 
-def _localize(cfg, ctx, run: RunState, t, xi, h, fb):
-    """Earliest τ in [0, h] where a surface of run.mode crosses 0, and which one.
+def _localize(cfg, ctx, run: RunState, t, xi, h):
+    """The rest of a run's step, [t, t + h], from ξ = xi in run.mode, and its first event.
 
-    `fb` is max(surfaces) at τ = h (already known to be >= 0). Returns (τ, idx). τ is the
-    Newton refinement of the Illinois bracket's right end, written so that
-    dτ/dp = −(∂g/∂p)/ġ (implicit function theorem) while its value moves by less than the
-    bracket width.
+    Returns (cand, s, τ, idx, xe): cand = RK4(ξ, h), the state at the end if no surface is
+    crossed, and s (3,) its surfaces; τ in [0, h], the earliest crossing of a surface of
+    run.mode (meaningful where some s >= 0), idx that surface, xe = RK4(ξ, τ) the state there.
+
+    Every evaluation is of one function of τ, the RK4 dense output ξ(τ) = RK4(ξ, τ) and its
+    surfaces, in one loop (the program traces that function once: compile time scales with
+    program size): τ = 0 (ξ itself: a surface that already holds gives τ = 0), τ = h, then
+    `event_iters` safeguarded Illinois iterations, the bracket's right end b with one Newton
+    step on the first surface that holds there, and the Newton point. The Newton step is
+    written so that dτ/dp = −(∂g/∂p)/ġ (implicit function theorem) while its value moves by
+    less than the bracket width; its slope ġ = dg/dτ of the dense output (a jvp, under a
+    condition on the loop's counter, so only the Newton iteration pays for it; the flow's
+    rate at ξ(b) instead is off by the derivative of RK4's local error, which is not small
+    where the flow is singular, as TL's is at θ_max).
     """
-    mode, u, cs = run.mode, run.u, run.cstate
-
-    def g_vec(tau):
-        x = _rk4(cfg, ctx, mode, t, xi, tau, u, cs, compact=True)
-        return _surfaces(mode, x, _input_at(cfg, ctx, t + tau, mode, x, u, cs), ctx.params)
-
-    def g(tau):
-        return jnp.max(lax.stop_gradient(g_vec(tau)))
-
+    mode, u, cs, p = run.mode, run.u, run.cstate, ctx.params
+    K = cfg.event_iters
+    sg = lax.stop_gradient
     zero = jnp.zeros_like(h)
-    h_sg = lax.stop_gradient(h)
-    u0 = _input_at(cfg, ctx, t, mode, xi, u, cs)
-    fa = jnp.max(lax.stop_gradient(_surfaces(mode, xi, u0, ctx.params)))
-    fb = lax.stop_gradient(fb)
+    h_sg = sg(h)
 
-    def illinois(_, c):
-        a, b, fa, fb, side, w_prev = c
+    def dense(tau, start=False):  # ξ(τ) and its surfaces (3,); start: ξ itself (τ = 0)
+        x, u_x = _rk4_dense(cfg, ctx, mode, t, xi, tau, u, cs, start)
+        return x, _surfaces(mode, x, u_x, p)
+
+    def slope(tau):  # ġ (3,) = d/dτ surfaces(ξ(τ)), the dense output's own rate
+        return jax.jvp(lambda tt: dense(tt)[1], (tau,), (jnp.ones_like(tau),))[1]
+
+    def body(i, c):
+        a, b, fa, fb, side, w_prev, start, cand, s_h, tau, idx, xe = c
+        b_fin = jnp.where(start, zero, b)
+        a_fin = jnp.where(start, zero, a)
+        # the Illinois point of [a, b]
         denom = fb - fa
         c_rf = jnp.where(denom > 0, (a * fb - b * fa) / jnp.where(denom > 0, denom, 1),
                          0.5 * (a + b))
@@ -520,34 +540,46 @@ def _localize(cfg, ctx, run: RunState, t, xi, h, fb):
         # e.g. F_τ rising like t³ from a take-off's start, stalls regula falsi at one end).
         inside = (c_rf > a) & (c_rf < b) & (b - a <= 0.5 * w_prev)
         cc = jnp.where(inside, c_rf, 0.5 * (a + b))
-        fc = g(cc)
-        right = fc >= 0
+        at = jnp.where(i == 0, zero, jnp.where(i == 1, h, jnp.where(
+            i == K + 2, b_fin, jnp.where(i == K + 3, tau, cc))))
+        x, sv = dense(at, i == 0)
+        fc = jnp.max(sg(sv))
+        # τ = 0 and τ = h: the bracket's end values
+        fa = jnp.where(i == 0, fc, fa)
+        start = jnp.where(i == 0, fc >= 0, start)
+        fb = jnp.where(i == 1, fc, fb)
+        cand = jnp.where(i == 1, x, cand)
+        s_h = jnp.where(i == 1, sv, s_h)
         # Illinois: halve the value kept at the end that did not move twice in a row.
-        fa_new = jnp.where(right, jnp.where(side == 1, fa / 2, fa), fc)
-        fb_new = jnp.where(right, fc, jnp.where(side == -1, fb / 2, fb))
-        a_new = jnp.where(right, a, cc)
-        b_new = jnp.where(right, cc, b)
-        side = jnp.where(right, 1, -1).astype(jnp.int32)
-        return a_new, b_new, fa_new, fb_new, side, b - a
+        ill = (i >= 2) & (i < K + 2)
+        right = fc >= 0
+        fa_i = jnp.where(right, jnp.where(side == 1, fa / 2, fa), fc)
+        fb_i = jnp.where(right, fc, jnp.where(side == -1, fb / 2, fb))
+        a_i, b_i = jnp.where(right, a, cc), jnp.where(right, cc, b)
+        side_i = jnp.where(right, 1, -1).astype(jnp.int32)
+        a, b, fa, fb, side, w_prev = (jnp.where(ill, new, old) for new, old in zip(
+            (a_i, b_i, fa_i, fb_i, side_i, b - a), (a, b, fa, fb, side, w_prev)))
+        # At b: one Newton step on every surface at once; keep the first that holds at b.
+        newton = i == K + 2
+        idx_n = jnp.argmax(sg(sv) >= 0).astype(jnp.int32)  # the first that holds (priority)
+        gi = sv[idx_n]
+        gdot = sg(lax.cond(newton, slope, lambda tau: jnp.zeros_like(sv), sg(at))[idx_n])
+        good = jnp.isfinite(gdot) & (jnp.abs(gdot) > 0)
+        tau_n = b_fin - gi / jnp.where(good, gdot, 1)
+        width = b_fin - a_fin
+        use = good & (tau_n >= a_fin - width) & (tau_n <= b_fin + width) & ~start
+        tau_n = jnp.clip(jnp.where(use, tau_n, b_fin + 0 * gi), zero, h_sg)
+        tau = jnp.where(newton, tau_n, tau)
+        idx = jnp.where(newton, idx_n, idx)
+        xe = jnp.where(i == K + 3, x, xe)
+        return a, b, fa, fb, side, w_prev, start, cand, s_h, tau, idx, xe
 
-    start_active = fa >= 0
-    a, b, _, _, _, _ = lax.fori_loop(
-        0, cfg.event_iters, illinois,
-        (zero, h_sg, fa, fb, jnp.zeros((), jnp.int32), 4 * h_sg))
-    b = lax.stop_gradient(jnp.where(start_active, zero, b))
-    a = lax.stop_gradient(jnp.where(start_active, zero, a))
-    # One Newton step on every surface at once (one jvp); keep the first that holds at b.
-    gb, gdot = jax.jvp(g_vec, (b,), (jnp.ones_like(b),))
-    hit = lax.stop_gradient(gb) >= 0
-    idx = jnp.argmax(hit)  # first surface that holds: the priority order of _surfaces
-    gi = gb[idx]
-    gdot = lax.stop_gradient(gdot[idx])
-    good = jnp.isfinite(gdot) & (jnp.abs(gdot) > 0)
-    tau_n = b - gi / jnp.where(good, gdot, 1)
-    width = b - a
-    use = good & (tau_n >= a - width) & (tau_n <= b + width) & ~start_active
-    tau = jnp.clip(jnp.where(use, tau_n, b + 0 * gi), zero, h_sg)
-    return tau, idx
+    f0 = jnp.zeros_like(h)
+    init = (zero, h_sg, f0, f0, jnp.zeros((), jnp.int32), 4 * h_sg, jnp.zeros((), bool), xi,
+            jnp.zeros((3,), xi.dtype), zero, jnp.zeros((), jnp.int32), xi)
+    c = lax.fori_loop(0, K + 4, body, init)
+    cand, s_h, tau, idx, xe = c[7:]
+    return cand, s_h, tau, idx, xe
 
 
 class _EventCarry(NamedTuple):
@@ -565,17 +597,12 @@ def _event_round(cfg, ctx, c: _EventCarry) -> _EventCarry:
     (or stopped) is left exactly as it is."""
     run, t_s, xi_s, h = c.run, c.t, c.xi, c.h
     active = (~c.done) & (run.status == Status.FINISHED)
-    cand = _rk4(cfg, ctx, run.mode, t_s, xi_s, h, run.u, run.cstate, compact=True)
-    s = _surfaces(run.mode, cand,
-                  _input_at(cfg, ctx, t_s + h, run.mode, cand, run.u, run.cstate), ctx.params)
+    cand, s, tau, idx, xe = _localize(cfg, ctx, run, t_s, xi_s, h)
     hit = active & jnp.any(s >= 0)
     finish = active & ~hit
-    tau, idx = _localize(cfg, ctx, run, t_s, xi_s, h, jnp.max(s))
-    xe = _rk4(cfg, ctx, run.mode, t_s, xi_s, tau, run.u, run.cstate, compact=True)
     te = t_s + tau
     target, status = _event_target(run.mode, idx, xe, ctx.params)
-    run_e, xe = _apply(cfg, ctx, run, te, xe, target, status, hit)
-    run_e, xe = _settle(cfg, ctx, run_e, te, xe)
+    run_e, xe = _settle(cfg, ctx, run, te, xe, first=(target, status, hit))
     run = _select(hit, run_e, run)
     stopped = hit & (run.status != Status.FINISHED)
     xi_end = jnp.where(finish, cand, jnp.where(stopped, xe, c.xi_end))
