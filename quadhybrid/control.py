@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 from . import trig
 from ._pytree import pytree_dataclass
@@ -181,6 +182,13 @@ def _com_of_tl_ref(ref: TLRef, params: Params):
                       v.ell * c * thd, th, thd])
 
 
+def _where_some(pred_b, fn, otherwise):
+    """fn() if some run of the batch has pred_b (B,) bool, else `otherwise` (a batch-level
+    condition: a step where no run switches skips fn). fn() and otherwise: the same PyTree
+    structure; a run reads its row of fn() only where its pred_b holds."""
+    return lax.cond(jnp.any(pred_b), lambda _: fn(), lambda o: o, otherwise)
+
+
 # --- Take-off ------------------------------------------------------------------------------
 
 @pytree_dataclass
@@ -273,29 +281,53 @@ class Takeoff(Controller):
                             switches=i0, chatter=i0, raw=jnp.zeros((), bool),
                             t_latch=z + jnp.inf)
 
-    def update(self, t, mode, meas, cs: TakeoffState, params):
+    def _switch(self, t, meas, cs: TakeoffState):
+        """(raw, latch, to_at, phase): the supervisor test, the FF latch, the θ-only → (α, θ)
+        switch and the next phase."""
         d = self.design
-        x_com = meas.x_com
-        th = x_com[4]
+        th = meas.x_com[4]
         raw = meas.f_z >= -d.sigma2                   # Sec. VI supervisor test
         latch = (cs.phase != FREE_FLIGHT) & raw
         to_at = (cs.phase == THETA_ONLY) & (th >= d.theta_on) & ~latch
         to_th = (cs.phase == ALPHA_THETA) & (th <= d.theta_off) & ~latch
         phase = jnp.where(latch, FREE_FLIGHT, jnp.where(
             to_at, ALPHA_THETA, jnp.where(to_th, THETA_ONLY, cs.phase))).astype(jnp.int32)
+        return raw, latch, to_at, phase
+
+    def _anchors(self, t, meas, params):
+        """The (α, θ) and FF anchors (4,), (9,) a switch at t would set."""
+        d = self.design
+        x_com = meas.x_com
+        th = x_com[4]
         # (α, θ) anchor: start at the measured foot state, α̈*(t0) keeping F1 + F2 continuous.
         a, ad = contact_coordinates(x_com, params)
         v, n = params.vehicle, params.nominal
         acc0 = (d.f_sum_tilt * trig.sin(th) - n.lam_h0 * ad) / v.m
-        alpha_anchor = jnp.where(to_at, jnp.stack([t, a, ad, acc0]), cs.alpha_anchor)
-        ff_anchor = jnp.where(latch, _ff_anchor(t, x_com, _f(d.az_ff, t), _f(d.t_fade, t), params),
-                              cs.ff_anchor)
+        return (jnp.stack([t, a, ad, acc0]),
+                _ff_anchor(t, x_com, _f(d.az_ff, t), _f(d.t_fade, t), params))
+
+    def _next(self, t, cs: TakeoffState, switch, anchors):
+        raw, latch, to_at, phase = switch
+        alpha_anchor = jnp.where(to_at, anchors[0], cs.alpha_anchor)
+        ff_anchor = jnp.where(latch, anchors[1], cs.ff_anchor)
         latched = cs.phase == FREE_FLIGHT
         return TakeoffState(
             phase=phase, alpha_anchor=alpha_anchor, ff_anchor=ff_anchor,
             switches=cs.switches + (phase != cs.phase).astype(jnp.int32),
             chatter=cs.chatter + (latched & (raw != cs.raw)).astype(jnp.int32),
             raw=raw, t_latch=jnp.where(latch, t, cs.t_latch))
+
+    def update(self, t, mode, meas, cs: TakeoffState, params):
+        return self._next(t, cs, self._switch(t, meas, cs), self._anchors(t, meas, params))
+
+    def update_batch(self, t, mode, meas, cs: TakeoffState, params):
+        """`update` of a batch, the anchors computed only on the steps where some run switches
+        (they are most of the update's cost, and a run switches a few times a run)."""
+        vm = jax.vmap
+        sw = vm(lambda c, m, s: c._switch(t, m, s))(self, meas, cs)
+        anchors = _where_some(sw[1] | sw[2], lambda: vm(lambda c, m, p: c._anchors(t, m, p))(
+            self, meas, params), (cs.alpha_anchor, cs.ff_anchor))
+        return vm(lambda c, s, w, a: c._next(t, s, w, a))(self, cs, sw, anchors)
 
     def _output_of(self, k, t, meas, cs: TakeoffState, params):
         ref = self._reference_of(k, t, cs, meas.x_com, params)
@@ -380,14 +412,20 @@ class Landing(Controller):
                             touchdown=jnp.zeros(5, z.dtype), switches=i0, chatter=i0,
                             raw=jnp.zeros((), bool), t_latch=z + jnp.inf)
 
-    def update(self, t, mode, meas, cs: LandingState, params):
-        d = self.design
-        raw = (mode != FF) & (meas.f_z < -d.sigma2)
-        latch = (cs.phase == FREE_FLIGHT) & raw
+    def _switch(self, mode, meas, cs: LandingState):
+        """(raw, latch): the supervisor's touchdown test and the touchdown latch."""
+        raw = (mode != FF) & (meas.f_z < -self.design.sigma2)
+        return raw, (cs.phase == FREE_FLIGHT) & raw
+
+    def _anchors(self, t, meas, cs: LandingState, params):
+        """The touchdown record (5,) a latch at t would set: t_c, θ, θ̇, F1 + F2 of the
+        approach's reference, 0."""
         ref = self.approach(cs.start, t, params)
-        f_sum = ref.u[0] + ref.u[1]
         x_com = meas.x_com
-        td = jnp.stack([t, x_com[4], x_com[5], f_sum, jnp.zeros_like(t)])
+        return jnp.stack([t, x_com[4], x_com[5], ref.u[0] + ref.u[1], jnp.zeros_like(t)])
+
+    def _next(self, t, cs: LandingState, switch, td):
+        raw, latch = switch
         phase = jnp.where(latch, TOUCHDOWN, cs.phase).astype(jnp.int32)
         latched = cs.phase == TOUCHDOWN
         return LandingState(
@@ -395,6 +433,19 @@ class Landing(Controller):
             switches=cs.switches + latch.astype(jnp.int32),
             chatter=cs.chatter + (latched & (raw != cs.raw)).astype(jnp.int32),
             raw=raw, t_latch=jnp.where(latch, t, cs.t_latch))
+
+    def update(self, t, mode, meas, cs: LandingState, params):
+        return self._next(t, cs, self._switch(mode, meas, cs),
+                          self._anchors(t, meas, cs, params))
+
+    def update_batch(self, t, mode, meas, cs: LandingState, params):
+        """`update` of a batch, the touchdown record (the approach's reference) computed only
+        on the steps where some run latches."""
+        vm = jax.vmap
+        sw = vm(lambda c, md, m, s: c._switch(md, m, s))(self, mode, meas, cs)
+        td = _where_some(sw[1], lambda: vm(lambda c, m, s, p: c._anchors(t, m, s, p))(
+            self, meas, cs, params), cs.touchdown)
+        return vm(lambda c, s, w, a: c._next(t, s, w, a))(self, cs, sw, td)
 
     def _touchdown_refs(self, t, cs: LandingState, x_com, params):
         d = self.design

@@ -34,7 +34,10 @@ times FF's), and the monitor's reading is taken in the flow's law branch, where 
 is the first stage's. The every-step guard check is screened: it leaves out the accelerations,
 which decide only at the ground's rounding scale, and runs the full check only on the steps
 where some run is there. The sensor's randomness is drawn `DRAW_BLOCK` samples at a time per
-run (`draw_batch`: knowing the batch, a noise source that no run uses is not drawn).
+run (`draw_batch`: knowing the batch, a noise source that no run uses is not drawn), and the
+controller's update goes through its `update_batch` (the take-off's anchors and the landing's
+touchdown record, most of an update's cost, computed only on the steps where some run
+switches).
 
 Guard surfaces used for localisation, per mode (the event when a value becomes >= 0):
   LL: F_Z (-> FF), F_τ (-> TL);
@@ -65,7 +68,7 @@ from .model import FF, LL, TL, contact_height, flow_ff, foot_heights, force_z, t
 from .model import flow_fused as flow
 from .model import reset_fused as reset
 from .params import Params
-from .signals import PerfectSensor
+from .signals import Controller, PerfectSensor
 
 __all__ = [
     "Status", "STATUS_NAMES", "SimConfig", "Transitions", "Trajectory", "RunState",
@@ -200,6 +203,13 @@ def _sample(ctx, t, mode, xi, u_prev, cstate):
     md, meas = _sense(ctx, t, mode, xi, u_prev)
     cstate = ctx.controller.update(t, md, meas, cstate, ctx.params)
     return _control(ctx, t, md, meas, cstate), cstate
+
+
+def _update_batch(controller, t, mode, meas, cstate, params):
+    """The controller update of a batch (every argument batched but t): through the
+    controller's `update_batch` where it has one (signals.Controller), else vmapped."""
+    fn = getattr(type(controller), "update_batch", Controller.update_batch)
+    return fn(controller, t, mode, meas, cstate, params)
 
 
 def by_law(controller, cstate, live, fn, *args):
@@ -764,8 +774,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         # 1. sample: the update for every run, then only the law(s) the batch is in
         def do_sample(r):
             md, meas = per_run(lambda c, r: _sense(c, t, r.mode, r.xi, r.u))(ctx, r)
-            cs = vm(lambda c, md, m, cs: c.controller.update(t, md, m, cs, c.params),
-                    in_axes=(_CTX_AXES, 0, 0, 0))(ctx, md, meas, r.cstate)
+            cs = _update_batch(controller, t, md, meas, r.cstate, params)
             u = by_law(controller, cs, r.status == Status.FINISHED, lambda law, c, md, m, cs: vm(
                 lambda c, md, m, cs: _control(c, t, md, m, cs, law),
                 in_axes=(_CTX_AXES, 0, 0, 0))(c, md, m, cs), ctx, md, meas, cs)

@@ -67,6 +67,15 @@ class Controller:
     def update(self, t, mode, meas, cstate, params):
         return cstate
 
+    def update_batch(self, t, mode, meas, cstate, params):
+        """`update` of every run of a batched controller (every leaf of self, mode, meas,
+        cstate and params with a leading axis B; t shared). The engine's main path calls this:
+        a controller whose update computes something that only its switches use (an anchor)
+        overrides it to compute that under a batch-level condition (`lax.cond` on "some run
+        switches"), each run's result the same as `update`'s."""
+        return jax.vmap(lambda c, md, m, cs, p: c.update(t, md, m, cs, p))(
+            self, mode, meas, cstate, params)
+
     def output(self, t, mode, meas, cstate, params):
         raise NotImplementedError
 

@@ -127,6 +127,21 @@ def test_noise_is_reproducible_per_key():
     assert abs(gauss.std() - 2.0) < 0.1
 
 
+def _random_states(maneuver, dtype, B, seed, theta):
+    """(rng, params, x_com (B, 6) around 1 m height with θ ~ N(theta[0], theta[1]), modes
+    (B,), the maneuver's controller, its initial states (B,)) for checks of the controller's
+    arithmetic on states off any trajectory."""
+    rng = np.random.default_rng(seed)
+    p = qh.paper_params(dtype)
+    x = jnp.asarray(rng.normal(size=(B, 6)) * [0.1, 0.2, 0.1, 0.2, theta[1], 0.5]
+                    + [0, 0, 1.0, 0, theta[0], 0], dtype)
+    mode = jnp.asarray(rng.integers(0, 3, size=B), jnp.int32)
+    ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype),
+                                  C.Takeoff() if maneuver == "takeoff" else C.Landing())
+    cs = jax.vmap(lambda xx: ctrl.init(p, qh.TL, xx))(x)
+    return rng, p, x, mode, ctrl, cs
+
+
 @pytest.mark.parametrize("maneuver", ["takeoff", "landing"])
 def test_one_law_alone_equals_the_selected_output(maneuver, dtype):
     # The engine evaluates only the laws its batch is in (integrate.by_law); each must be the
@@ -136,15 +151,8 @@ def test_one_law_alone_equals_the_selected_output(maneuver, dtype):
     # differently, by an ulp of an intermediate here and there; 256 ulp of 1 bounds that
     # and is far below any difference between two laws.
     B = 256
-    rng = np.random.default_rng(1)
-    p = qh.paper_params(dtype)
-    x = jnp.asarray(rng.normal(size=(B, 6)) * [0.1, 0.2, 0.1, 0.2, 0.2, 0.5]
-                    + [0, 0, 1.0, 0, 0.25, 0], dtype)
+    rng, p, x, mode, ctrl, cs = _random_states(maneuver, dtype, B, seed=1, theta=(0.25, 0.2))
     t = jnp.asarray(rng.uniform(0, 3, size=B), dtype)
-    mode = jnp.asarray(rng.integers(0, 3, size=B), jnp.int32)
-    ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype),
-                                  C.Takeoff() if maneuver == "takeoff" else C.Landing())
-    cs = jax.vmap(lambda xx: ctrl.init(p, qh.TL, xx))(x)
     if maneuver == "takeoff":  # anchors away from zero, so that every law is exercised
         cs = cs._replace(alpha_anchor=cs.alpha_anchor + jnp.asarray([0.9, 0.01, 0, 0.2], dtype),
                          ff_anchor=cs.ff_anchor.at[:, 0].set(1.5))
@@ -168,6 +176,47 @@ def test_one_law_alone_equals_the_selected_output(maneuver, dtype):
         for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(alone)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol)
         assert np.isfinite(np.asarray(full[0])).all()
+
+
+@pytest.mark.parametrize("maneuver", ["takeoff", "landing"])
+def test_the_batched_update_is_each_runs_update(maneuver, dtype):
+    # The engine's main path updates the controllers through update_batch, which computes the
+    # anchors (the take-off's (α, θ) and FF anchors, the landing's touchdown record) only when
+    # some run of the batch switches. Its result must be `update`'s, run by run: the decisions
+    # and counters exactly; an anchor a run sets to rounding (the two are separate programs,
+    # and this process keeps XLA's FMA contraction: 256 ulp, as above); an anchor a run keeps
+    # exactly, and every anchor exactly when no run of the batch switches (nothing computed).
+    B = 64
+    rng, p, x, mode, ctrl, cs = _random_states(maneuver, dtype, B, seed=3, theta=(0.2, 0.1))
+    t = jnp.asarray(0.7, dtype)
+    if maneuver == "takeoff":
+        cs = cs._replace(phase=jnp.asarray(rng.integers(0, 3, size=B), jnp.int32))
+        anchors = ("alpha_anchor", "ff_anchor")
+    else:
+        anchors = ("touchdown",)
+    batched = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + a.shape), ctrl)
+    pb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)), p)
+    f_z = jnp.asarray(rng.uniform(-3, 1, size=B), dtype)  # around −σ2 = −1 N
+    none = -5.0 if maneuver == "takeoff" else 5.0  # no latch; θ_off < θ < θ_on: no switch
+    for fz, xx in ((f_z, x), (jnp.full((B,), none, dtype), x.at[:, 4].set(0.15))):
+        meas = qh.Measurement(x_com=xx, f_z=fz)
+        got = jax.jit(lambda c, *a: c.update_batch(t, *a))(batched, mode, meas, cs, pb)
+        want = jax.jit(jax.vmap(lambda md, m, s, q: ctrl.update(t, md, m, s, q)))(mode, meas,
+                                                                                    cs, pb)
+        switched = np.asarray(got.switches != cs.switches)
+        for f in got._fields:
+            a, b = np.asarray(getattr(got, f)), np.asarray(getattr(want, f))
+            if f not in anchors:
+                np.testing.assert_array_equal(a, b, err_msg=f)
+                continue
+            old = np.asarray(getattr(cs, f))
+            np.testing.assert_array_equal(a[~switched], old[~switched], err_msg=f)
+            tol = 256 * float(jnp.finfo(dtype).eps)
+            np.testing.assert_allclose(a, b, rtol=tol, atol=tol, err_msg=f)
+        if fz is f_z:  # the mixed batch: some runs switch, some do not
+            assert switched.any() and not switched.all()
+        else:
+            assert not switched.any()
 
 
 def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
