@@ -184,8 +184,9 @@ def _com_of_tl_ref(ref: TLRef, params: Params):
 
 def _where_some(pred_b, fn, otherwise):
     """fn() if some run of the batch has pred_b (B,) bool, else `otherwise` (a batch-level
-    condition: a step where no run switches skips fn). fn() and otherwise: the same PyTree
-    structure; a run reads its row of fn() only where its pred_b holds."""
+    condition: a step where no run switches skips fn, and the selects in it). fn() and
+    otherwise: the same PyTree structure; fn() equals `otherwise` in the rows where pred_b
+    does not hold."""
     return lax.cond(jnp.any(pred_b), lambda _: fn(), lambda o: o, otherwise)
 
 
@@ -306,10 +307,15 @@ class Takeoff(Controller):
         return (jnp.stack([t, a, ad, acc0]),
                 _ff_anchor(t, x_com, _f(d.az_ff, t), _f(d.t_fade, t), params))
 
+    def _keep(self, switch, new, cs: TakeoffState):
+        """The anchors after the update: `new` ones where the switch sets them."""
+        _, latch, to_at, _ = switch
+        return (jnp.where(to_at, new[0], cs.alpha_anchor),
+                jnp.where(latch, new[1], cs.ff_anchor))
+
     def _next(self, t, cs: TakeoffState, switch, anchors):
         raw, latch, to_at, phase = switch
-        alpha_anchor = jnp.where(to_at, anchors[0], cs.alpha_anchor)
-        ff_anchor = jnp.where(latch, anchors[1], cs.ff_anchor)
+        alpha_anchor, ff_anchor = anchors
         latched = cs.phase == FREE_FLIGHT
         return TakeoffState(
             phase=phase, alpha_anchor=alpha_anchor, ff_anchor=ff_anchor,
@@ -318,15 +324,17 @@ class Takeoff(Controller):
             raw=raw, t_latch=jnp.where(latch, t, cs.t_latch))
 
     def update(self, t, mode, meas, cs: TakeoffState, params):
-        return self._next(t, cs, self._switch(t, meas, cs), self._anchors(t, meas, params))
+        sw = self._switch(t, meas, cs)
+        return self._next(t, cs, sw, self._keep(sw, self._anchors(t, meas, params), cs))
 
     def update_batch(self, t, mode, meas, cs: TakeoffState, params):
         """`update` of a batch, the anchors computed only on the steps where some run switches
         (they are most of the update's cost, and a run switches a few times a run)."""
         vm = jax.vmap
         sw = vm(lambda c, m, s: c._switch(t, m, s))(self, meas, cs)
-        anchors = _where_some(sw[1] | sw[2], lambda: vm(lambda c, m, p: c._anchors(t, m, p))(
-            self, meas, params), (cs.alpha_anchor, cs.ff_anchor))
+        anchors = _where_some(sw[1] | sw[2], lambda: vm(
+            lambda c, m, p, w, s: c._keep(w, c._anchors(t, m, p), s))(self, meas, params, sw, cs),
+            (cs.alpha_anchor, cs.ff_anchor))
         return vm(lambda c, s, w, a: c._next(t, s, w, a))(self, cs, sw, anchors)
 
     def _output_of(self, k, t, meas, cs: TakeoffState, params):
@@ -424,27 +432,32 @@ class Landing(Controller):
         x_com = meas.x_com
         return jnp.stack([t, x_com[4], x_com[5], ref.u[0] + ref.u[1], jnp.zeros_like(t)])
 
+    def _keep(self, switch, td, cs: LandingState):
+        """The touchdown record after the update: `td` where the latch sets it."""
+        return jnp.where(switch[1], td, cs.touchdown)
+
     def _next(self, t, cs: LandingState, switch, td):
         raw, latch = switch
         phase = jnp.where(latch, TOUCHDOWN, cs.phase).astype(jnp.int32)
         latched = cs.phase == TOUCHDOWN
         return LandingState(
-            phase=phase, start=cs.start, touchdown=jnp.where(latch, td, cs.touchdown),
+            phase=phase, start=cs.start, touchdown=td,
             switches=cs.switches + latch.astype(jnp.int32),
             chatter=cs.chatter + (latched & (raw != cs.raw)).astype(jnp.int32),
             raw=raw, t_latch=jnp.where(latch, t, cs.t_latch))
 
     def update(self, t, mode, meas, cs: LandingState, params):
-        return self._next(t, cs, self._switch(mode, meas, cs),
-                          self._anchors(t, meas, cs, params))
+        sw = self._switch(mode, meas, cs)
+        return self._next(t, cs, sw, self._keep(sw, self._anchors(t, meas, cs, params), cs))
 
     def update_batch(self, t, mode, meas, cs: LandingState, params):
         """`update` of a batch, the touchdown record (the approach's reference) computed only
         on the steps where some run latches."""
         vm = jax.vmap
         sw = vm(lambda c, md, m, s: c._switch(md, m, s))(self, mode, meas, cs)
-        td = _where_some(sw[1], lambda: vm(lambda c, m, s, p: c._anchors(t, m, s, p))(
-            self, meas, cs, params), cs.touchdown)
+        td = _where_some(sw[1], lambda: vm(
+            lambda c, m, s, p, w: c._keep(w, c._anchors(t, m, s, p), s))(self, meas, cs, params,
+                                                                         sw), cs.touchdown)
         return vm(lambda c, s, w, a: c._next(t, s, w, a))(self, cs, sw, td)
 
     def _touchdown_refs(self, t, cs: LandingState, x_com, params):
