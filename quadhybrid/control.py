@@ -282,7 +282,7 @@ class Takeoff(Controller):
                             switches=i0, chatter=i0, raw=jnp.zeros((), bool),
                             t_latch=z + jnp.inf)
 
-    def _switch(self, t, meas, cs: TakeoffState):
+    def _switch(self, meas, cs: TakeoffState):
         """(raw, latch, to_at, phase): the supervisor test, the FF latch, the θ-only → (α, θ)
         switch and the next phase."""
         d = self.design
@@ -324,14 +324,14 @@ class Takeoff(Controller):
             raw=raw, t_latch=jnp.where(latch, t, cs.t_latch))
 
     def update(self, t, mode, meas, cs: TakeoffState, params):
-        sw = self._switch(t, meas, cs)
+        sw = self._switch(meas, cs)
         return self._next(t, cs, sw, self._keep(sw, self._anchors(t, meas, params), cs))
 
     def update_batch(self, t, mode, meas, cs: TakeoffState, params):
         """`update` of a batch, the anchors computed only on the steps where some run switches
         (they are most of the update's cost, and a run switches a few times a run)."""
         vm = jax.vmap
-        sw = vm(lambda c, m, s: c._switch(t, m, s))(self, meas, cs)
+        sw = vm(lambda c, m, s: c._switch(m, s))(self, meas, cs)
         anchors = _where_some(sw[1] | sw[2], lambda: vm(
             lambda c, m, p, w, s: c._keep(w, c._anchors(t, m, p), s))(self, meas, params, sw, cs),
             (cs.alpha_anchor, cs.ff_anchor))

@@ -261,13 +261,13 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     prog, sim = make_chunk_fn(cfg, n_devices, given=True)
     sampler = make_sampler(cfg)
     table = qmc_table(cfg)
-    dtype = np.float64 if cfg.precision == "float64" else np.float32
+    dtype = _dtype(cfg)
 
     def run(indices):
         idx = np.asarray(indices, np.int64)
         u = np.zeros((len(idx), 0)) if table is None else table[idx % cfg.runs]
         i = jnp.asarray(idx, jnp.int32)
-        return jax.device_get(prog(i, sampler(i, jnp.asarray(u.astype(dtype)))))
+        return jax.device_get(prog(i, sampler(i, jnp.asarray(u, dtype))))
 
     return run, sim
 
