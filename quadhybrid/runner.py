@@ -34,7 +34,12 @@ def part_path(out_dir: str, c: int) -> str:
     return os.path.join(out_dir, "parts", f"part-{c:06d}.parquet")
 
 
-def _atomic_bytes(path: str, data: bytes) -> None:
+def _atomic_bytes(path: str, data: bytes, exclusive: bool = False) -> bool:
+    """Write `data` to `path` so that no reader ever sees part of it.
+
+    exclusive: only if `path` does not exist yet (a hard link, which fails on an existing
+    name); returns False when it does. Otherwise `path` is replaced and True returned.
+    """
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
@@ -42,7 +47,20 @@ def _atomic_bytes(path: str, data: bytes) -> None:
         f.write(data)
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
+    if not exclusive:
+        os.replace(tmp, path)
+        return True
+    try:
+        os.link(tmp, path)
+        return True
+    except FileExistsError:
+        return False
+    except OSError:  # a file system without hard links: plain replace, as before
+        os.replace(tmp, path)
+        return True
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def _versions() -> dict:
@@ -56,29 +74,55 @@ def _versions() -> dict:
             "xla_flags": os.environ.get("XLA_FLAGS", "")}  # the no-FMA flag: quadhybrid.devices
 
 
+def _manifest(cfg: SweepConfig) -> bytes:
+    meta = {"digest": cfg.digest(), "config": cfg.normalized(), "versions": _versions()}
+    return (json.dumps(meta, indent=2, default=str) + "\n").encode()
+
+
+def _sweep_files(d: str, cfg: SweepConfig) -> None:
+    """Give the sweep directory `d` (with its manifest) parts/ and `cfg`'s config.toml."""
+    os.makedirs(os.path.join(d, "parts"), exist_ok=True)
+    _atomic_bytes(os.path.join(d, "config.toml"), cfg.source.encode())
+
+
+def _entries(d: str) -> list[str]:
+    """What `d` holds, less the temporary files another process may be writing."""
+    return [f for f in os.listdir(d) if not f.startswith(".tmp-")]
+
+
 def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
-    """Create or reopen `out_dir` for `cfg`; refuse a directory holding another config."""
+    """Create or reopen `out_dir` for `cfg`; refuse a directory holding another config.
+
+    Safe when several processes (`--num-processes`) start on the same new directory at
+    once: the manifest is the first thing that appears in it, and appears whole (written
+    aside, then linked in only if absent), so one process creates the sweep and the others
+    find its manifest and join.
+    """
     manifest = os.path.join(out_dir, "manifest.json")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise ConfigError(f"--out {out_dir!r} exists and is not a directory")
-    if os.path.exists(manifest):
-        with open(manifest) as f:
-            old = json.load(f).get("digest")
-        if old != cfg.digest():
+    for _ in range(3):  # a lost race for the manifest sends us round again
+        # What the directory held is read before looking for the manifest: a manifest
+        # that is absent now was absent then, so those entries are not another process's.
+        entries = _entries(out_dir) if os.path.isdir(out_dir) else []
+        if os.path.exists(manifest):
+            with open(manifest) as f:
+                old = json.load(f).get("digest")
+            if old == cfg.digest():
+                return _sweep_files(out_dir, cfg)
             if not force:
                 raise ConfigError(
                     f"--out {out_dir!r} holds results of a different config (digest "
                     f"{old[:12]}..., this one {cfg.digest()[:12]}...): pass --force to "
                     "discard them, or choose another directory")
             shutil.rmtree(out_dir)
-    elif os.path.isdir(out_dir) and os.listdir(out_dir) and not force:
-        raise ConfigError(f"--out {out_dir!r} is not empty and holds no sweep: pass --force "
-                          "or choose another directory")
-    os.makedirs(os.path.join(out_dir, "parts"), exist_ok=True)
-    _atomic_bytes(os.path.join(out_dir, "config.toml"), cfg.source.encode())
-    if not os.path.exists(manifest):
-        meta = {"digest": cfg.digest(), "config": cfg.normalized(), "versions": _versions()}
-        _atomic_bytes(manifest, (json.dumps(meta, indent=2, default=str) + "\n").encode())
+        elif entries and not force:
+            raise ConfigError(f"--out {out_dir!r} is not empty and holds no sweep: pass "
+                              "--force or choose another directory")
+        elif _atomic_bytes(manifest, _manifest(cfg), exclusive=True):
+            return _sweep_files(out_dir, cfg)
+    raise ConfigError(f"--out {out_dir!r} kept changing while it was opened: is another "
+                      "process writing to it?")
 
 
 def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:

@@ -352,11 +352,44 @@ def test_different_config_refused_without_force(reference_sweep, tmp_path, cache
     assert sorted(os.listdir(out / "parts")) == before
 
 
+def test_processes_starting_together_all_join_the_new_directory(tmp_path):
+    # Several processes of one sweep may open the same new --out at the same instant
+    # (the CI failure of session 9: one saw the other's half-made directory). Threads
+    # released together by a barrier make the race as tight as it gets; every one must
+    # join the sweep, and the directory must end up holding one whole manifest.
+    import threading
+
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    n = 8
+    for trial in range(20):
+        out = str(tmp_path / f"out{trial}")
+        gate, errors = threading.Barrier(n), []
+
+        def open_it():
+            gate.wait()
+            try:
+                runner.prepare_output(out, cfg)
+            except Exception as e:  # noqa: BLE001 - any failure is the test's finding
+                errors.append(e)
+
+        threads = [threading.Thread(target=open_it) for _ in range(n)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors, errors[0]
+        assert json.loads(open(os.path.join(out, "manifest.json")).read())["digest"] == \
+            cfg.digest()
+        assert sorted(os.listdir(out)) == ["config.toml", "manifest.json", "parts"]
+
+
 def test_two_processes_share_one_directory(reference_sweep, tmp_path, cache_env):
     _, ref, _ = reference_sweep
     cfg = write(tmp_path, SMALL.format(chunk=16))
     out = tmp_path / "out"
-    # The first process creates the directory; then both run side by side.
+    # Both start at once on a directory that does not exist yet.
     procs = [subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", "sweep", str(cfg),
                                "--out", str(out), "--num-processes", "2", "--process-id",
                                str(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
