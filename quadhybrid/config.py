@@ -312,9 +312,10 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
         banned = ("init_z", "init_theta", "init_theta_dot") if theta0 == 0 else ("init_z",)
         for a in axes:
             if a.name in banned and not (a.kind == "fixed" and a.values[0] == 0.0):
+                start = ("landed (initial.theta = 0)" if theta0 == 0
+                         else "in TL (z follows the contact)")
                 raise ConfigError(
-                    f"uncertainty.{a.name}: must be 0 for a take-off starting "
-                    f"{'landed (initial.theta = 0)' if theta0 == 0 else 'in TL (z follows the contact)'}")
+                    f"uncertainty.{a.name}: must be 0 for a take-off starting {start}")
     claim = _parse_claim(_table("claim", raw.get("claim", {}))) if "claim" in raw else ()
 
     cfg = SweepConfig(maneuver=maneuver, runs=runs, chunk=chunk, seed=seed, precision=precision,

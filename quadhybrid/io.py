@@ -8,7 +8,8 @@ import tempfile
 
 import numpy as np
 
-__all__ = ["check_output_dir", "save_trajectory", "phase_switches", "TRAJECTORY_COLUMNS"]
+__all__ = ["atomic_bytes", "check_output_dir", "save_trajectory", "phase_switches",
+           "TRAJECTORY_COLUMNS"]
 
 #: Columns of trajectory.csv, one row per sample t = k dt.
 TRAJECTORY_COLUMNS = ("t", "mode", "phase", "x", "xdot", "z", "zdot", "theta", "thetadot",
@@ -25,12 +26,33 @@ def check_output_dir(path: str, force: bool = False, result: str = "trajectory.c
         raise ValueError(f"--out {path!r} exists and is not a directory")
 
 
-def _atomic_write(path: str, text: str) -> None:
+def atomic_bytes(path: str, data: bytes, exclusive: bool = False) -> bool:
+    """Write `data` to `path` so that no reader ever sees part of it.
+
+    exclusive: only if `path` does not exist yet (a hard link, which fails on an existing
+    name); returns False when it does. Otherwise `path` is replaced and True returned.
+    """
     d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=os.path.basename(path))
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    if not exclusive:
+        os.replace(tmp, path)
+        return True
+    try:
+        os.link(tmp, path)
+        return True
+    except FileExistsError:
+        return False
+    except OSError:  # a file system without hard links: plain replace, as before
+        os.replace(tmp, path)
+        return True
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 def phase_switches(traj):
@@ -64,5 +86,5 @@ def save_trajectory(path: str, traj, x_ref, u_ref, options: dict) -> None:
                          "to": MODE_NAMES[int(tr.q_to[i])]} for i in range(n)],
         "columns": list(TRAJECTORY_COLUMNS),
     }
-    _atomic_write(os.path.join(path, "run.json"), json.dumps(meta, indent=2) + "\n")
-    _atomic_write(os.path.join(path, "trajectory.csv"), "\n".join(lines) + "\n")
+    atomic_bytes(os.path.join(path, "run.json"), (json.dumps(meta, indent=2) + "\n").encode())
+    atomic_bytes(os.path.join(path, "trajectory.csv"), ("\n".join(lines) + "\n").encode())

@@ -4,7 +4,26 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_fig2"]
+__all__ = ["plot_fig2", "save_figure"]
+
+
+def save_figure(fig, path: str, dpi: int = 100) -> None:
+    """Write `fig` to `path` (format from the extension, PNG if none) and close it.
+
+    Written aside and renamed, like every result file: two processes finishing one sweep
+    together, or a run killed mid-write, never leave a torn figure.
+    """
+    import io
+    import os
+
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format=os.path.splitext(path)[1][1:] or "png", dpi=dpi)
+    plt.close(fig)
+    atomic_bytes(path, buf.getvalue())
 
 
 def plot_fig2(traj, x_ref, u_ref, path: str, title: str = "") -> None:
@@ -51,8 +70,7 @@ def plot_fig2(traj, x_ref, u_ref, path: str, title: str = "") -> None:
     a.legend(loc="upper left", fontsize=8, ncol=2)
     b.legend(loc="upper left", fontsize=8, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def plot_tube(traj, err, tol, path: str, title: str = "") -> None:
@@ -76,5 +94,4 @@ def plot_tube(traj, err, tol, path: str, title: str = "") -> None:
     ax.set_title(title)
     ax.legend(fontsize=8, ncol=4)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -18,6 +18,8 @@ import numpy as np
 
 from .config import SweepConfig
 from .integrate import STATUS_NAMES
+from .io import atomic_bytes
+from .plots import save_figure
 from .stats import rate
 
 __all__ = ["build_summary", "write_report"]
@@ -155,8 +157,7 @@ def _figures(cfg, table, out_dir) -> list[str]:
     ax.set_ylabel("runs")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(os.path.join(out_dir, "tube_error_hist.png"), dpi=100)
-    plt.close(fig)
+    save_figure(fig, os.path.join(out_dir, "tube_error_hist.png"))
     names.append("tube_error_hist.png")
     grid = cfg.grid_axes
     viol = d["violation"].astype(float)
@@ -180,8 +181,7 @@ def _figures(cfg, table, out_dir) -> list[str]:
             fig.colorbar(im)
             fig.tight_layout()
             name = f"heatmap_{label}.png"
-            fig.savefig(os.path.join(out_dir, name), dpi=100)
-            plt.close(fig)
+            save_figure(fig, os.path.join(out_dir, name))
             names.append(name)
     elif len(grid) == 1:
         a = grid[0]
@@ -200,8 +200,7 @@ def _figures(cfg, table, out_dir) -> list[str]:
         ax.set_ylabel("probability (95 % CI)")
         ax.legend()
         fig.tight_layout()
-        fig.savefig(os.path.join(out_dir, "rates_by_axis.png"), dpi=100)
-        plt.close(fig)
+        save_figure(fig, os.path.join(out_dir, "rates_by_axis.png"))
         names.append("rates_by_axis.png")
     return names
 
@@ -231,14 +230,12 @@ def _worst_run_plots(cfg: SweepConfig, out_dir: str, runs) -> list[str]:
 
 def write_report(cfg: SweepConfig, out_dir: str, table) -> dict:
     """Write summary.json, report.md and the figures; return the summary."""
-    from .runner import _atomic_bytes
-
     summary = build_summary(cfg, table)
     figures = _figures(cfg, table, out_dir)
     figures += _worst_run_plots(cfg, out_dir, summary["worst_runs_by_tube_error"])
-    _atomic_bytes(os.path.join(out_dir, "summary.json"),
+    atomic_bytes(os.path.join(out_dir, "summary.json"),
                   (json.dumps(summary, indent=2, default=float) + "\n").encode())
-    _atomic_bytes(os.path.join(out_dir, "report.md"),
+    atomic_bytes(os.path.join(out_dir, "report.md"),
                   _markdown(cfg, summary, figures).encode())
     return summary
 
@@ -257,9 +254,7 @@ def _claim_dict(res) -> dict:
 
 def write_claim_json(out_dir: str, res) -> None:
     """claim.json beside a claim sweep's data: the verdict of its acceptance rule."""
-    from .runner import _atomic_bytes
-
-    _atomic_bytes(os.path.join(out_dir, "claim.json"),
+    atomic_bytes(os.path.join(out_dir, "claim.json"),
                   (json.dumps(_claim_dict(res), indent=2, default=str) + "\n").encode())
 
 
@@ -295,7 +290,7 @@ def write_claims_report(out_dir: str, results, bisections, profile) -> str:
     import matplotlib.pyplot as plt
 
     from .claims import PROPERTIES, claim_rule, format_bisection, replay_snippet
-    from .runner import _atomic_bytes, _versions
+    from .runner import _versions
 
     os.makedirs(out_dir, exist_ok=True)
     lines = ["# The paper's claims, checked", "",
@@ -316,7 +311,7 @@ def write_claims_report(out_dir: str, results, bisections, profile) -> str:
         cx = "—"
         if r.counterexample is not None:
             name = f"counterexample_{r.name}.toml"
-            _atomic_bytes(os.path.join(out_dir, name),
+            atomic_bytes(os.path.join(out_dir, name),
                           replay_snippet(cfg, r.counterexample).encode())
             c = r.counterexample
             cx = (f"run {c['run']} ({c.get('mode_sequence')}, status {c.get('status')}); "
@@ -344,14 +339,13 @@ def write_claims_report(out_dir: str, results, bisections, profile) -> str:
             ax.set_ylabel(f"violations / {b['runs']}", fontsize=8)
             out["bisections"].append({"claim": cfg.name, **b})
         fig.tight_layout()
-        fig.savefig(os.path.join(out_dir, "claims_bisection.png"), dpi=100)
-        plt.close(fig)
+        save_figure(fig, os.path.join(out_dir, "claims_bisection.png"))
         lines += ["", "![bisection steps](claims_bisection.png)"]
     v = out["versions"]
     lines += ["", f"quadhybrid {v.get('quadhybrid')}, JAX {v.get('jax')}, devices "
               f"{v.get('devices')}."]
-    _atomic_bytes(os.path.join(out_dir, "claims.json"),
+    atomic_bytes(os.path.join(out_dir, "claims.json"),
                   (json.dumps(out, indent=2, default=str) + "\n").encode())
     path = os.path.join(out_dir, "claims.md")
-    _atomic_bytes(path, ("\n".join(lines) + "\n").encode())
+    atomic_bytes(path, ("\n".join(lines) + "\n").encode())
     return path

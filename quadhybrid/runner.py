@@ -20,47 +20,18 @@ import math
 import os
 import shutil
 import sys
-import tempfile
 import time
 
 import numpy as np
 
 from .config import AXES, ConfigError, SweepConfig, parse_config
+from .io import atomic_bytes
 
 __all__ = ["run_sweep", "prepare_output", "chunk_rows", "read_dataset", "part_path"]
 
 
 def part_path(out_dir: str, c: int) -> str:
     return os.path.join(out_dir, "parts", f"part-{c:06d}.parquet")
-
-
-def _atomic_bytes(path: str, data: bytes, exclusive: bool = False) -> bool:
-    """Write `data` to `path` so that no reader ever sees part of it.
-
-    exclusive: only if `path` does not exist yet (a hard link, which fails on an existing
-    name); returns False when it does. Otherwise `path` is replaced and True returned.
-    """
-    d = os.path.dirname(os.path.abspath(path))
-    os.makedirs(d, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    if not exclusive:
-        os.replace(tmp, path)
-        return True
-    try:
-        os.link(tmp, path)
-        return True
-    except FileExistsError:
-        return False
-    except OSError:  # a file system without hard links: plain replace, as before
-        os.replace(tmp, path)
-        return True
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _versions() -> dict:
@@ -82,7 +53,7 @@ def _manifest(cfg: SweepConfig) -> bytes:
 def _sweep_files(d: str, cfg: SweepConfig) -> None:
     """Give the sweep directory `d` (with its manifest) parts/ and `cfg`'s config.toml."""
     os.makedirs(os.path.join(d, "parts"), exist_ok=True)
-    _atomic_bytes(os.path.join(d, "config.toml"), cfg.source.encode())
+    atomic_bytes(os.path.join(d, "config.toml"), cfg.source.encode())
 
 
 def _entries(d: str) -> list[str]:
@@ -119,7 +90,7 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
         elif entries and not force:
             raise ConfigError(f"--out {out_dir!r} is not empty and holds no sweep: pass "
                               "--force or choose another directory")
-        elif _atomic_bytes(manifest, _manifest(cfg), exclusive=True):
+        elif atomic_bytes(manifest, _manifest(cfg), exclusive=True):
             return _sweep_files(out_dir, cfg)
     raise ConfigError(f"--out {out_dir!r} kept changing while it was opened: is another "
                       "process writing to it?")
@@ -206,7 +177,7 @@ def _write_part(path: str, rows: dict) -> None:
                       for k, v in rows.items()})
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
-    _atomic_bytes(path, sink.getvalue().to_pybytes())
+    atomic_bytes(path, sink.getvalue().to_pybytes())
 
 
 def read_dataset(out_dir: str):

@@ -24,7 +24,8 @@ import numpy as np
 from jax.scipy.special import ndtr, ndtri
 
 from .config import AXES, SweepConfig
-from .control import ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff, TakeoffDesign, TLGains
+from .control import (ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff,
+                      TakeoffDesign, TLGains)
 from .integrate import RunState, SimConfig, Status, _run, by_law
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
