@@ -154,24 +154,15 @@ class ClaimResult:
     counterexample: dict | None  # the first violating run's record (its sampled values, ...)
 
 
-def _sampler(cfg):
-    import jax
-
-    from .sweep import sample_parameters
-
-    return jax.jit(jax.vmap(lambda i: sample_parameters(cfg, i)))
-
-
 def run_claim(cfg, runs: int | None = None, sequential: bool | None = None,
               progress=None, n_devices: int | None = None) -> ClaimResult:
     """Check a claim config in-process, chunk by chunk (one compiled program per static config;
     the sampled values enter as inputs). runs defaults to what the bound needs (at least
     cfg.runs); sequential defaults to the config's rule."""
     import jax
-    import jax.numpy as jnp
 
     from .runner import chunk_rows
-    from .sweep import make_chunk_fn
+    from .sweep import sweep_chunk_fn
 
     rule = claim_rule(cfg)
     prop = rule["property"]
@@ -181,19 +172,14 @@ def run_claim(cfg, runs: int | None = None, sequential: bool | None = None,
     n_total = runs if runs is not None else max(need, cfg.runs)
     seq = rule["sequential"] if sequential is None else sequential
     n_dev = n_devices or len(jax.local_devices())
-    fn, _ = make_chunk_fn(cfg, n_dev, given=True)
-    sampler = _sampler(cfg)
-    B = cfg.chunk
-    width = -(-B // n_dev) * n_dev  # padded so every device gets an equal share
+    fn, _ = sweep_chunk_fn(cfg, n_dev)  # the sweep's own sampling and program
     k = n = 0
     first = None
     stopped = "runs done"
-    for start in range(0, n_total, B):
-        idx = np.arange(start, start + width, dtype=np.int32)
-        sampled = sampler(jnp.asarray(idx))
-        out = jax.device_get(fn(jnp.asarray(idx), sampled))
-        m = min(B, n_total - start)
-        rows = chunk_rows(cfg, idx[:m], out)
+    for start in range(0, n_total, cfg.chunk):
+        idx = np.arange(start, min(start + cfg.chunk, n_total))
+        m = len(idx)
+        rows = chunk_rows(cfg, idx, fn(idx))
         ok = property_holds(prop, rows, cfg)
         if first is None and not ok.all():
             j = int(np.flatnonzero(~ok)[0])

@@ -358,10 +358,8 @@ def _cmd_replay(args) -> int:
     if NO_FMA_FLAG not in swept_flags or NO_FMA_FLAG not in os.environ.get("XLA_FLAGS", ""):
         print(f"note: the sweep or this replay ran without {NO_FMA_FLAG} (FMA contraction on): "
               "continuous metrics may differ in the last bits")
-    n_dev = len(jax.local_devices())
-    width = math.ceil(cfg.chunk / n_dev) * n_dev
-    fn, _ = sweep_chunk_fn(cfg, n_dev)
-    out = fn(np.full(width, args.run))
+    fn, _ = sweep_chunk_fn(cfg, len(jax.local_devices()))
+    out = fn(np.full(cfg.chunk, args.run))
     again = {k: v[0] for k, v in runner.chunk_rows(cfg, np.asarray([args.run]), out).items()}
     diff = []
     for k, v in stored.items():

@@ -317,6 +317,9 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
                 raise ConfigError(
                     f"uncertainty.{a.name}: must be 0 for a take-off starting {start}")
     claim = _parse_claim(_table("claim", raw.get("claim", {}))) if "claim" in raw else ()
+    if claim and sampling != "random":
+        raise _err("sweep.sampling", sampling, "must be 'random' in a config with a [claim] "
+                   "(its bound counts independent runs; quasi-random points are not)")
 
     cfg = SweepConfig(maneuver=maneuver, runs=runs, chunk=chunk, seed=seed, precision=precision,
                       t_final=float(t_final), dt=float(dt), hold=hold, worst=worst,

@@ -239,7 +239,6 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     n_dev = max(1, min(n_dev, len(devices)))
     total = cfg.total_runs
     n_chunks = math.ceil(total / cfg.chunk)
-    width = math.ceil(cfg.chunk / n_dev) * n_dev  # padded so every device gets equal shares
     mine = [c for c in range(n_chunks) if c % num_processes == process_id]
     todo = [c for c in mine if not os.path.exists(part_path(out_dir, c))]
     done_runs = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine if c not in todo)
@@ -251,7 +250,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     try:
         for c in todo:
             idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
-            out = fn(np.concatenate([idx, np.full(width - len(idx), idx[-1])]))
+            out = fn(idx)
             rows = chunk_rows(cfg, idx, out)
             _write_part(part_path(out_dir, c), rows)
             if progress is not None:

@@ -252,8 +252,10 @@ def make_sampler(cfg: SweepConfig):
 
 
 def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
-    """(run, SimConfig): run(indices (B,) ints) -> the per-run output dict (host arrays) of
-    the sweep's runs `indices` (B a multiple of n_devices). Their uncertain values are sampled
+    """(run, SimConfig): run(indices (n,) ints, 1 <= n <= cfg.chunk) -> the per-run output
+    dict (host arrays, their first n rows those of the sweep's runs `indices`: the chunk is
+    padded with copies of the last run to one fixed width, cfg.chunk rounded up to a multiple
+    of n_devices, so every chunk runs the same compiled program). Their uncertain values are sampled
     by `make_sampler`, then enter the simulation program as inputs (`make_chunk_fn`,
     given=True), so that program is compiled once per static config (`static_key`): sweeps
     that differ only in their uncertainty axes, run counts or sampling share it, in this
@@ -263,9 +265,13 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     sampler = make_sampler(cfg)
     table = qmc_table(cfg)
     dtype = _dtype(cfg)
+    width = -(-cfg.chunk // n_devices) * n_devices  # every device gets an equal share
 
     def run(indices):
         idx = np.asarray(indices, np.int64)
+        if not 1 <= len(idx) <= width:
+            raise ValueError(f"a chunk holds 1..{width} runs, not {len(idx)}")
+        idx = np.concatenate([idx, np.full(width - len(idx), idx[-1])])
         u = np.zeros((len(idx), 0)) if table is None else table[idx % cfg.runs]
         i = jnp.asarray(idx, jnp.int32)
         return jax.device_get(prog(i, sampler(i, jnp.asarray(u, dtype))))

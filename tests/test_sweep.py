@@ -112,6 +112,8 @@ BAD = [
      "restrict_search = [2.0, 1.0]\n", "claim.restrict_search = [2.0, 1.0]: is an inverted"),
     (BASE + "[claim]\nproperty = 'sec6_supervisor'\nsequential = 'yes'\n",
      "claim.sequential = 'yes': must be true or false"),
+    (BASE + "sampling = 'sobol'\n[claim]\nproperty = 'sec6_supervisor'\n",
+     "sweep.sampling = 'sobol': must be 'random' in a config with a [claim]"),
 ]
 
 
