@@ -109,6 +109,46 @@ def classify(name, shape, op, batch):
     return "fusion, unbatched (scalars, counters)"
 
 
+def takeoff_chunk(precision, batch, devices, t_final=2.0):
+    """Make `devices` host devices, print the machine line; the nominal take-off chunk:
+    (_common, its jitted chunk function, SimConfig, indices (B,), u (B, 0)), B = `batch`
+    rounded up to a multiple of the devices."""
+    from quadhybrid.devices import configure
+
+    configure(devices)
+    import _common as c
+    import jax
+    import jax.numpy as jnp
+
+    c.emit({"bench": "machine", **c.machine()})
+    n_dev = len(jax.local_devices())
+    B = -(-batch // n_dev) * n_dev
+    cfg = c.takeoff_config(B, precision, t_final=t_final)
+    fn, sim = c.make_chunk_fn(cfg, n_dev)
+    dtype = jnp.float64 if precision == "float64" else jnp.float32
+    return c, fn, sim, jnp.arange(B, dtype=jnp.int32), jnp.zeros((B, 0), dtype)
+
+
+def profiled(call, who):
+    """Run call() under `jax.profiler` with a Perfetto trace: (its wall time [s], the trace's
+    events); `who` names the script in the error if this JAX build writes no such trace."""
+    import jax
+
+    with tempfile.TemporaryDirectory() as tmp:
+        jax.profiler.start_trace(tmp, create_perfetto_trace=True)
+        t0 = time.perf_counter()
+        call()
+        wall = time.perf_counter() - t0
+        jax.profiler.stop_trace()
+        files = glob.glob(os.path.join(tmp, "**", "*perfetto_trace.json.gz"), recursive=True)
+        if not files:
+            raise SystemExit(f"{who}: the profiler wrote no Perfetto trace under {tmp}; this "
+                             "JAX build cannot be profiled this way")
+        with gzip.open(files[0]) as f:
+            trace = json.load(f)
+    return wall, trace["traceEvents"] if isinstance(trace, dict) else trace
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--precision", default="float32", choices=["float32", "float64"])
@@ -122,39 +162,16 @@ def main():
                          f"got {args.batch}, {args.t_final}, {args.devices}")
     import jax
 
-    from quadhybrid.devices import configure
-
-    configure(args.devices)
-    import _common as c
-    import jax.numpy as jnp
-
-    c.emit({"bench": "machine", **c.machine()})
+    c, fn, sim, idx, u = takeoff_chunk(args.precision, args.batch, args.devices, args.t_final)
     n_dev = len(jax.local_devices())
-    B = -(-args.batch // n_dev) * n_dev
-    cfg = c.takeoff_config(B, args.precision, t_final=args.t_final)
-    fn, sim = c.make_chunk_fn(cfg, n_dev)
-    dtype = jnp.float64 if args.precision == "float64" else jnp.float32
-    idx = jnp.arange(B, dtype=jnp.int32)
-    u = jnp.zeros((B, 0), dtype)
+    B = idx.shape[0]
     compiled = fn.lower(idx, u).compile()
     index = hlo_index(compiled.as_text())
     jax.block_until_ready(compiled(idx, u))
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(idx, u))
     plain = time.perf_counter() - t0
-    with tempfile.TemporaryDirectory() as tmp:
-        jax.profiler.start_trace(tmp, create_perfetto_trace=True)
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(idx, u))
-        traced = time.perf_counter() - t0
-        jax.profiler.stop_trace()
-        files = glob.glob(os.path.join(tmp, "**", "*perfetto_trace.json.gz"), recursive=True)
-        if not files:
-            raise SystemExit("profile_step.py: the profiler wrote no Perfetto trace "
-                             f"under {tmp}; this JAX build cannot be profiled this way")
-        with gzip.open(files[0]) as f:
-            trace = json.load(f)
-    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    traced, events = profiled(lambda: jax.block_until_ready(compiled(idx, u)), "profile_step.py")
     # kernels only: the runtime's own spans and Python frames (names with '$') are containers
     # Python frames ('$…'), the client's and the executor's spans contain the kernels;
     # "end: X" marks the runtime's completion of kernel X (counted apart)

@@ -13,6 +13,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(
                                 "benchmarks"))
 
 import _common  # noqa: E402
+import profile_compile  # noqa: E402
 import profile_step  # noqa: E402
 
 from quadhybrid.params import paper_params  # noqa: E402
@@ -31,6 +32,26 @@ def test_self_time_is_the_duration_less_the_nested_kernels():
     st = profile_step.self_times(events)
     assert st == {"A": (60, 1), "B": (25, 1), "B2": (5, 1), "C": (10, 1), "D": (20, 2),
                   "E": (50, 1)}
+
+
+def test_compile_phases_sum_the_spans_xla_names():
+    # XLA's spans carry the module's name after the pass's ("... (jit_local)"); a phase is
+    # the sum of its spans' wall times, fused-kernel compiles counted one by one, and a
+    # phase with no span (no SPMD partitioner on one device) is None, not 0. Sums by hand
+    # (µs -> s): HLO passes 1.5 + 0.5 = 2.0, fusions 0.25 + 0.25 + 0.5 = 1.0 over 3.
+    events = [_ev("PjRtCpuClient::Compile", 0, 9_000_000),
+              _ev("HLO passes through layout assignment (jit_local)", 0, 1_500_000),
+              _ev("HLO passes after layout assignment (jit_local)", 2e6, 500_000),
+              _ev("CpuCompiler::RunBackend", 3e6, 6_000_000),
+              _ev("FusionCompiler::Compile", 3e6, 250_000, tid=2),
+              _ev("FusionCompiler::Compile", 3e6, 250_000, tid=3),
+              _ev("FusionCompiler::Compile", 4e6, 500_000, tid=2),
+              {"name": "FusionCompiler::Compile", "ph": "i", "ts": 0}]  # not a span
+    got = profile_compile.phase_times(events)
+    assert got["xla_total_s"] == 9.0 and got["backend_s"] == 6.0
+    assert got["hlo_passes_s"] == 2.0
+    assert got["fusion_compile_thread_s"] == 1.0 and got["fusions"] == 3
+    assert got["spmd_partitioner_s"] is None and got["thunk_emit_s"] is None
 
 
 HLO = """HloModule m
