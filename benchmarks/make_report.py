@@ -244,20 +244,25 @@ def render(profile):
     if comp:
         out += ["", "## Where the compile's time goes (`benchmarks/profile_compile.py`)", "",
                 "The take-off chunk traced, lowered and compiled, each timed apart; XLA's "
-                "phases are the spans it names in a profiler trace of `compile()` (seconds; "
-                "the fused kernels' LLVM compiles run on several threads, so their summed "
-                "time exceeds the wall time of the backend that holds them).", "",
+                "phases are the spans it names in a profiler trace of `compile()` (wall "
+                "seconds; the backend's fused-kernel compiles run on several threads, so "
+                "their summed time is not a share of its wall time).", "",
                 "| precision | batch | devices | trace | lower | compile | of it: SPMD "
-                "partitioner (Shardy's pass) | HLO passes | backend (codegen, thunks) | "
-                "fused kernels' compiles, summed over threads (kernels) |",
-                "|---|---|---|---|---|---|---|---|---|---|"]
+                "partitioner (Shardy's pass) | HLO passes | backend | of it: thunk emission "
+                "| fused kernels' compiles, summed over threads (kernels) |",
+                "|---|---|---|---|---|---|---|---|---|---|---|"]
+
+        def s1(x):
+            return "—" if x is None else f"{x:.1f}"
+
         for r in comp:
             spmd = ("—" if r["spmd_partitioner_s"] is None else
-                    f"{r['spmd_partitioner_s']:.1f} ({fmt(r['shardy_s'], 2)})")
+                    f"{s1(r['spmd_partitioner_s'])} ({s1(r['shardy_s'])})")
             out.append(f"| {r['precision']} | {r['batch']} | {r['devices']} | "
-                       f"{r['trace_s']:.1f} | {r['lower_s']:.1f} | {r['compile_s']:.1f} | "
-                       f"{spmd} | {fmt(r['hlo_passes_s'], 2)} | {fmt(r['backend_s'], 3)} | "
-                       f"{fmt(r['fusion_compile_thread_s'], 2)} ({r['fusions']}) |")
+                       f"{s1(r['trace_s'])} | {s1(r['lower_s'])} | {s1(r['compile_s'])} | "
+                       f"{spmd} | {s1(r['hlo_passes_s'])} | {s1(r['backend_s'])} | "
+                       f"{s1(r['thunk_emit_s'])} | "
+                       f"{s1(r['fusion_compile_thread_s'])} ({r['fusions']}) |")
     # Peers.
     out += ["", "## Against the peers (same closed loop, dt, inputs and metrics)", ""]
     for name in ("peers_f64", "peers_f32"):
