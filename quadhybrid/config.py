@@ -30,7 +30,8 @@ and the value. The schema (every section but [sweep] is optional):
                   {dist = "truncnormal", mean, std, low, high} (sampled per run).
     [claim]       property (a name of quadhybrid.claims.PROPERTIES), p_max (default 1e-3),
                   confidence (0.95), sequential (false): the statistical acceptance rule of a
-                  claim sweep (see quadhybrid.claims)
+                  claim sweep (see quadhybrid.claims); its bound counts independent runs, so
+                  a config with a [claim] must sample at random (sweep.sampling)
 
 Grid axes form a Cartesian product of cells (in the order above); each cell gets `runs`
 Monte-Carlo runs.
