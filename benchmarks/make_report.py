@@ -243,7 +243,8 @@ def render(profile):
     comp = rows("compile_1dev", "profile_compile") + rows("compile_2dev", "profile_compile")
     if comp:
         out += ["", "## Where the compile's time goes (`benchmarks/profile_compile.py`)", "",
-                "The take-off chunk traced, lowered and compiled, each timed apart; XLA's "
+                "The take-off chunk (throughput.py's program) traced, lowered and compiled, "
+                "each timed apart, with JAX's compilation cache off; XLA's "
                 "phases are the spans it names in a profiler trace of `compile()` (wall "
                 "seconds; the backend's fused-kernel compiles run on several threads, so "
                 "their summed time is not a share of its wall time).", "",

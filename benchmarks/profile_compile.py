@@ -12,7 +12,8 @@ seconds:
 - `xla_total_s`: the client's compile span (`PjRtCpuClient::Compile`);
 - `spmd_partitioner_s`: the SPMD partitioner (`spmd-partitioner`, only with several devices:
   a `shard_map` over a 1-D mesh is partitioned even though its body is all manual), and of
-  it `shardy_s`, the Shardy partitioner's own pass (`shardy-xla`);
+  it `shardy_s`, the Shardy partitioner's own pass (`shardy-xla`; on one device XLA still
+  emits it, as an empty span);
 - `hlo_passes_s`: the HLO optimisation pipelines (`HLO passes through layout assignment`,
   `HLO passes after layout assignment`);
 - `backend_s`: the CPU backend (`CpuCompiler::RunBackend`): the fused kernels' code
@@ -21,7 +22,11 @@ seconds:
 - `fusion_compile_thread_s`: the fused kernels' compiles (`FusionCompiler::Compile`) summed
   over the compile's threads, which run them in parallel, with `fusions`, their number.
 
-Span names are XLA's and may change between versions; a missing one is reported as null.
+The program is the one throughput.py times (`make_chunk_fn(cfg)`, the sampling inside it);
+the CLI compiles the same simulation with the sampled values as inputs (`sweep_chunk_fn`) and
+a small sampling program apart. JAX's persistent compilation cache is turned off here, so a
+compile is always timed, not a cache read. Span names are XLA's and may change between
+versions; a missing one is reported as null.
 This is the measurement behind the report's "what bounds the compile".
 """
 
@@ -71,6 +76,7 @@ def main():
 
     import jax
 
+    jax.config.update("jax_enable_compilation_cache", False)  # time a compile, not a read
     c, fn, _, idx, u = takeoff_chunk(args.precision, args.batch, args.devices)
     t0 = time.perf_counter()
     traced = fn.trace(idx, u)

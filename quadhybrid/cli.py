@@ -222,6 +222,10 @@ def _cmd_sweep(args) -> int:
     if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
         raise UsageError(f"--process-id {args.process_id} must be in [0, --num-processes = "
                          f"{args.num_processes})")
+    if args.force and args.num_processes > 1:
+        raise UsageError(f"--force with --num-processes {args.num_processes}: every process "
+                         "would discard the others' chunks; remove the directory (or run one "
+                         "process with --force) first")
     _setup_jax(cfg.precision)
     if args.coordinator:
         import jax

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import tempfile
@@ -26,30 +27,59 @@ def check_output_dir(path: str, force: bool = False, result: str = "trajectory.c
         raise ValueError(f"--out {path!r} exists and is not a directory")
 
 
-def atomic_bytes(path: str, data: bytes, exclusive: bool = False) -> bool:
-    """Write `data` to `path` so that no reader ever sees part of it.
+_NO_LINKS = (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS)
+_UMASK = []
 
-    exclusive: only if `path` does not exist yet (a hard link, which fails on an existing
-    name); returns False when it does. Otherwise `path` is replaced and True returned.
+
+def _file_mode() -> int:
+    """0o666 less the process's umask (read once): what `open` would give a new file."""
+    if not _UMASK:
+        _UMASK.append(os.umask(0o022))
+        os.umask(_UMASK[0])
+    return 0o666 & ~_UMASK[0]
+
+
+def atomic_bytes(path: str, data: bytes, exclusive: bool = False) -> bool:
+    """Write `data` to `path` so that no reader ever sees part of it: written to a temporary
+    `.tmp-*` file beside it (removed whatever happens), then renamed over `path`.
+
+    exclusive: only if `path` does not exist yet, returning False when it does (the file is
+    hard-linked in, which fails on an existing name; where the file system has no hard
+    links, a `.tmp-*.lock` directory made beside it decides which writer goes first).
+    Otherwise `path` is replaced and True returned.
     """
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    if not exclusive:
-        os.replace(tmp, path)
-        return True
     try:
-        os.link(tmp, path)
-        return True
-    except FileExistsError:
-        return False
-    except OSError:  # a file system without hard links: plain replace, as before
-        os.replace(tmp, path)
-        return True
+        with os.fdopen(fd, "wb") as f:
+            os.fchmod(f.fileno(), _file_mode())
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        if not exclusive:
+            os.replace(tmp, path)
+            return True
+        try:
+            os.link(tmp, path)
+            return True
+        except FileExistsError:
+            return False
+        except OSError as e:
+            if e.errno not in _NO_LINKS:
+                raise
+        lock = os.path.join(d, f".tmp-{os.path.basename(path)}.lock")
+        try:
+            os.mkdir(lock)
+        except FileExistsError:
+            return False
+        try:
+            if os.path.exists(path):
+                return False
+            os.replace(tmp, path)
+            return True
+        finally:
+            os.rmdir(lock)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

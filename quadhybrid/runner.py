@@ -61,24 +61,67 @@ def _entries(d: str) -> list[str]:
     return [f for f in os.listdir(d) if not f.startswith(".tmp-")]
 
 
+#: What a sweep writes into its directory besides config.toml and manifest.json (the figures
+#: by pattern): removed by --force on a directory that has no manifest, so that nothing a
+#: broken or foreign sweep left can be read as this one's results.
+_RESULTS = ("parts", "summary.json", "report.md", "claim.json", "tube_error_hist.png",
+            "rates_by_axis.png", "heatmap_*.png", "worst_run_*.png")
+
+
+def _inside(path: str, d: str) -> bool:
+    return path == d or path.startswith(d.rstrip(os.sep) + os.sep)
+
+
+def _discard(out_dir: str) -> None:
+    """Delete the sweep in `out_dir`: renamed aside first (one rename, so the name never
+    shows a half-deleted sweep, and a process that finds it gone starts afresh), then
+    removed."""
+    path = os.path.realpath(out_dir)
+    if _inside(os.path.realpath(os.getcwd()), path):
+        raise ConfigError(f"--out {out_dir!r}: --force would delete the current directory; "
+                          "run from outside it")
+    aside = f"{path}.tmp-discard-{os.getpid()}-{os.urandom(4).hex()}"
+    try:
+        os.rename(path, aside)
+    except FileNotFoundError:
+        return  # already gone
+    shutil.rmtree(aside)
+
+
+def _discard_results(out_dir: str) -> None:
+    import glob
+
+    for pattern in _RESULTS:
+        for p in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
+            shutil.rmtree(p) if os.path.isdir(p) else os.remove(p)
+
+
 def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
     """Create or reopen `out_dir` for `cfg`; refuse a directory holding another config.
 
     Safe when several processes (`--num-processes`) start on the same new directory at
     once: the manifest is the first thing that appears in it, and appears whole (written
     aside, then linked in only if absent), so one process creates the sweep and the others
-    find its manifest and join.
+    find its manifest and join. `force` (one process only: `run_sweep` refuses it with
+    several) discards another config's sweep, or on a directory with no manifest the files
+    a sweep would write (`_RESULTS`), keeping the rest.
     """
+    if not out_dir:
+        raise ConfigError("--out '': must name a directory")
     manifest = os.path.join(out_dir, "manifest.json")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise ConfigError(f"--out {out_dir!r} exists and is not a directory")
-    for _ in range(3):  # a lost race for the manifest sends us round again
+    for attempt in range(50):  # a lost race for the manifest sends us round again
         # What the directory held is read before looking for the manifest: a manifest
-        # that is absent now was absent then, so those entries are not another process's.
+        # that is absent now was absent then (only --force removes one, in one process),
+        # so those entries are not another process's.
         entries = _entries(out_dir) if os.path.isdir(out_dir) else []
         if os.path.exists(manifest):
-            with open(manifest) as f:
-                old = json.load(f).get("digest")
+            try:
+                with open(manifest) as f:
+                    old = json.load(f).get("digest")
+            except FileNotFoundError:
+                continue
             if old == cfg.digest():
                 return _sweep_files(out_dir, cfg)
             if not force:
@@ -86,14 +129,19 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
                     f"--out {out_dir!r} holds results of a different config (digest "
                     f"{old[:12]}..., this one {cfg.digest()[:12]}...): pass --force to "
                     "discard them, or choose another directory")
-            shutil.rmtree(out_dir)
-        elif entries and not force:
-            raise ConfigError(f"--out {out_dir!r} is not empty and holds no sweep: pass "
-                              "--force or choose another directory")
-        elif atomic_bytes(manifest, _manifest(cfg), exclusive=True):
+            _discard(out_dir)
+            continue
+        if entries:
+            if not force:
+                raise ConfigError(f"--out {out_dir!r} is not empty and holds no sweep: pass "
+                                  "--force or choose another directory")
+            _discard_results(out_dir)
+        if atomic_bytes(manifest, _manifest(cfg), exclusive=True):
             return _sweep_files(out_dir, cfg)
+        time.sleep(0.01 * min(attempt + 1, 10))  # another process is writing the manifest
     raise ConfigError(f"--out {out_dir!r} kept changing while it was opened: is another "
-                      "process writing to it?")
+                      "process writing to it? (a leftover .tmp-manifest.json.lock directory "
+                      "in it blocks every process: remove it)")
 
 
 def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:
@@ -233,6 +281,10 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
 
     from .sweep import sweep_chunk_fn
 
+    if force and num_processes > 1:
+        raise ConfigError(f"--force with --num-processes {num_processes}: every process would "
+                          "discard the others' chunks; remove the directory (or run one "
+                          "process with --force) first")
     prepare_output(out_dir, cfg, force=force)
     devices = jax.local_devices()
     n_dev = n_devices or len(devices)

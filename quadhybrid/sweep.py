@@ -252,7 +252,7 @@ def make_sampler(cfg: SweepConfig):
 
 
 def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
-    """(run, SimConfig): run(indices (n,) ints, 1 <= n <= cfg.chunk) -> the per-run output
+    """(run, SimConfig): run(indices (n,) ints, 1 <= n <= width) -> the per-run output
     dict (host arrays, their first n rows those of the sweep's runs `indices`: the chunk is
     padded with copies of the last run to one fixed width, cfg.chunk rounded up to a multiple
     of n_devices, so every chunk runs the same compiled program). Their uncertain values are sampled

@@ -354,37 +354,120 @@ def test_different_config_refused_without_force(reference_sweep, tmp_path, cache
     assert sorted(os.listdir(out / "parts")) == before
 
 
-def test_processes_starting_together_all_join_the_new_directory(tmp_path):
-    # Several processes of one sweep may open the same new --out at the same instant
-    # (the CI failure of session 9: one saw the other's half-made directory). Threads
-    # released together by a barrier make the race as tight as it gets; every one must
-    # join the sweep, and the directory must end up holding one whole manifest.
+def _open_together(out, cfgs):
+    """runner.prepare_output(out, cfg) for every cfg of cfgs at once (threads released
+    together by a barrier: the race as tight as it gets); the exceptions, None where none."""
     import threading
 
     from quadhybrid import runner
 
+    gate, errors = threading.Barrier(len(cfgs)), [None] * len(cfgs)
+
+    def open_it(i):
+        gate.wait()
+        try:
+            runner.prepare_output(out, cfgs[i])
+        except Exception as e:  # noqa: BLE001 - any failure is the test's finding
+            errors[i] = e
+
+    threads = [threading.Thread(target=open_it, args=(i,)) for i in range(len(cfgs))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return errors
+
+
+def _manifest_digest(out):
+    return json.loads(open(os.path.join(out, "manifest.json")).read())["digest"]
+
+
+def test_processes_starting_together_all_join_the_new_directory(tmp_path):
+    # Several processes of one sweep may open the same new --out at the same instant
+    # (a CI run once failed here: one saw the other's half-made directory). Every one must
+    # join, and the directory must end up holding one whole manifest.
     cfg = parse_config(SMALL.format(chunk=16))
-    n = 8
     for trial in range(20):
         out = str(tmp_path / f"out{trial}")
-        gate, errors = threading.Barrier(n), []
-
-        def open_it():
-            gate.wait()
-            try:
-                runner.prepare_output(out, cfg)
-            except Exception as e:  # noqa: BLE001 - any failure is the test's finding
-                errors.append(e)
-
-        threads = [threading.Thread(target=open_it) for _ in range(n)]
-        for t in threads:
-            t.start()
-        for t in threads:
-            t.join()
-        assert not errors, errors[0]
-        assert json.loads(open(os.path.join(out, "manifest.json")).read())["digest"] == \
-            cfg.digest()
+        errors = _open_together(out, [cfg] * 8)
+        assert errors == [None] * 8, [e for e in errors if e]
+        assert _manifest_digest(out) == cfg.digest()
         assert sorted(os.listdir(out)) == ["config.toml", "manifest.json", "parts"]
+
+
+@pytest.mark.parametrize("links", ["hard links", "no hard links"])
+def test_two_configs_starting_together_one_wins(tmp_path, monkeypatch, links):
+    # Two different sweeps started at once on one new directory: exactly one creates it, and
+    # every process of the other is refused as "a different config", also on a file system
+    # without hard links (os.link failing with EPERM, as on vfat or some network mounts).
+    import errno
+
+    if links == "no hard links":
+        def no_link(src, dst):
+            raise OSError(errno.EPERM, "Operation not permitted", dst)
+
+        monkeypatch.setattr(os, "link", no_link)
+    a = parse_config(SMALL.format(chunk=16))
+    b = parse_config(SMALL.format(chunk=16).replace("seed = 3", "seed = 4"))
+    for trial in range(10):
+        out = str(tmp_path / f"out{trial}")
+        errors = _open_together(out, [a, b] * 4)
+        winner = a if _manifest_digest(out) == a.digest() else b
+        for cfg, e in zip([a, b] * 4, errors):
+            if cfg is winner:
+                assert e is None
+            else:
+                assert isinstance(e, ConfigError) and "different config" in str(e)
+        assert not [f for f in os.listdir(out) if f.startswith(".tmp-")]
+
+
+def test_force_on_a_directory_without_manifest_drops_old_results(tmp_path):
+    # A directory with parts but no manifest (a sweep killed while --force discarded it, or
+    # someone's copy): --force must not let the new sweep take those parts as its own done
+    # chunks, and must leave the files that are not a sweep's where they are.
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    (out / "parts").mkdir(parents=True)
+    (out / "parts" / "part-000000.parquet").write_bytes(b"old")
+    (out / "report.md").write_text("old")
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="holds no sweep"):
+        runner.prepare_output(str(out), cfg)
+    runner.prepare_output(str(out), cfg, force=True)
+    assert os.listdir(out / "parts") == []
+    assert sorted(os.listdir(out)) == ["config.toml", "manifest.json", "notes.txt", "parts"]
+    assert _manifest_digest(out) == cfg.digest()
+
+
+def test_force_discards_another_configs_sweep_whole(tmp_path, monkeypatch):
+    # --force on another config's sweep: its parts go with it (renamed aside, then removed,
+    # so nothing half-deleted is left under the name), and the new sweep starts empty; a
+    # directory that holds the current one is refused instead of deleted.
+    from quadhybrid import runner
+
+    a = parse_config(SMALL.format(chunk=16))
+    b = parse_config(SMALL.format(chunk=16).replace("seed = 3", "seed = 4"))
+    out = tmp_path / "out"
+    runner.prepare_output(str(out), a)
+    (out / "parts" / "part-000000.parquet").write_bytes(b"a's")
+    monkeypatch.chdir(out / "parts")
+    with pytest.raises(ConfigError, match="would delete the current directory"):
+        runner.prepare_output(str(out), b, force=True)
+    assert _manifest_digest(out) == a.digest()
+    monkeypatch.chdir(tmp_path)
+    runner.prepare_output(str(out), b, force=True)
+    assert _manifest_digest(out) == b.digest() and os.listdir(out / "parts") == []
+    assert sorted(os.listdir(tmp_path)) == ["out"]
+
+
+def test_force_is_refused_with_several_processes(tmp_path, cache_env):
+    cfg = write(tmp_path, SMALL.format(chunk=16))
+    r = cli("sweep", str(cfg), "--out", str(tmp_path / "out"), "--force", "--num-processes",
+            "2", "--process-id", "0", env=cache_env)
+    assert r.returncode == 2 and "--force with --num-processes 2" in r.stderr
+    assert not (tmp_path / "out").exists()
 
 
 def test_two_processes_share_one_directory(reference_sweep, tmp_path, cache_env):
