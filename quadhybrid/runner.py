@@ -3,7 +3,8 @@
 Layout of an output directory:
 
     config.toml      the config as given          manifest.json  digest, versions, devices
-    parts/part-NNNNNN.parquet   one per chunk of `chunk` runs (written atomically)
+    parts/part-NNNNNN.parquet   one per chunk of `chunk` runs (written atomically, stamped
+                                with the config's digest in its schema metadata)
     summary.json, report.md, *.png               (rebuilt by `quadhybrid report DIR`)
 
 A part file exists only once its chunk is complete (write to a temporary name, then rename),
@@ -217,28 +218,60 @@ def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:
     return rows
 
 
-def _write_part(path: str, rows: dict) -> None:
+#: Parquet schema metadata key of a part's config digest: a part is only ever read as a chunk
+#: of the config that wrote it.
+_DIGEST_KEY = b"quadhybrid_digest"
+
+
+def _write_part(path: str, rows: dict, digest: str) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     table = pa.table({k: (pa.array(list(v), pa.string()) if v.dtype == object else v)
                       for k, v in rows.items()})
+    table = table.replace_schema_metadata({_DIGEST_KEY: digest.encode()})
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     atomic_bytes(path, sink.getvalue().to_pybytes())
 
 
+def _check_parts(out_dir: str, files, digest: str) -> None:
+    """Refuse parts that another config wrote (parts written before the digest stamp carry
+    none and are taken as the manifest's)."""
+    import pyarrow.parquet as pq
+
+    for f in files:
+        meta = pq.read_schema(f).metadata or {}
+        got = meta.get(_DIGEST_KEY, b"").decode()
+        if got and got != digest:
+            raise ConfigError(f"{f}: a part of another config (digest {got[:12]}..., the "
+                              f"directory's {digest[:12]}...): {out_dir!r} was altered; "
+                              "remove the part or choose another directory")
+
+
+def _manifest_digest(out_dir: str) -> str | None:
+    try:
+        with open(os.path.join(out_dir, "manifest.json")) as f:
+            return json.load(f).get("digest")
+    except FileNotFoundError:
+        return None
+
+
 def read_dataset(out_dir: str):
-    """All part files of a sweep as one pyarrow Table, sorted by run."""
+    """All part files of a sweep as one pyarrow Table, sorted by run; a part that another
+    config wrote (its digest against the manifest's) is refused."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     parts = os.path.join(out_dir, "parts")
     files = sorted(f for f in os.listdir(parts) if f.endswith(".parquet"))
     if not files:
         raise ConfigError(f"{out_dir!r} holds no results (parts/*.parquet)")
-    import pyarrow as pa
-
-    table = pa.concat_tables([pq.read_table(os.path.join(parts, f)) for f in files])
+    files = [os.path.join(parts, f) for f in files]
+    digest = _manifest_digest(out_dir)
+    if digest is not None:
+        _check_parts(out_dir, files, digest)
+    table = pa.concat_tables([pq.read_table(f) for f in files])
     return table.sort_by("run")
 
 
@@ -293,6 +326,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     n_chunks = math.ceil(total / cfg.chunk)
     mine = [c for c in range(n_chunks) if c % num_processes == process_id]
     todo = [c for c in mine if not os.path.exists(part_path(out_dir, c))]
+    _check_parts(out_dir, [part_path(out_dir, c) for c in mine if c not in todo], cfg.digest())
     done_runs = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine if c not in todo)
     my_total = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine)
     if not todo:
@@ -304,7 +338,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
             idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
             out = fn(idx)
             rows = chunk_rows(cfg, idx, out)
-            _write_part(part_path(out_dir, c), rows)
+            _write_part(part_path(out_dir, c), rows, cfg.digest())
             if progress is not None:
                 progress.update(len(idx))
             if stop is not None and stop(rows):

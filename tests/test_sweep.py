@@ -462,6 +462,31 @@ def test_force_discards_another_configs_sweep_whole(tmp_path, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == ["out"]
 
 
+def test_a_part_of_another_config_is_never_read_as_this_ones(tmp_path):
+    # A part file carries the digest of the config that wrote it: one copied in from another
+    # sweep is refused on resume and on reading, not taken as a done chunk; an unstamped
+    # part (written before the stamp) is read; metadata differences do not stop the concat.
+    import pyarrow.parquet as pq
+
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    runner.prepare_output(str(out), cfg)
+    rows = {"run": np.arange(16, dtype=np.int64)}
+    runner._write_part(runner.part_path(str(out), 0), rows, cfg.digest())
+    import pyarrow as pa
+
+    pq.write_table(pa.table({"run": np.arange(16, 24, dtype=np.int64)}),
+                   runner.part_path(str(out), 1))  # unstamped
+    assert runner.read_dataset(str(out)).column("run").to_pylist() == list(range(24))
+    runner._write_part(runner.part_path(str(out), 1), {"run": np.arange(16, 24)}, "f" * 64)
+    with pytest.raises(ConfigError, match="part-000001.parquet: a part of another config"):
+        runner.read_dataset(str(out))
+    with pytest.raises(ConfigError, match="a part of another config"):
+        runner.run_sweep(cfg, str(out), quiet=True)
+
+
 def test_force_is_refused_with_several_processes(tmp_path, cache_env):
     cfg = write(tmp_path, SMALL.format(chunk=16))
     r = cli("sweep", str(cfg), "--out", str(tmp_path / "out"), "--force", "--num-processes",
