@@ -51,6 +51,15 @@ def _manifest(cfg: SweepConfig) -> bytes:
     return (json.dumps(meta, indent=2, default=str) + "\n").encode()
 
 
+def _manifest_digest(out_dir: str) -> str | None:
+    """The digest in `out_dir`'s manifest, None if it has none."""
+    try:
+        with open(os.path.join(out_dir, "manifest.json")) as f:
+            return json.load(f).get("digest")
+    except FileNotFoundError:
+        return None
+
+
 def _sweep_files(d: str, cfg: SweepConfig) -> None:
     """Give the sweep directory `d` (with its manifest) parts/ and `cfg`'s config.toml."""
     os.makedirs(os.path.join(d, "parts"), exist_ok=True)
@@ -117,12 +126,8 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
         # that is absent now was absent then (only --force removes one, in one process),
         # so those entries are not another process's.
         entries = _entries(out_dir) if os.path.isdir(out_dir) else []
-        if os.path.exists(manifest):
-            try:
-                with open(manifest) as f:
-                    old = json.load(f).get("digest")
-            except FileNotFoundError:
-                continue
+        old = _manifest_digest(out_dir)
+        if old is not None:
             if old == cfg.digest():
                 return _sweep_files(out_dir, cfg)
             if not force:
@@ -247,14 +252,6 @@ def _check_parts(out_dir: str, files, digest: str) -> None:
             raise ConfigError(f"{f}: a part of another config (digest {got[:12]}..., the "
                               f"directory's {digest[:12]}...): {out_dir!r} was altered; "
                               "remove the part or choose another directory")
-
-
-def _manifest_digest(out_dir: str) -> str | None:
-    try:
-        with open(os.path.join(out_dir, "manifest.json")) as f:
-            return json.load(f).get("digest")
-    except FileNotFoundError:
-        return None
 
 
 def read_dataset(out_dir: str):
