@@ -24,6 +24,11 @@ from .stats import rate
 
 __all__ = ["build_summary", "write_report"]
 
+#: What `write_report` and `write_claim_json` write into a sweep's directory (figures by
+#: pattern); runner's --force removes them from a directory without a manifest.
+OUTPUTS = ("summary.json", "report.md", "claim.json", "tube_error_hist.png",
+           "rates_by_axis.png", "heatmap_*.png", "worst_run_*.png")
+
 
 def _cols(table):
     return {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}

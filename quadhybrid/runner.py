@@ -71,13 +71,6 @@ def _entries(d: str) -> list[str]:
     return [f for f in os.listdir(d) if not f.startswith(".tmp-")]
 
 
-#: What a sweep writes into its directory besides config.toml and manifest.json (the figures
-#: by pattern): removed by --force on a directory that has no manifest, so that nothing a
-#: broken or foreign sweep left can be read as this one's results.
-_RESULTS = ("parts", "summary.json", "report.md", "claim.json", "tube_error_hist.png",
-            "rates_by_axis.png", "heatmap_*.png", "worst_run_*.png")
-
-
 def _inside(path: str, d: str) -> bool:
     return path == d or path.startswith(d.rstrip(os.sep) + os.sep)
 
@@ -99,9 +92,13 @@ def _discard(out_dir: str) -> None:
 
 
 def _discard_results(out_dir: str) -> None:
+    """Remove what a sweep writes besides its manifest and config (parts/ and
+    report.OUTPUTS), so nothing a broken or foreign sweep left is read as this one's."""
     import glob
 
-    for pattern in _RESULTS:
+    from .report import OUTPUTS
+
+    for pattern in ("parts", *OUTPUTS):
         for p in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
             shutil.rmtree(p) if os.path.isdir(p) else os.remove(p)
 
@@ -114,7 +111,7 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
     aside, then linked in only if absent), so one process creates the sweep and the others
     find its manifest and join. `force` (one process only: `run_sweep` refuses it with
     several) discards another config's sweep, or on a directory with no manifest the files
-    a sweep would write (`_RESULTS`), keeping the rest.
+    a sweep would write (`_discard_results`), keeping the rest.
     """
     if not out_dir:
         raise ConfigError("--out '': must name a directory")
