@@ -89,7 +89,7 @@ THETA_ONLY, ALPHA_THETA, FREE_FLIGHT = 0, 1, 2
 FINISHED, OVERTURNED, MIRROR_CONTACT, JUMP_CAP, EVENT_CAP, NONFINITE = range(6)
 MAX_TRANSITIONS, MAX_JUMPS, MAX_EVENTS = 16, 6, 3
 LOC_ITERS, LOC_ULPS = 60, 8
-ENGINE_EVENT_ITERS = 8  # SimConfig.event_iters
+ENGINE_EVENT_ITERS = 8  # the engine's iterations before its safeguarded bracketing (now 12)
 
 
 # --- Parameters -------------------------------------------------------------------------------
@@ -594,7 +594,12 @@ def ctrl_update(t, x_com, f_z, cs, D, P):
     alpha_anchor = cs["alpha_anchor"]
     if np.any(to_at):
         a, ad = contact_coordinates(x_com, P)
-        acc0 = (D.f_sum_tilt * np.sin(th) - P.lam_h0 * ad) / P.m
+        # Takeoff._anchors / maneuvers.tl_alpha_acc: the alpha acceleration that continues
+        # the theta-only reference's u* (eq. 4 with lam_h0)
+        th_ref = _theta_jet(t, D)
+        u_ref = tl_theta_only_inversion(th_ref, D.f_sum_tilt + np.zeros_like(ad), ad, P)["u"]
+        acc0 = (virtual_forces(th_ref[0], u_ref, P)[0]
+                + h_alpha(th_ref[0], th_ref[1], ad, P.lam_h0, P))
         alpha_anchor = np.where(to_at, _st(t, a, ad, acc0), alpha_anchor)
     ff_anchor = cs["ff_anchor"]
     if np.any(latch):

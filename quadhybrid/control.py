@@ -34,7 +34,7 @@ from jax import lax
 from . import trig
 from ._pytree import pytree_dataclass
 from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion, polynomial_jet,
-                        ramp_jet, robustness_margins, smoothstep, tl_inversion,
+                        ramp_jet, robustness_margins, smoothstep, tl_alpha_acc, tl_inversion,
                         tl_theta_only_inversion)
 from .model import FF, TL, rotor_forces
 from .params import Params
@@ -299,11 +299,11 @@ class Takeoff(Controller):
         """The (α, θ) and FF anchors (4,), (9,) a switch at t would set."""
         d = self.design
         x_com = meas.x_com
-        th = x_com[4]
-        # (α, θ) anchor: start at the measured foot state, α̈*(t0) keeping F1 + F2 continuous.
+        # (α, θ) anchor: start at the measured foot state, with the α̈*(t0) that continues the
+        # θ-only reference's u* (both rotors: eqs. 8-10 then give it back).
         a, ad = contact_coordinates(x_com, params)
-        v, n = params.vehicle, params.nominal
-        acc0 = (d.f_sum_tilt * trig.sin(th) - n.lam_h0 * ad) / v.m
+        r = self._reference_of(THETA_ONLY, t, None, x_com, params)
+        acc0 = tl_alpha_acc(self.theta_jet(t), r.u, ad, params)
         return (jnp.stack([t, a, ad, acc0]),
                 _ff_anchor(t, x_com, _f(d.az_ff, t), _f(d.t_fade, t), params))
 
@@ -554,9 +554,9 @@ def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n
     tA = grid * t_on
     refA = jax.vmap(lambda s: tl_theta_only_inversion(ctrl.theta_jet(s), _f(d.f_sum_tilt, s),
                                                       zero, params))(tA)
-    th_on = ctrl.theta_jet(t_on)[0]
-    acc0 = d.f_sum_tilt * trig.sin(th_on) / params.vehicle.m
-    anchor = jnp.stack([t_on, zero, zero, acc0])
+    r_on = tl_theta_only_inversion(ctrl.theta_jet(t_on), _f(d.f_sum_tilt, t_on), zero, params)
+    anchor = jnp.stack([t_on, zero, zero, tl_alpha_acc(ctrl.theta_jet(t_on), r_on.u, zero,
+                                                       params)])
     tB = t_on + grid * d.t_ramp
     refB = jax.vmap(lambda s: tl_inversion(ctrl.alpha_jet(anchor, s, params),
                                            ctrl.theta_jet(s), params))(tB)

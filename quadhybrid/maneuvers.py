@@ -26,13 +26,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import trig
-from .model import FF, TL, f_theta_tl, force_z, h_alpha, h_theta, rotor_forces, torque_contact
+from .model import (FF, TL, f_theta_tl, force_z, h_alpha, h_theta, rotor_forces, torque_contact,
+                    virtual_forces)
 from .params import Params
 
 __all__ = [
     "ramp_jet", "smoothstep", "polynomial_jet", "derivatives",
     "FFRef", "ff_inversion", "TLRef", "tl_inversion", "tl_theta_only_inversion",
-    "f_diff_for_f_theta",
+    "tl_alpha_acc", "f_diff_for_f_theta",
     "robustness_margins",
 ]
 
@@ -171,6 +172,15 @@ def tl_theta_only_inversion(theta_jet, f_sum, alpha_dot, params: Params) -> TLRe
     zero = jnp.zeros_like(f_theta)
     return TLRef(alpha=jnp.stack([zero, alpha_dot, zero]), theta=th, f_alpha=zero,
                  f_theta=f_theta, u=u)
+
+
+def tl_alpha_acc(theta_jet, u, alpha_dot, params: Params):
+    """α̈ [m/s^2] of the nominal TL model (eq. 4, λH0) at θ*, θ̇* = theta_jet[:2] under u (2,):
+    the α̈* with which an α-reference continues a TL reference whose input is u (eq. 8 solved
+    for α̈*, so that eqs. (8)-(10) give u back)."""
+    v, lam = params.vehicle, params.nominal.lam_h0
+    f_alpha, _ = virtual_forces(theta_jet[0], u, v)
+    return f_alpha + h_alpha(theta_jet[0], theta_jet[1], alpha_dot, lam, v)  # eq. (4)
 
 
 def f_diff_for_f_theta(theta, f_sum, f_theta, params: Params):

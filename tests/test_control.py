@@ -4,6 +4,8 @@ the noise-robust supervisor (Sec. VI), landing, the ε-robustness check and samp
 Compiles cost ~20 s each: the tests share a handful of (controller, sensor, config) programs.
 """
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -87,7 +89,16 @@ def test_inversions_exact_on_nominal_plant():
     ff = np.asarray(tr.cstate.phase) == C.FREE_FLIGHT
     # In FF the input equals the inversion's u* (the feedback terms vanish).
     assert np.abs(np.asarray(tr.u - u_ref)[ff]).max() < 1e-6
-    assert [s[1:] for s in phase_switches(tr)] == [(0, 1), (1, 2)]
+    sw = phase_switches(tr)
+    assert [s[1:] for s in sw] == [(0, 1), (1, 2)]
+    # The (α, θ) law takes over with its reference's u* continuing the θ-only one's (the
+    # anchor's α̈*(t0), maneuvers.tl_alpha_acc): on this plant u = u*, so the step in u at
+    # the switch is one sample's change of a smooth (C⁴) reference, like the steps before
+    # it (1.5×: their change from one sample to the next is O(dt) relative; the anchor
+    # that left out eq. (3)'s θ̈*, θ̇*² terms stepped by 75× them).
+    i = int(np.searchsorted(np.asarray(tr.t), sw[0][0]))
+    du = np.abs(np.diff(np.asarray(tr.u)[i - 3:i + 1], axis=0))  # the last is the switch's
+    assert np.all(du[-1] <= 1.5 * du[:-1].max(axis=0))
 
 
 def test_supervisor_bounded_noise_never_tl_in_ff_and_switches_once():
@@ -379,8 +390,15 @@ def test_robustness_check_accepts_default_designs_and_flags_bad_ones():
     # F_Z* = −λz0 v̄z too close to 0 at touchdown for the ε-ball (2 ε_F = 0.2 N > 0.05 N).
     slow = C.landing_robustness(C.Landing(design=C.LandingDesign(v_descent=0.1)), P)
     assert not bool(slow.ok) and float(slow.reach) < 0
-    # Closed form: the default landing's reach is λz0 v̄z − 2 ε_F = 0.25 − 0.2 (θ* = 0).
-    assert float(C.landing_robustness(C.Landing(), P).reach) == pytest.approx(0.05, abs=0.02)
+    # Closed form: at the end of the default approach (θ* = 0, z̈* = 0, ż* = −v̄z) the
+    # inversion gives F1* + F2* = m g − λz0 v̄z, and the worst corner of the ε-ball
+    # (δF1 = δF2 = +ε_F, |δθ| = ε_θ) has F_Z = (m g − λz0 v̄z + 2 ε_F) cos ε_θ − m g, so the
+    # reach −max F_Z is 9.81 − 9.76 cos 0.05 = 0.0622 N. 1e-12 N: float64 rounding of
+    # O(10) N terms.
+    v, d = P.vehicle, C.LandingDesign()
+    mg = float(v.m) * float(v.g)
+    want = mg - (mg - float(P.nominal.lam_z0) * d.v_descent + 2 * 0.1) * math.cos(0.05)
+    assert float(C.landing_robustness(C.Landing(), P).reach) == pytest.approx(want, abs=1e-12)
 
 
 def test_sampled_data_controller_holds_input():

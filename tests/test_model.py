@@ -56,8 +56,8 @@ def test_tl_flow_equals_lagrangian_solve(seed):
     np.testing.assert_allclose(got[:, 1], want[:, 0], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(got[:, 5], want[:, 1], rtol=1e-9, atol=1e-9)
     # ż follows the contact constraint z = β + ℓ sin(θ+γ).
-    np.testing.assert_allclose(got[:, 2], xi[:, 5] * float(V.ell) * np.cos(xi[:, 4] + float(V.gamma)),
-                               rtol=1e-12, atol=1e-12)
+    zdot = xi[:, 5] * float(V.ell) * np.cos(xi[:, 4] + float(V.gamma))
+    np.testing.assert_allclose(got[:, 2], zdot, rtol=1e-12, atol=1e-12)
 
 
 @given(seed=st.integers(0, 2**32 - 1))
@@ -188,14 +188,15 @@ def test_reset_ff_tl_keeps_contact_point_and_com():
 def test_reset_to_ll_and_to_ff_keep_points():
     th = 0.2
     z = float(model.contact_height(th, P64))
-    xi_tl = jnp.asarray([0.5, 0.3, z, 0.1, th, 0.1 / (float(V.ell) * math.cos(th + float(V.gamma)))])
+    thd = 0.1 / (float(V.ell) * math.cos(th + float(V.gamma)))
+    xi_tl = jnp.asarray([0.5, 0.3, z, 0.1, th, thd])
     # TL -> FF: centre of mass and its velocity unchanged (a change of coordinates only).
     xi_ff = qh.reset(qh.TL, qh.FF, xi_tl, jnp.zeros(2), P64)
     np.testing.assert_allclose(xi_ff, qh.to_com(qh.TL, xi_tl, P64), atol=1e-14)
     # TL -> LL: contact point P2 in place, z to the landed height, rates zero.
     xi_ll = qh.reset(qh.TL, qh.LL, xi_tl, jnp.zeros(2), P64)
-    np.testing.assert_allclose(xi_ll, [0.5, 0.3, 1 + float(V.ell) * math.sin(float(V.gamma)), 0, 0, 0],
-                               atol=1e-14)
+    z_ll = 1 + float(V.ell) * math.sin(float(V.gamma))
+    np.testing.assert_allclose(xi_ll, [0.5, 0.3, z_ll, 0, 0, 0], atol=1e-14)
     # FF -> LL at θ = 0: α = x + ℓ cos γ, α̇ = ẋ, the impact removes ż (inelastic).
     xi = jnp.asarray([0.1, 0.4, 1.05, -1.0, 0.0, 0.0])
     ll = qh.reset(qh.FF, qh.LL, xi, jnp.zeros(2), P64)
@@ -204,10 +205,17 @@ def test_reset_to_ll_and_to_ff_keep_points():
     np.testing.assert_array_equal(qh.reset(qh.LL, qh.TL, ll, jnp.zeros(2), P64), ll)
 
 
-def test_tl_flow_nan_safe_outside_domain():
-    # Under vmap every branch runs: TL's branch must stay finite (and so its gradient) at a FF
-    # state far outside D(TL).
-    xi = jnp.asarray([0, 0, 3.0, 0, 2.0, 0])
-    g = jax.grad(lambda x: jnp.sum(qh.flow(qh.FF, x, jnp.asarray([5.0, 5.0]), P64)))(xi)
-    assert np.all(np.isfinite(g))
-    assert np.all(np.isfinite(qh.flow(qh.TL, xi, jnp.asarray([5.0, 5.0]), P64)))
+def test_tl_flow_outside_its_domain_is_taken_at_theta_zero():
+    # Under vmap every mode's flow runs on every state (flow_fused): TL's, with its 1/cos(θ+γ),
+    # sees FF states far outside D(TL). model._safe_tl_angle evaluates it at θ = 0 there, so
+    # its value and gradient stay finite whatever the FF state's θ. (At the θ of these
+    # states the unguarded flow would be finite too, cos(θ+γ) never rounding to 0, so the
+    # guard's specified value is what is checked, and the gradient through the select.)
+    u = jnp.asarray([5.0, 5.0])
+    for th in (float(model.theta_max(V)), 2.0, 4.0):
+        xi = jnp.asarray([0.1, 0.3, 3.0, 0.2, th, 0.5])
+        at_zero = xi.at[4].set(0.0)
+        np.testing.assert_array_equal(model.flow_tl(xi, u, P64), model.flow_tl(at_zero, u, P64))
+        fused = jax.grad(lambda x: jnp.sum(model.flow_fused(qh.FF, x, u, P64)))(xi)
+        ff = jax.grad(lambda x: jnp.sum(model.flow_ff(x, u, P64)))(xi)
+        np.testing.assert_array_equal(fused, ff)  # the unselected branches add exact zeros
