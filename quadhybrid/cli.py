@@ -116,7 +116,12 @@ def _cmd_drop(args) -> int:
     import quadhybrid as qh
 
     params = qh.validate_params(qh.paper_params(dtype))
-    thrust = args.thrust * float(params.vehicle.m * params.vehicle.g)
+    v = params.vehicle
+    thrust = args.thrust * float(v.m * v.g)
+    if not float(v.f_min) <= thrust / 2 <= float(v.f_max):
+        raise UsageError(f"--thrust {args.thrust!r}: each rotor's force, {thrust / 2:.4g} N, must "
+                         f"be in [F_min, F_max] = [{float(v.f_min):g}, {float(v.f_max):g}] N "
+                         "(the engine clips it there)")
     xi0 = jnp.asarray([0.0, args.vx, args.height, 0.0, args.theta, 0.0], dtype)
     floor = float(qh.model.contact_height(args.theta, params))
     if args.height <= floor:
@@ -155,6 +160,7 @@ def _cmd_maneuver(args) -> int:
 
     if args.out is not None:
         io.check_output_dir(args.out, force=args.force)
+    _check_plot(args.plot, args.force)
     params = qh.paper_params(dtype)
     overrides = {k: getattr(args, k) for k in ("lam_x", "lam_z", "lam_h", "beta")
                  if getattr(args, k) is not None}
@@ -196,6 +202,36 @@ def _cmd_maneuver(args) -> int:
     return 0
 
 
+def _check_plot(path, force):
+    """A --plot FILE that can be written, checked before anything runs: a format matplotlib
+    writes, and no existing file replaced without --force."""
+    if path is None:
+        return
+    import os
+
+    from .plots import figure_format
+
+    try:
+        figure_format(path)
+    except ValueError as e:
+        raise UsageError(f"--plot {e}") from None
+    if os.path.exists(path) and not force:
+        raise UsageError(f"--plot {path!r} exists: pass --force to overwrite it")
+
+
+def _seed(text):
+    from .config import SEED_MAX
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed must be an integer, got {text!r}")
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"--seed must be in [0, {SEED_MAX}] (a 32-bit PRNG "
+                                         f"seed), got {text!r}")
+    return value
+
+
 def _positive_int(name):
     def parse(text):
         try:
@@ -214,12 +250,14 @@ def _load_sweep_config(args):
     cfg = load_config(args.config)
     over = {k: getattr(args, k) for k in ("runs", "chunk", "seed", "precision")
             if getattr(args, k, None) is not None}
-    return cfg.replace(**over) if over else cfg
+    return cfg.with_overrides(**over) if over else cfg
 
 
 def _cmd_sweep(args) -> int:
     cfg = _load_sweep_config(args)  # validated before anything is created
-    if args.num_processes < 1 or not 0 <= args.process_id < args.num_processes:
+    if args.num_processes < 1:
+        raise UsageError(f"--num-processes {args.num_processes} must be >= 1")
+    if not 0 <= args.process_id < args.num_processes:
         raise UsageError(f"--process-id {args.process_id} must be in [0, --num-processes = "
                          f"{args.num_processes})")
     if args.force and args.num_processes > 1:
@@ -280,6 +318,10 @@ def _cmd_claims(args) -> int:
         raise UsageError(f"--dir {args.dir!r}: no such directory of claim configs")
     files = sorted(f for f in os.listdir(args.dir) if f.endswith(".toml"))
     if args.only:
+        unknown = sorted(set(args.only) - {f[:-5] for f in files})
+        if unknown:
+            raise UsageError(f"--only {' '.join(unknown)}: no such claim in {args.dir!r} (its "
+                             f"claims: {', '.join(f[:-5] for f in files) or 'none'})")
         files = [f for f in files if f[:-5] in args.only]
     if not files:
         raise UsageError(f"--dir {args.dir!r}: no claim configs (*.toml) to check")
@@ -316,9 +358,17 @@ def _cmd_claims(args) -> int:
 
 def _cmd_report(args) -> int:
     _setup_jax("float64")
+    import os
+
     from . import report, runner
 
     cfg = runner.load_output_config(args.dir)
+    n_chunks = math.ceil(cfg.total_runs / cfg.chunk)
+    have = sum(os.path.exists(runner.part_path(args.dir, c)) for c in range(n_chunks))
+    if have < n_chunks:
+        raise UsageError(f"{args.dir!r} holds {have} of the sweep's {n_chunks} chunks: a report "
+                         "of part of a sweep would read as the whole; finish the sweep first "
+                         "(rerun it on the directory, or let every process finish)")
     summary = report.write_report(cfg, args.dir, runner.read_dataset(args.dir))
     print(report.summary_table(summary))
     print(f"report: {args.dir}/report.md")
@@ -331,6 +381,7 @@ def _cmd_replay(args) -> int:
     from . import runner
 
     cfg = runner.load_output_config(args.dir)
+    _check_plot(args.plot, args.force)
     _setup_jax(cfg.precision)
     import jax
     import jax.numpy as jnp
@@ -418,7 +469,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="initial horizontal velocity [m/s] (default 0.5)")
     drop.add_argument("--t-final", type=_positive("--t-final"), default=2.0, help="[s]")
     drop.add_argument("--dt", type=_positive("--dt"), default=1e-3, help="step [s]")
-    drop.add_argument("--precision", choices=("float32", "float64"), default="float64")
+    drop.add_argument("--precision", choices=("float32", "float64"), default="float64",
+                      help="(default float64)")
     drop.set_defaults(func=_cmd_drop)
     for name, helptext in (("takeoff", "closed-loop take-off LL -> TL -> FF (Sec. VII)"),
                            ("landing", "closed-loop landing FF -> TL -> LL (or FF -> LL)")):
@@ -435,28 +487,34 @@ def build_parser() -> argparse.ArgumentParser:
                        help="constant F_Z sensor bias [N]")
         m.add_argument("--sigma2", type=_positive("--sigma2"), default=1.0,
                        help="supervisor threshold σ2 [N] (1)")
-        m.add_argument("--seed", type=int, default=0, help="PRNG seed of the noise")
+        m.add_argument("--seed", type=_seed, default=0, help="PRNG seed of the noise (0)")
         m.add_argument("--t-final", type=_positive("--t-final"),
                        default=2.0 if name == "takeoff" else 3.0, help="[s]")
         m.add_argument("--dt", type=_positive("--dt"), default=1e-3, help="step [s]")
-        m.add_argument("--hold", type=int, default=1,
-                       help="controller sample period in steps (zero-order hold if > 1)")
+        m.add_argument("--hold", type=_positive_int("--hold"), default=1,
+                       help="controller sample period in steps (zero-order hold if > 1; "
+                            "default 1)")
         if name == "landing":
             m.add_argument("--height", type=_positive("--height"), default=1.5,
                            help="initial hover height of the centre of mass [m]")
-        m.add_argument("--precision", choices=("float32", "float64"), default="float64")
+        m.add_argument("--precision", choices=("float32", "float64"), default="float64",
+                       help="(default float64)")
         m.add_argument("--plot", metavar="FILE", help="draw Fig. 2 (x, z and F1, F2) to FILE")
         m.add_argument("--out", metavar="DIR", help="save the trajectory in DIR")
-        m.add_argument("--force", action="store_true", help="overwrite DIR's trajectory")
+        m.add_argument("--force", action="store_true",
+                       help="overwrite DIR's trajectory and the --plot FILE")
         m.set_defaults(func=_cmd_maneuver, maneuver=name)
 
     sw = sub.add_parser("sweep", help="run a Monte-Carlo sweep from a TOML config")
     sw.add_argument("config", help="sweep config (TOML), e.g. sweeps/quickstart.toml")
     sw.add_argument("--out", required=True, help="output directory (resumed if it exists)")
-    sw.add_argument("--runs", type=_positive_int("--runs"), help="runs per cell")
-    sw.add_argument("--chunk", type=_positive_int("--chunk"), help="runs per compiled call")
-    sw.add_argument("--seed", type=int, help="PRNG seed")
-    sw.add_argument("--precision", choices=("float32", "float64"))
+    sw.add_argument("--runs", type=_positive_int("--runs"),
+                    help="runs per cell (overrides the config's)")
+    sw.add_argument("--chunk", type=_positive_int("--chunk"),
+                    help="runs per compiled call (overrides the config's)")
+    sw.add_argument("--seed", type=int, help="PRNG seed (overrides the config's)")
+    sw.add_argument("--precision", choices=("float32", "float64"),
+                    help="overrides the config's (default float32)")
     sw.add_argument("--devices", type=_positive_int("--devices"),
                     help="local devices to shard each chunk over (default: all)")
     sw.add_argument("--process-id", type=int, default=0, help="this process's share")
@@ -479,13 +537,14 @@ def build_parser() -> argparse.ArgumentParser:
     cl.add_argument("--force", action="store_true", help="overwrite an existing claims.md")
     cl.set_defaults(func=_cmd_claims)
     rep = sub.add_parser("report", help="rebuild a sweep's report and figures from its data")
-    rep.add_argument("dir")
+    rep.add_argument("dir", help="the sweep's output directory (its --out)")
     rep.set_defaults(func=_cmd_report)
 
     rp = sub.add_parser("replay", help="re-simulate one run of a sweep exactly")
-    rp.add_argument("dir")
+    rp.add_argument("dir", help="the sweep's output directory (its --out)")
     rp.add_argument("--run", type=int, required=True, help="global run index")
     rp.add_argument("--plot", metavar="FILE", help="draw the run (Fig. 2 style)")
+    rp.add_argument("--force", action="store_true", help="overwrite the --plot FILE")
     rp.set_defaults(func=_cmd_replay)
     return parser
 

@@ -43,6 +43,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import re
 import tomllib
 
 __all__ = ["ConfigError", "SweepConfig", "Axis", "load_config", "parse_config", "AXES"]
@@ -139,6 +140,30 @@ class SweepConfig:
         _check_sweep_numbers(out)
         return out
 
+    def with_overrides(self, **kw) -> "SweepConfig":
+        """This config with [sweep] keys set from a command line (`--runs`, `--chunk`,
+        `--seed`, `--precision`): each checked as the file's value would be, and the TOML
+        text (`source`, kept in the output directory as config.toml) rewritten to hold them,
+        so that the directory's config is the sweep it holds (`report`, `replay`)."""
+        for k, v in kw.items():
+            if k not in _OVERRIDABLE:
+                raise ConfigError(f"--{k}: not a [sweep] key a command line may set")
+            if k == "precision":
+                if v not in ("float32", "float64"):
+                    raise _err("--precision", v, "must be 'float32' or 'float64'")
+            else:
+                _number(f"--{k}", v, positive=k != "seed", nonneg=True, integer=True)
+                if k == "seed" and v > SEED_MAX:
+                    raise _err("--seed", v, f"must be <= {SEED_MAX} (a 32-bit PRNG seed)")
+        text = _set_sweep_keys(self.source, kw)
+        want = dataclasses.replace(self, **kw)
+        _check_sweep_numbers(want)
+        got = parse_config(text, "the config with the command line's values")
+        if got.normalized() != want.normalized():  # a layout _set_sweep_keys does not handle
+            raise ConfigError(f"cannot write {', '.join('--' + k for k in kw)} into this "
+                              "config's text; set them in the file instead")
+        return got
+
 
 def _err(path, value, must):
     return ConfigError(f"{path} = {value!r}: {must}")
@@ -170,6 +195,9 @@ def _known(path, table, allowed):
             raise ConfigError(f"{path}.{key}: unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
+_TRUNC_STD = 8  # a truncnormal's interval within this many std of its mean (ndtr(−8) = 6e-16)
+
+
 def _axis(name, value) -> Axis:
     path = f"uncertainty.{name}"
     nonneg = name in _NONNEG_AXES
@@ -183,6 +211,10 @@ def _axis(name, value) -> Axis:
             raise _err(f"{path}.values", vals, "must be a non-empty list of numbers")
         out = tuple(float(_number(f"{path}.values[{i}]", v, nonneg=nonneg))
                     for i, v in enumerate(vals))
+        for i, v in enumerate(out):
+            if v in out[:i]:
+                raise _err(f"{path}.values[{i}]", v, "repeats an earlier value (two grid "
+                           "cells would be one)")
         return Axis(name, "grid", values=out)
     if "linspace" in value:
         _known(path, value, {"linspace"})
@@ -194,6 +226,8 @@ def _axis(name, value) -> Axis:
         n = _number(f"{path}.linspace[2]", ls[2], positive=True, integer=True)
         if b < a:
             raise _err(f"{path}.linspace", ls, "is an inverted range (stop < start)")
+        if b == a and n > 1:
+            raise _err(f"{path}.linspace", ls, "repeats one value (start = stop, count > 1)")
         vals = (a,) if n == 1 else tuple(a + (b - a) * i / (n - 1) for i in range(n))
         return Axis(name, "grid", values=tuple(float(v) for v in vals))
     if "dist" in value:
@@ -218,9 +252,20 @@ def _axis(name, value) -> Axis:
             raise _err(f"{path}.low", args["low"], "must be >= 0")
         if nonneg and dist == "normal":
             raise ConfigError(f"{path}.dist = 'normal': {name} must be >= 0; use truncnormal")
+        if dist == "truncnormal":
+            m, sd, lo, hi = (args[k] for k in keys[dist])
+            far = max(lo - m, m - hi, 0.0) / sd
+            if far > _TRUNC_STD:
+                raise ConfigError(
+                    f"{path}: [low, high] = [{lo!r}, {hi!r}] lies {far:.3g} std from mean = "
+                    f"{m!r} (at most {_TRUNC_STD} allowed): the distribution is all at one end "
+                    "there; use a uniform, or a mean and std that reach the interval")
         return Axis(name, "dist", dist=dist, args=tuple(args[k] for k in keys[dist]))
     raise _err(path, value, "must be a number, {values=[...]}, {linspace=[a, b, n]} or "
                "{dist=...}")
+
+
+SEED_MAX = 2**32 - 1  #: the largest seed: JAX's key(seed) keeps 32 bits, larger ones alias
 
 
 def _check_sweep_numbers(cfg: "SweepConfig"):
@@ -230,6 +275,77 @@ def _check_sweep_numbers(cfg: "SweepConfig"):
         raise _err("sweep.chunk", cfg.chunk, "must be >= 1")
     if cfg.runs < 1:
         raise _err("sweep.runs", cfg.runs, "must be >= 1")
+    if not 0 <= cfg.seed <= SEED_MAX:
+        raise _err("sweep.seed", cfg.seed, f"must be in [0, {SEED_MAX}] (a 32-bit PRNG seed: "
+                   "larger ones would give the streams of smaller ones)")
+    if cfg.hold > round(cfg.t_final / cfg.dt):
+        raise _err("sweep.hold", cfg.hold, f"must be <= the run's steps, sweep.t_final / "
+                   f"sweep.dt = {round(cfg.t_final / cfg.dt)} (the controller would never act)")
+    if cfg.tube_t_start >= cfg.t_final:
+        raise _err("tube.t_start", cfg.tube_t_start, f"must be < sweep.t_final = "
+                   f"{cfg.t_final!r} (the tube would never be checked)")
+
+
+_OVERRIDABLE = ("runs", "chunk", "seed", "precision")
+
+# Design fields that must be > 0 (durations, thresholds, the tilt) or >= 0; the rest are free.
+_DESIGN_POSITIVE = {"theta_bar", "t_tilt", "f_sum_tilt", "theta_on", "t_ramp", "t_fade",
+                    "sigma2", "t_accel", "t_unload"}
+_DESIGN_NONNEG = {"theta_off", "theta_start", "theta_acc", "v_descent"}  # v̄z = 0: hover
+
+
+def _check_design(design_cls, given: dict) -> None:
+    for k, v in given.items():
+        if k in _DESIGN_POSITIVE and v <= 0:
+            raise _err(f"design.{k}", v, "must be > 0")
+        if k in _DESIGN_NONNEG and v < 0:
+            raise _err(f"design.{k}", v, "must be >= 0")
+    d = dataclasses.replace(design_cls(), **given)
+    if hasattr(d, "theta_on"):
+        if not d.theta_off < d.theta_on:
+            raise ConfigError(f"design.theta_off = {d.theta_off!r}: must be < design.theta_on = "
+                              f"{d.theta_on!r} (the hysteresis of the θ-only ↔ (α, θ) switch)")
+        if not d.theta_on < d.theta_bar:
+            raise ConfigError(f"design.theta_on = {d.theta_on!r}: must be < design.theta_bar = "
+                              f"{d.theta_bar!r} (θ* rises to θ̄: the (α, θ) law would never "
+                              "take over)")
+
+
+def _check_hover_height(height, axes, vehicle: dict, nominal: dict) -> None:
+    """A landing starts in FF: above the highest ground it may meet (β̄, or the β axis's
+    upper end if higher) plus the landed height of the centre of mass, ℓ sin γ."""
+    from .params import PAPER_NOMINAL, PAPER_VEHICLE
+
+    v = PAPER_VEHICLE | vehicle
+    beta_hi = (PAPER_NOMINAL | nominal)["beta_bar"]
+    a = next(a for a in axes if a.name == "beta")
+    if a.kind in ("fixed", "grid"):
+        beta_hi = max(beta_hi, max(a.values))
+    elif a.dist in ("uniform", "truncnormal"):
+        beta_hi = max(beta_hi, a.args[-1])
+    floor = beta_hi + v["ell"] * math.sin(v["gamma"])
+    if not height > floor:
+        raise _err("initial.height", height, f"must be above the landed height {floor:.4g} m "
+                   f"(ground up to β = {beta_hi:g} m, plus ℓ sin γ)")
+
+
+def _set_sweep_keys(text: str, values: dict) -> str:
+    """`text` with the [sweep] table's keys in `values` set to them (each old line of those
+    keys dropped, the new ones written under the table's header, marked as set on the command
+    line); a config without a [sweep] header is returned unchanged (parse_config refuses it)."""
+    keys = "|".join(map(re.escape, values))
+    lines, out, table = text.splitlines(), [], None
+    for line in lines:
+        head = re.match(r"\s*\[\s*([A-Za-z0-9_.\"' -]+?)\s*\]\s*(#.*)?$", line)
+        if head:
+            table = head.group(1)
+        if table == "sweep" and not head and re.match(rf"\s*({keys})\s*=", line):
+            continue
+        out.append(line)
+        if head and table == "sweep":
+            out += [f"{k} = {json.dumps(v)}  # set on the command line (--{k})"
+                    for k, v in values.items()]
+    return "\n".join(out) + "\n"
 
 
 def parse_config(text: str, source_name: str = "config") -> SweepConfig:
@@ -287,6 +403,7 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
     dtab = dict(_table("design", raw.get("design", {})))
     sigma1 = float(_number("design.sigma1", dtab.pop("sigma1", 0.5), positive=True))
     design = overrides_from(dtab, "design", design_fields)
+    _check_design(design_cls, dict(design))
     sigma2 = dict(design).get("sigma2", design_cls().sigma2)
     if not sigma2 > sigma1:
         raise ConfigError(f"design.sigma2 = {sigma2!r}: must be > design.sigma1 = {sigma1!r} "
@@ -317,6 +434,8 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
                          else "in TL (z follows the contact)")
                 raise ConfigError(
                     f"uncertainty.{a.name}: must be 0 for a take-off starting {start}")
+    if maneuver == "landing":
+        _check_hover_height(height, axes, dict(vehicle), dict(nominal))
     claim = _parse_claim(_table("claim", raw.get("claim", {}))) if "claim" in raw else ()
     if claim and sampling != "random":
         raise _err("sweep.sampling", sampling, "must be 'random' in a config with a [claim] "
@@ -383,14 +502,25 @@ def overrides_from(table: dict, section: str, fields) -> tuple:
     return tuple((k, float(_number(f"{section}.{k}", v))) for k, v in sorted(table.items()))
 
 
+def _decode(data: bytes, path: str) -> str:
+    try:
+        return data.decode()
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"config file {path!r}: not UTF-8 text ({e})") from None
+
+
 def load_config(path: str) -> SweepConfig:
     """Read and validate a sweep config file; a missing file is a ConfigError naming it."""
     try:
         with open(path, "rb") as f:
-            text = f.read().decode()
+            text = _decode(f.read(), path)
     except FileNotFoundError:
         raise ConfigError(f"config file {path!r} not found") from None
     except IsADirectoryError:
         raise ConfigError(f"config file {path!r} is a directory") from None
-    return parse_config(text, path)
+    try:
+        return parse_config(text, path)
+    except ConfigError as e:  # name the file (a claims run reads several)
+        msg = str(e)
+        raise ConfigError(msg if msg.startswith(path) else f"{path}: {msg}") from None
 

@@ -364,9 +364,13 @@ def _ff_contact_target(xi, params):
 def _instant(mode, xi, u, params, screen=False):
     """(target mode, status) of the guards that hold at this instant, with the priorities.
 
-    These are the paper's guards G (Sec. II-B.5, via `model.guard`) plus the ground rules of
-    MODEL_NOTES: a foot at the ground moving (or accelerating) into it is an impact whatever
-    F_Z is, and θ <= 0 in TL with the foot P1 moving down is an impact into LL.
+    In LL and TL these are the paper's guards G (Sec. II-B.5: `model`'s `_g_*`, which
+    `model.guard` dispatches to; LL -> TL with the torque read beyond rounding) plus the
+    ground rules of MODEL_NOTES: θ <= 0 in TL with the foot P1 moving down is an impact into
+    LL. In FF the contact rule replaces `model.guard`'s G(FF, TL) and G(FF, LL), which read
+    P2's height only: the *lower* foot at the ground moving (or accelerating) into it is an
+    impact whatever F_Z is, into LL when level, TL on P2, or the MIRROR_CONTACT status on P1
+    (`_ff_contact_target`), never a run with a foot below the ground.
 
     screen=True: the main path's every-step check, without the accelerations (θ̈ in TL, the
     lower foot's in FF; a TL flow's worth of work). They decide only when the velocity is at

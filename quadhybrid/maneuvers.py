@@ -193,18 +193,20 @@ def f_diff_for_f_theta(theta, f_sum, f_theta, params: Params):
 
 # --- ε-robustness check (Sec. IV) ----------------------------------------------------------
 
-def robustness_margins(mode, theta, u, z, eps, params: Params, spans=None):
+def robustness_margins(mode, theta, u, z, eps, params: Params):
     """Margins of the ε-ball around a reference point against the guards that must not fire.
 
     For the reference (z*, θ*, F1*, F2*) at one time in `mode`, the worst value over the ball
-    |δθ|, |δF1|, |δF2| <= eps[θ, F], |δz| <= eps[z] and over the uncertainty span (β in
-    [β_min, β̄]) of each guard function that must keep its sign (> 0 is robust):
+    |δθ|, |δF1|, |δF2| <= eps[θ, F], |δz| <= eps[z], with the ground at its highest (β = β̄,
+    the worst case of β <= β̄), of each guard function that must keep its sign (> 0 is robust):
 
-      TL-single:  −F_Z (no lift-off), and θ − 0 or −F_τ on the ground side (no TL -> LL);
+      TL-single:  −F_Z (no lift-off), and θ or F_τ (no TL -> LL: the complement of
+                  G(TL, LL) = {θ <= 0 ∧ F_τ < 0} is θ > 0 ∨ F_τ >= 0, where Sec. IV-A prints
+                  F_τ < 0);
       FF-single:  height above the contact height for β̄, or F_Z (either keeps FF);
       all:        F_max − F_i and F_i − F_min (actuator limits).
 
-    eps = (eps_z [m], eps_theta [rad], eps_f [N]); spans = dict(beta_min=...) (default β̄).
+    eps = (eps_z [m], eps_theta [rad], eps_f [N]).
     Returns a dict name -> margin (scalar; vmap over time for a profile). F_Z and F_τ are affine
     in (F1, F2) and monotone in θ over small balls, so the worst case is at a corner; the corners
     are enumerated.

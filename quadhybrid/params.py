@@ -105,6 +105,14 @@ def _check_dtype(dtype) -> None:
         )
 
 
+_M, _G, _L_G, _GAMMA = 1.0, 9.81, 0.3, math.radians(10.0)
+#: The paper's vehicle (Sec. VII) with the project's choices (`paper_params`), Python floats.
+PAPER_VEHICLE = dict(m=_M, J=0.5, l_g=_L_G, gamma=_GAMMA, r=0.5, ell=_L_G / math.cos(_GAMMA),
+                     g=_G, f_min=0.0, f_max=_M * _G, level_tol=1e-3)
+PAPER_ENV = dict(lam_x=1.0, lam_z=1.0, lam_h=10.0, beta=1.0)
+PAPER_NOMINAL = dict(lam_x0=0.5, lam_z0=0.5, lam_h0=8.0, beta_bar=1.02)
+
+
 def paper_params(dtype=jnp.float64, **overrides) -> Params:
     """The parameter set of the paper's Sec. VII, with the project's documented choices.
 
@@ -113,17 +121,12 @@ def paper_params(dtype=jnp.float64, **overrides) -> Params:
     take β̄ = β + 0.02 m. `overrides` replace single fields by name (see `Params.replace`).
     """
     _check_dtype(dtype)
-    m, g, l_g, gamma = 1.0, 9.81, 0.3, math.radians(10.0)
-    f = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    params = Params(
-        vehicle=Vehicle(
-            m=f(m), J=f(0.5), l_g=f(l_g), gamma=f(gamma), r=f(0.5),
-            ell=f(l_g / math.cos(gamma)), g=f(g), f_min=f(0.0), f_max=f(m * g),
-            level_tol=f(1e-3),
-        ),
-        env=Environment(lam_x=f(1.0), lam_z=f(1.0), lam_h=f(10.0), beta=f(1.0)),
-        nominal=Nominal(lam_x0=f(0.5), lam_z0=f(0.5), lam_h0=f(8.0), beta_bar=f(1.02)),
-    )
+
+    def arrays(d):
+        return {k: jnp.asarray(v, dtype) for k, v in d.items()}
+
+    params = Params(vehicle=Vehicle(**arrays(PAPER_VEHICLE)), env=Environment(**arrays(PAPER_ENV)),
+                    nominal=Nominal(**arrays(PAPER_NOMINAL)))
     return params.replace(**overrides) if overrides else params
 
 

@@ -4,7 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["plot_fig2", "save_figure"]
+__all__ = ["plot_fig2", "save_figure", "figure_format"]
+
+
+def figure_format(path: str) -> str:
+    """The format `save_figure` writes `path` in (its extension, "png" if none); ValueError
+    naming the path if matplotlib cannot write it."""
+    import os
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fmt = os.path.splitext(path)[1][1:].lower() or "png"
+    known = FigureCanvasAgg(Figure()).get_supported_filetypes()
+    if fmt not in known:
+        raise ValueError(f"{path!r}: matplotlib cannot write {fmt!r} figures (one of "
+                         f"{', '.join(sorted(known))})")
+    return fmt
 
 
 def save_figure(fig, path: str, dpi: int = 100) -> None:
@@ -14,14 +30,13 @@ def save_figure(fig, path: str, dpi: int = 100) -> None:
     together, or a run killed mid-write, never leave a torn figure.
     """
     import io
-    import os
 
     import matplotlib.pyplot as plt
 
     from .io import atomic_bytes
 
     buf = io.BytesIO()
-    fig.savefig(buf, format=os.path.splitext(path)[1][1:] or "png", dpi=dpi)
+    fig.savefig(buf, format=figure_format(path), dpi=dpi)
     plt.close(fig)
     atomic_bytes(path, buf.getvalue())
 

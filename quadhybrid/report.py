@@ -137,7 +137,10 @@ def _markdown(cfg, summary, figures) -> str:
         "By normalized tube error max_i |e_i|/tol_i (replay with `quadhybrid replay DIR --run K`): "
         + (", ".join(str(r) for r in summary["worst_runs_by_tube_error"]) or "none") + "."]
     if summary["abnormal_runs"]:
-        out.append("Abnormal runs: " + ", ".join(map(str, summary["abnormal_runs"])) + ".")
+        k, shown = summary["overall"]["abnormal"]["k"], summary["abnormal_runs"]
+        out.append(f"Abnormal runs: {k} in all" + (f"; the first {len(shown)}" if k > len(shown)
+                                                  else "") + ": " + ", ".join(map(str, shown))
+                   + ".")
     q = summary["tube_error_quantiles"]
     out += ["", "Normalized tube error quantiles (finished runs): " + ", ".join(
         f"p{k} = {v:.3f}" for k, v in q.items()) + "."]
@@ -233,13 +236,28 @@ def _worst_run_plots(cfg: SweepConfig, out_dir: str, runs) -> list[str]:
     return names
 
 
+def _no_nan(x):
+    if isinstance(x, dict):
+        return {k: _no_nan(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_no_nan(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+def strict_json(obj, default=float) -> bytes:
+    """`obj` as strict JSON (NaN and ±inf, which JSON has no words for, written as null)."""
+    return (json.dumps(_no_nan(obj), indent=2, default=default, allow_nan=False)
+            + "\n").encode()
+
+
 def write_report(cfg: SweepConfig, out_dir: str, table) -> dict:
     """Write summary.json, report.md and the figures; return the summary."""
     summary = build_summary(cfg, table)
     figures = _figures(cfg, table, out_dir)
     figures += _worst_run_plots(cfg, out_dir, summary["worst_runs_by_tube_error"])
-    atomic_bytes(os.path.join(out_dir, "summary.json"),
-                  (json.dumps(summary, indent=2, default=float) + "\n").encode())
+    atomic_bytes(os.path.join(out_dir, "summary.json"), strict_json(summary))
     atomic_bytes(os.path.join(out_dir, "report.md"),
                   _markdown(cfg, summary, figures).encode())
     return summary
@@ -250,17 +268,13 @@ def write_report(cfg: SweepConfig, out_dir: str, table) -> dict:
 def _claim_dict(res) -> dict:
     import dataclasses
 
-    d = dataclasses.asdict(res)
-    if d["counterexample"] is not None:
-        d["counterexample"] = {k: (None if isinstance(v, float) and math.isnan(v) else v)
-                               for k, v in d["counterexample"].items()}
-    return d
+    return dataclasses.asdict(res)  # strict_json writes its NaNs (no counterexample) as null
 
 
 def write_claim_json(out_dir: str, res) -> None:
     """claim.json beside a claim sweep's data: the verdict of its acceptance rule."""
     atomic_bytes(os.path.join(out_dir, "claim.json"),
-                  (json.dumps(_claim_dict(res), indent=2, default=str) + "\n").encode())
+                  strict_json(_claim_dict(res), default=str))
 
 
 def check_claims_output(out_dir: str, force: bool) -> None:
@@ -350,7 +364,7 @@ def write_claims_report(out_dir: str, results, bisections, profile) -> str:
     lines += ["", f"quadhybrid {v.get('quadhybrid')}, JAX {v.get('jax')}, devices "
               f"{v.get('devices')}."]
     atomic_bytes(os.path.join(out_dir, "claims.json"),
-                  (json.dumps(out, indent=2, default=str) + "\n").encode())
+                  strict_json(out, default=str))
     path = os.path.join(out_dir, "claims.md")
     atomic_bytes(path, ("\n".join(lines) + "\n").encode())
     return path

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from .config import AXES, ConfigError, SweepConfig, parse_config
+from .config import AXES, ConfigError, SweepConfig, _decode, parse_config
 from .io import atomic_bytes
 
 __all__ = ["run_sweep", "prepare_output", "chunk_rows", "read_dataset", "part_path"]
@@ -139,7 +139,12 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
                 raise ConfigError(f"--out {out_dir!r} is not empty and holds no sweep: pass "
                                   "--force or choose another directory")
             _discard_results(out_dir)
-        if atomic_bytes(manifest, _manifest(cfg), exclusive=True):
+        try:
+            created = atomic_bytes(manifest, _manifest(cfg), exclusive=True)
+        except OSError as e:
+            raise ConfigError(f"--out {out_dir!r}: cannot create the sweep there "
+                              f"({e.strerror or e})") from None
+        if created:
             return _sweep_files(out_dir, cfg)
         time.sleep(0.01 * min(attempt + 1, 10))  # another process is writing the manifest
     raise ConfigError(f"--out {out_dir!r} kept changing while it was opened: is another "
@@ -312,10 +317,13 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
         raise ConfigError(f"--force with --num-processes {num_processes}: every process would "
                           "discard the others' chunks; remove the directory (or run one "
                           "process with --force) first")
-    prepare_output(out_dir, cfg, force=force)
     devices = jax.local_devices()
+    if n_devices is not None and not 1 <= n_devices <= len(devices):
+        raise ConfigError(f"--devices {n_devices}: must be in [1, {len(devices)}], the local "
+                          "devices (the CLI makes one per core; more with XLA_FLAGS="
+                          "--xla_force_host_platform_device_count=N)")
     n_dev = n_devices or len(devices)
-    n_dev = max(1, min(n_dev, len(devices)))
+    prepare_output(out_dir, cfg, force=force)
     total = cfg.total_runs
     n_chunks = math.ceil(total / cfg.chunk)
     mine = [c for c in range(n_chunks) if c % num_processes == process_id]
@@ -352,5 +360,12 @@ def load_output_config(out_dir: str) -> SweepConfig:
     path = os.path.join(out_dir, "config.toml")
     if not os.path.exists(path):
         raise ConfigError(f"{out_dir!r} is not a sweep output directory (no config.toml)")
-    with open(path) as f:
-        return parse_config(f.read(), path)
+    with open(path, "rb") as f:
+        cfg = parse_config(_decode(f.read(), path), path)
+    digest = _manifest_digest(out_dir)
+    if digest is not None and digest != cfg.digest():
+        raise ConfigError(f"{path}: not the config of the sweep in {out_dir!r} (its digest "
+                          f"{cfg.digest()[:12]}..., the manifest's {digest[:12]}...: a sweep "
+                          "run with command-line overrides before they were written into "
+                          "config.toml?); the manifest's 'config' holds the swept values")
+    return cfg

@@ -65,6 +65,9 @@ def _transform(axis, u):
         mean, std = axis.args
         return mean + std * ndtri(u)
     mean, std, lo, hi = axis.args  # truncnormal
+    if lo > mean:  # an upper tail: its mirror image, where ndtr keeps its relative precision
+        a, b = ndtr((mean - hi) / std), ndtr((mean - lo) / std)
+        return jnp.clip(mean - std * ndtri(b - u * (b - a)), lo, hi)
     a, b = ndtr((lo - mean) / std), ndtr((hi - mean) / std)
     return jnp.clip(mean + std * ndtri(a + u * (b - a)), lo, hi)
 

@@ -1,13 +1,25 @@
 """The command line, run as a user would (a subprocess), on good and bad input."""
 
+import os
+import pathlib
 import subprocess
 import sys
 
 import pytest
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "quadhybrid.cli", *args],
+REPO = pathlib.Path(__file__).resolve().parent.parent
+
+
+def run(*args, cwd=None, repo_paths=False):
+    """The CLI in a subprocess; repo_paths: arguments naming the repository's files
+    (sweeps/...) are made absolute, so that it may run in another directory (cwd)."""
+    if repo_paths:
+        args = [str(REPO / a) if a.startswith("sweeps/") else a for a in args]
+        if args[0] == "claims" and "--dir" not in args:
+            args = [*args, "--dir", str(REPO / "sweeps/claims")]
+    env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    return subprocess.run([sys.executable, "-m", "quadhybrid.cli", *args], cwd=cwd, env=env,
                           capture_output=True, text=True, timeout=300)
 
 
@@ -26,12 +38,40 @@ def test_simulate_drop_prints_transitions():
     (("simulate", "drop", "--thrust", "nan"), "--thrust must be finite"),
     (("simulate", "drop", "--height", "0.5"), "--height 0.5 must be above"),
     (("simulate", "fly"), "invalid choice"),
+    (("simulate", "takeoff", "--hold", "0"), "--hold must be >= 1, got '0'"),
+    (("simulate", "takeoff", "--seed", "-1"), "--seed must be in [0, 4294967295]"),
+    # JAX keeps 32 bits of a seed: 2**32 would silently run seed 0's noise
+    (("simulate", "landing", "--seed", str(2**32)), "--seed must be in [0, 4294967295]"),
+    (("simulate", "drop", "--thrust", "4"), "--thrust 4.0: each rotor's force, 19.62 N, must "
+                                            "be in [F_min, F_max] = [0, 9.81] N"),
+    (("simulate", "drop", "--thrust", "-1"), "--thrust -1.0: each rotor's force"),
+    (("simulate", "takeoff", "--plot", "fig.xyz"), "--plot 'fig.xyz': matplotlib cannot write "
+                                                   "'xyz' figures"),
+    (("sweep", "sweeps/quickstart.toml", "--out", "never", "--num-processes", "0"),
+     "--num-processes 0 must be >= 1"),
+    (("sweep", "sweeps/quickstart.toml", "--out", "never", "--seed", "-1"),
+     "--seed = -1: must be >= 0"),
+    (("sweep", "sweeps/quickstart.toml", "--out", "never", "--seed", str(2**32)),
+     "--seed = 4294967296: must be <= 4294967295"),
+    (("sweep", "sweeps/quickstart.toml", "--out", "never", "--devices", "99"),
+     "--devices 99: must be in [1, "),
+    (("claims", "--only", "bogus", "takeoff_transitions", "--out", "never"),
+     "--only bogus: no such claim in"),
 ])
-def test_bad_input_is_a_clear_error_exit_2(args, needle):
-    r = run(*args)
-    assert r.returncode == 2
+def test_bad_input_is_a_clear_error_exit_2(args, needle, tmp_path):
+    r = run(*args, cwd=tmp_path, repo_paths=True)
+    assert r.returncode == 2, r.stderr
     assert needle in r.stderr
     assert r.stdout == ""
+    assert list(tmp_path.iterdir()) == []  # nothing written (no --out, no figure)
+
+
+def test_an_existing_figure_is_not_overwritten_without_force(tmp_path):
+    fig = tmp_path / "keep.png"
+    fig.write_bytes(b"precious")
+    r = run("simulate", "takeoff", "--t-final", "0.05", "--plot", str(fig))
+    assert r.returncode == 2 and f"--plot {str(fig)!r} exists: pass --force" in r.stderr
+    assert fig.read_bytes() == b"precious"
 
 
 def test_simulate_takeoff_writes_figure_and_trajectory_and_refuses_overwrite(tmp_path):
