@@ -4,6 +4,7 @@ the noise-robust supervisor (Sec. VI), landing, the ε-robustness check and samp
 Compiles cost ~20 s each: the tests share a handful of (controller, sensor, config) programs.
 """
 
+import functools
 import math
 
 import jax
@@ -54,22 +55,37 @@ def test_paper_takeoff_reproduces_sec_vii(paper_takeoff):
     assert int(tr.status) == qh.Status.FINISHED
     # LL -> TL at once (the tilt starts), TL -> FF once, nothing else.
     assert transitions(tr) == [(qh.LL, qh.TL), (qh.TL, qh.FF)]
+    # The paper's times are read off its Fig. 2 ("around the 1.2 seconds mark", "around the
+    # 0.8 seconds mark") and its maneuver's timing is not given beyond them: ±0.3 s (a
+    # quarter of the 1.2 s maneuver) asks for the same sequence at the same scale, no more.
     t_ff = float(tr.transitions.t[1])
     assert abs(t_ff - 1.2) <= 0.3                        # Sec. VII: TL -> FF at ≈ 1.2 s
     sw = phase_switches(tr)
     assert [s[1:] for s in sw] == [(C.THETA_ONLY, C.ALPHA_THETA), (C.ALPHA_THETA, C.FREE_FLIGHT)]
     assert abs(sw[0][0] - 0.8) <= 0.3                    # θ-only -> (α, θ) switch at ≈ 0.8 s
+    t = np.asarray(tr.t)
     x = np.asarray(tr.x_com[:, 0])
     k05 = int(0.5 / DT)
-    # "x nearly constant until ≈ 0.5 s, then quadratic": moved < 1 cm by 0.5 s, > 10 cm by 1.5 s
+    # "x nearly constant until ≈ 0.5 s, then quadratic": moved < 1 cm by 0.5 s (the tube's x
+    # is 15 cm: 1 cm is "nearly constant" at its scale), > 10 cm by 1.5 s (ten times that,
+    # a clear departure), and accelerating from 0.5 s to 1.5 s (a quadratic fit's ẍ > 0).
     assert abs(x[k05] - x[0]) < 0.01 and x[int(1.5 / DT)] - x[0] > 0.1
-    # "F1 ≈ F2 in free flight": mean |F1 − F2| under 10 % of the mean rotor force.
+    after = (t >= 0.5) & (t <= 1.5)
+    assert 2 * np.polyfit(t[after], x[after], 2)[0] > 0
+    # "F1 ≈ F2 in free flight": mean |F1 − F2| under 10 % of the mean rotor force (the paper
+    # says "almost identical"; 10 % is far below the TL phase's |F1 − F2| ~ F1 + F2).
     ff = np.asarray(tr.mode) == qh.FF
     u = np.asarray(tr.u)[ff][100:]  # after the first 0.1 s of FF (the attitude transient)
     assert np.mean(np.abs(u[:, 0] - u[:, 1])) < 0.1 * np.mean(u)
-    # z rises in FF: quadratic climb (z̈ > 0 on average).
-    z = np.asarray(tr.x_com[:, 2])[ff]
+    # "Once the free flight mode is attained the height follows a quadratic time evolution":
+    # z rises, with z̈ > 0 at every step (finite differences of ż) and a quadratic fit's z̈
+    # near the FF reference's a_z. The tube |z − z*| <= 0.05 m held over FF's τ ≈ 0.9 s
+    # allows a mean z̈ error of about 2 · 0.05 / (τ²/2) ≈ 0.25 m/s²: 0.3.
+    tf, z, zd = t[ff], np.asarray(tr.x_com[:, 2])[ff], np.asarray(tr.x_com[:, 3])[ff]
     assert z[-1] - z[0] > 0.1
+    assert np.all(np.diff(zd) / np.diff(tf) > 0)
+    zdd_fit = 2 * np.polyfit(tf, z, 2)[0]
+    assert abs(zdd_fit - C.TakeoffDesign().az_ff) < 0.3
 
 
 def test_paper_takeoff_stays_in_documented_tube(paper_takeoff):
@@ -87,8 +103,13 @@ def test_inversions_exact_on_nominal_plant():
     err, _, u_ref = C.tracking_errors(C.Takeoff(), tr, NOMINAL)
     assert np.abs(np.asarray(err)).max() < 1e-9
     ff = np.asarray(tr.cstate.phase) == C.FREE_FLIGHT
-    # In FF the input equals the inversion's u* (the feedback terms vanish).
-    assert np.abs(np.asarray(tr.u - u_ref)[ff]).max() < 1e-6
+    # In FF the input equals the inversion's u* (the feedback terms vanish). They are the
+    # gains times the errors (eq. 17, σ linear near 0): per rotor |ΔF| <= ½ (K_P (K_D + 1 +
+    # K2 (1 + K1)) + k1 + k2) max|e| = ½ (70 · 5 + 20) · 1e-9 ≈ 1.9e-7 N; twice that bounds the
+    # sec²θ, 1/cos θ factors at the small θ of this flight.
+    g = C.FFGains()
+    gain = 0.5 * (g.KP * (g.KD + 1 + g.K2 * (1 + g.K1)) + g.k1 + g.k2)
+    assert np.abs(np.asarray(tr.u - u_ref)[ff]).max() < 2 * gain * 1e-9
     sw = phase_switches(tr)
     assert [s[1:] for s in sw] == [(0, 1), (1, 2)]
     # The (α, θ) law takes over with its reference's u* continuing the θ-only one's (the
@@ -333,17 +354,31 @@ def test_landing_approach_exact_on_nominal_plant():
 
 # --- References (independent oracle: nested jvp) ------------------------------------------------
 
-@given(st.floats(-0.3, 1.5), st.floats(0.2, 1.0), st.integers(0, 2))
-def test_ramp_jets_equal_nested_jvp(t, T, k):
+_RAMP_BATCH = 64  # (τ, T) pairs per hypothesis example: one compiled call each
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _ramp_jets_and_oracle(t, T, k):
+    """ramp_jet (B, 5) and the nested-jvp derivatives of its value (B, 5), vmapped."""
+    def one(tt, TT):
+        return M.ramp_jet(tt, TT, k), jnp.stack(
+            M.derivatives(lambda s: M.ramp_jet(s, TT, k)[0], tt, 4))
+    return jax.vmap(one)(t, T)
+
+
+@given(st.lists(st.tuples(st.floats(-0.3, 1.5), st.floats(0.2, 1.0)),
+                min_size=_RAMP_BATCH, max_size=_RAMP_BATCH), st.integers(0, 2))
+def test_ramp_jets_equal_nested_jvp(pairs, k):
+    t, T = np.asarray(pairs).T
     # At exactly τ = 0 or τ = T the oracle differentiates clip/maximum at their kink (JAX
     # takes the average of the one-sided slopes there); the profile itself is C⁴.
-    assume(abs(t) > 1e-6 and abs(t - T) > 1e-6)
-    t, T = jnp.asarray(t), jnp.asarray(T)
-    jet = M.ramp_jet(t, T, k)
-    want = M.derivatives(lambda s: M.ramp_jet(s, T, k)[0], t, 4)
+    away = (np.abs(t) > 1e-6) & (np.abs(t - T) > 1e-6)
+    assume(away.any())
+    jet, want = _ramp_jets_and_oracle(jnp.asarray(t), jnp.asarray(T), k)
     # Degree-9 polynomial in t/T with T >= 0.2: derivatives up to 4 scale as T^-4 <= 625;
     # float64 evaluation keeps 1e-9 relative.
-    np.testing.assert_allclose(jet, want, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(jet)[away], np.asarray(want)[away], rtol=1e-9,
+                               atol=1e-9)
 
 
 def test_ff_inversion_jets_equal_nested_jvp():
@@ -408,5 +443,9 @@ def test_sampled_data_controller_holds_input():
     u = np.asarray(tr.u)
     k = np.arange(len(u) - 1)
     same = np.all(u[1:] == u[:-1], axis=1)
-    assert np.all(same[(k + 1) % 10 != 0][:1500])
+    sample = (k + 1) % 10 == 0  # u[k + 1] is a new sample's
+    assert np.all(same[~sample])  # held over the whole run
+    # ... and updated at the samples: the references vary with t, so (nearly) every sample's
+    # u is new; a controller that never updated would hold one u throughout.
+    assert (~same[sample]).sum() >= 0.9 * sample.sum()
     assert transitions(tr) == [(qh.LL, qh.TL), (qh.TL, qh.FF)]

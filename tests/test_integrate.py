@@ -159,7 +159,10 @@ def test_jit_equals_eager():
     a = _drop(**args)
     b = _drop(jit=False, **args)
     assert int(a.transitions.count) == int(b.transitions.count) == 1
-    np.testing.assert_allclose(a.xi, b.xi, atol=1e-13)
+    # Eager runs op by op, jit fuses: XLA may contract a·b + c into an FMA in one and not the
+    # other, a last-bit difference per operation. 10 RK4 steps (plus the event) are a few
+    # hundred roundings of values |ξ| <= 2.1, each <= 2.2e-16 · 2.1: well under 1e-13.
+    np.testing.assert_allclose(a.xi, b.xi, rtol=0, atol=1e-13)
 
 
 def test_float32_agrees_with_float64(drop64):
@@ -167,9 +170,14 @@ def test_float32_agrees_with_float64(drop64):
     assert tr.xi.dtype == jnp.float32
     assert int(tr.transitions.count) == 1
     # float32 resolves t ~ 1 s to 6e-8 s; the localisation and 1200 RK4 steps add rounding of
-    # a few ulp each: 1e-5 s and 1e-5 m.
+    # a few ulp each: 1e-5 s and 1e-5 m (positions x, z, θ).
     assert float(tr.transitions.t[0]) == pytest.approx(float(drop64.transitions.t[0]), abs=1e-5)
-    np.testing.assert_allclose(tr.x_com, drop64.x_com, atol=1e-4)
+    pos, vel = [0, 2, 4], [1, 3, 5]
+    np.testing.assert_allclose(tr.x_com[:, pos], drop64.x_com[:, pos], rtol=0, atol=1e-5)
+    # Velocities: after touchdown ẋ decays at λH/m instead of λx/m, so a touchdown δt later
+    # shifts ẋ by (λH − λx)/m · |ẋ| · δt <= 9 s⁻¹ · 0.5 m/s · 1e-5 s = 4.5e-5 m/s; ż and θ̇
+    # are 0 in LL and FF's own rounding is at the positions' scale: 5e-5 m/s (rad/s).
+    np.testing.assert_allclose(tr.x_com[:, vel], drop64.x_com[:, vel], rtol=0, atol=5e-5)
 
 
 def test_no_retrace_when_only_values_change(drop64):
@@ -217,10 +225,46 @@ def test_level_tolerance_decides_ll_or_tl():
 
 
 def test_mirror_contact_is_flagged():
-    tr = _drop(theta0=-0.05, t_final=T)
+    th = 0.05
+    tr = _drop(theta0=-th, t_final=T)
     assert int(tr.status) == qh.Status.MIRROR_CONTACT
-    assert 0.5 < float(tr.t_stop) < 0.8
+    # Closed form: θ = −0.05 stays (F1 = F2, θ̇ = 0), so the vertical thrust is THRUST cos θ and
+    # P1 meets the ground where z = β + ℓ sin(γ + |θ|) (foot height z − ℓ sin(γ − θ) − β = 0):
+    # the level drop's solution with that force and that contact height. The run stops at the
+    # localised contact: 1e-9 s, the event localisation's bound (test_level_drop_...).
+    beta_eff = float(E.beta) + ELL * (math.sin(GAM + th) - math.sin(GAM))
+    t_c, _, _, _ = drop_closed_form(2.0, 0.5, thrust=THRUST * math.cos(th), beta=beta_eff)
+    assert float(tr.t_stop) == pytest.approx(t_c, abs=1e-9)
     assert np.all(np.isfinite(tr.xi))
+
+
+def test_clip_saturates_at_the_rotor_limits():
+    from quadhybrid.integrate import _clip
+
+    f_min, f_max = float(V.f_min), float(V.f_max)
+    u = jnp.asarray([[f_min - 1.0, 5.0], [f_max + 2.0, f_max], [3.0, -7.0]])
+    np.testing.assert_array_equal(_clip(u, P), [[f_min, 5.0], [f_max, f_max], [3.0, f_min]])
+
+
+def test_open_loop_commands_beyond_the_limits_are_clipped_in_the_run():
+    # 15 N per rotor > F_max = m g: the engine applies F_max, so the vehicle climbs with total
+    # thrust 2 m g: z = z0 + v∞ (t − (m/λz)(1 − e^{−λz t/m})), v∞ = (2 m g − m g)/λz (eq. 2).
+    f_max, lam_z = float(V.f_max), float(E.lam_z)
+    up = _drop(thrust=30.0)
+    np.testing.assert_array_equal(np.asarray(up.u), f_max)
+    assert int(up.transitions.count) == 0
+    t = np.asarray(up.t)
+    v_inf = (2 * f_max - M * G) / lam_z
+    want = 2.0 + v_inf * (t - (M / lam_z) * (1 - np.exp(-lam_z * t / M)))
+    # RK4 global error O(dt^4) ~ 1e-13 on this smooth motion (as in the level drop): 1e-10.
+    np.testing.assert_allclose(up.x_com[:, 2], want, rtol=0, atol=1e-10)
+    # −5 N per rotor < F_min = 0: free fall with drag, touching down at the closed form's time
+    # of the drop with zero thrust (1e-9 s: the event localisation's bound).
+    down = _drop(thrust=-10.0)
+    np.testing.assert_array_equal(np.asarray(down.u), float(V.f_min))
+    t_c, _, _, _ = drop_closed_form(2.0, 0.5, thrust=0.0)
+    assert _transitions(down) == [(qh.FF, qh.LL)]
+    assert float(down.transitions.t[0]) == pytest.approx(t_c, abs=1e-9)
 
 
 def test_touch_and_go_is_an_impact_then_lift_off():

@@ -60,21 +60,31 @@ def test_tl_flow_equals_lagrangian_solve(seed):
     np.testing.assert_allclose(got[:, 2], zdot, rtol=1e-12, atol=1e-12)
 
 
+@jax.jit
+def _inversion_b(th, u):
+    """For (N,) θ and (N, 2) u: (F_α, F_θ) (N,) each, the round trip (F1, F2) (N, 2), and
+    G(θ), L(θ) (N, 2, 2) — one compiled program for every example."""
+    fa, ft = jax.vmap(model.virtual_forces, in_axes=(0, 0, None))(th, u, V)
+    back = jax.vmap(model.rotor_forces, in_axes=(0, 0, 0, None))(th, fa, ft, V)
+    G = jax.vmap(model.g_matrix, in_axes=(0, None))(th, V)
+    L = jax.vmap(model.l_matrix, in_axes=(0, None))(th, V)
+    return fa, ft, back, G, L
+
+
 @given(seed=st.integers(0, 2**32 - 1))
 def test_inversion_10_round_trips(seed):
     rng = np.random.default_rng(seed)
     th = rng.uniform(0.05, 1.2, N)  # away from θ = 0, where G(θ) is singular
     u = rng.uniform(0, 15, (N, 2))
-    fa, ft = jax.vmap(model.virtual_forces, in_axes=(0, 0, None))(th, u, V)
-    back = jax.vmap(model.rotor_forces, in_axes=(0, 0, 0, None))(th, fa, ft, V)
+    fa, ft, back, G, L = (np.asarray(a) for a in _inversion_b(jnp.asarray(th), jnp.asarray(u)))
+    assert fa.shape == ft.shape == (N,) and back.shape == (N, 2)
+    assert G.shape == L.shape == (N, 2, 2)
     # Conditioning of G ~ 1/sin θ >= 1/sin 0.05 = 20: 1e-10 absolute in N.
-    np.testing.assert_allclose(np.asarray(back).T if np.ndim(back) == 2 and np.shape(back)[0] == 2
-                               else np.asarray(back), u, atol=1e-10)
-    # And (F_α, F_θ) = L⁻¹ G u, checked with numpy's matrix algebra.
-    for i in range(0, N, 37):
-        G = np.asarray(model.g_matrix(th[i], V))
-        L = np.asarray(model.l_matrix(th[i], V))
-        np.testing.assert_allclose([fa[i], ft[i]], np.linalg.solve(L, G @ u[i]), rtol=1e-10)
+    np.testing.assert_allclose(back, u, rtol=0, atol=1e-10)
+    # And (F_α, F_θ) = L⁻¹ G u, checked with numpy's matrix algebra on the stacked matrices;
+    # L's condition number is O(10) on this range: 1e-10 relative.
+    want = np.linalg.solve(L, (G @ u[:, :, None]))[:, :, 0]
+    np.testing.assert_allclose(np.stack([fa, ft], axis=1), want, rtol=1e-10, atol=1e-12)
 
 
 def test_f_theta_matches_eq11_and_ll_flow():
@@ -95,6 +105,9 @@ def test_ff_flow_eq2(dtype):
     d = np.asarray(jax.jit(qh.flow)(qh.FF, xi, u, p))
     want = [1.0, (11 * math.sin(0.2) - 1.0) / 1.0, -1.0, 11 * math.cos(0.2) - 9.81 + 1.0, 0.5,
             1.0 * 0.5 / 0.5]
+    # The rows subtract O(10) N terms (F cos θ ≈ 10.8, m g = 9.81) to O(1) results: the
+    # absolute rounding is a few ulp of 10, 10·eps = 1.2e-6 (float32), 2.2e-15 (float64);
+    # 1e-5 and 1e-12 leave that margin of ~8 and ~450 ulp.
     tol = 1e-5 if dtype == jnp.float32 else 1e-12
     np.testing.assert_allclose(d, want, rtol=tol, atol=tol)
     assert d.dtype == dtype
@@ -176,11 +189,18 @@ def test_reset_ff_tl_keeps_contact_point_and_com():
     assert float(xi_tl[1]) == pytest.approx(foot_v)
     # Energy change, measured with FF's energy: documented, not assumed to be a loss. Here θ̇
     # jumps from 0.3 to -2.7 rad/s, so the rotational energy Jθ̇²/2 grows by 0.5·0.5·(2.7²−0.3²).
+    # Closed form of the jump (MODEL_NOTES): with s, c = sin, cos(θ+γ), θ̇⁺ = ż/(ℓ c), and the
+    # foot's α̇ = ẋ − ℓ s θ̇ continuous, so ẋ⁺ = ẋ + ℓ s (θ̇⁺ − θ̇⁻); z, ż, θ unchanged, so
+    # ΔE = J(θ̇⁺² − θ̇⁻²)/2 + m(ẋ⁺² − ẋ⁻²)/2.
+    ell, s, c = float(V.ell), math.sin(th + float(V.gamma)), math.cos(th + float(V.gamma))
+    thd1 = -0.8 / (ell * c)
+    xd1 = 0.7 + ell * s * (thd1 - 0.3)
+    assert float(com[1]) == pytest.approx(xd1, rel=1e-12)  # O(1) float64 arithmetic
+    np.testing.assert_allclose(np.asarray(com)[[3, 5]], [-0.8, thd1], rtol=1e-12)
     e0 = _ff_energy(xi_ff, P64)
     e1 = _ff_energy(com, P64)
-    thd1 = float(xi_tl[5])
-    dxd = float(com[1]) ** 2 - 0.7**2
-    want = 0.5 * float(V.J) * (thd1**2 - 0.3**2) + 0.5 * float(V.m) * dxd
+    want = 0.5 * float(V.J) * (thd1**2 - 0.3**2) + 0.5 * float(V.m) * (xd1**2 - 0.7**2)
+    # E ≈ 11 J (m g z dominates) differenced to ΔE ≈ 2 J: 1e-12 of the terms, 1e-9 relative.
     assert float(e1 - e0) == pytest.approx(want, rel=1e-9)
     assert float(e1 - e0) > 0  # this touchdown *gains* FF energy (the paper's reset, MODEL_NOTES)
 
@@ -199,8 +219,11 @@ def test_reset_to_ll_and_to_ff_keep_points():
     np.testing.assert_allclose(xi_ll, [0.5, 0.3, z_ll, 0, 0, 0], atol=1e-14)
     # FF -> LL at θ = 0: α = x + ℓ cos γ, α̇ = ẋ, the impact removes ż (inelastic).
     xi = jnp.asarray([0.1, 0.4, 1.05, -1.0, 0.0, 0.0])
+    # The reset R(*, LL) = (α, α̇, z_landed, 0, 0, 0): z onto β + ℓ sin γ, ż, θ, θ̇ zero.
     ll = qh.reset(qh.FF, qh.LL, xi, jnp.zeros(2), P64)
-    np.testing.assert_allclose(ll[:2], [0.1 + float(V.ell) * math.cos(float(V.gamma)), 0.4])
+    np.testing.assert_allclose(
+        ll, [0.1 + float(V.ell) * math.cos(float(V.gamma)), 0.4, z_ll, 0, 0, 0],
+        rtol=0, atol=1e-14)  # O(1) values: a few ulp
     # LL -> TL identity.
     np.testing.assert_array_equal(qh.reset(qh.LL, qh.TL, ll, jnp.zeros(2), P64), ll)
 
@@ -219,3 +242,47 @@ def test_tl_flow_outside_its_domain_is_taken_at_theta_zero():
         fused = jax.grad(lambda x: jnp.sum(model.flow_fused(qh.FF, x, u, P64)))(xi)
         ff = jax.grad(lambda x: jnp.sum(model.flow_ff(x, u, P64)))(xi)
         np.testing.assert_array_equal(fused, ff)  # the unselected branches add exact zeros
+
+
+# --- Contact switches (signals.contact_mode) against the geometry --------------------------------
+
+def _feet_heights_by_rotation(x_com, beta, ell, gam):
+    """Heights above the ground of P1, P2 from the body-frame feet (∓ℓ cos γ, −ℓ sin γ)
+    (Fig. 1: the gear below the centre of mass, symmetric) rotated by the pitch θ (θ > 0
+    lowers P2, the foot at +x): an independent route to model.foot_heights."""
+    z, th = x_com[:, 2], x_com[:, 4]
+    feet = np.array([[-ell * math.cos(gam), -ell * math.sin(gam)],
+                     [ell * math.cos(gam), -ell * math.sin(gam)]])  # P1, P2 (x, z) in body
+    # rotation of the (x, z) plane by −θ (clockwise for θ > 0): z-row (−sin θ, cos θ)
+    dz = -np.sin(th)[:, None] * feet[None, :, 0] + np.cos(th)[:, None] * feet[None, :, 1]
+    return z[:, None] + dz - beta  # (n, 2): P1, P2
+
+
+def test_contact_mode_counts_the_feet_within_tol():
+    from quadhybrid.signals import contact_mode
+
+    beta, ell, gam = float(P64.env.beta), float(V.ell), float(V.gamma)
+    tol = 1e-3
+    rng = np.random.default_rng(0)
+    n = 512
+    th = rng.choice([0.0, 1e-4, -1e-4, 0.2, -0.2, 0.6], n) * rng.uniform(0.5, 1.0, n)
+    # The lower foot's height: on the ground, within tol, just outside it, or well above.
+    low = rng.choice([0.0, 0.5 * tol, 0.99 * tol, 1.01 * tol, 2 * tol, 0.3], n)
+    z = beta + ell * np.sin(gam + np.abs(th)) + low
+    x = np.stack([rng.normal(size=n), rng.normal(size=n), z, rng.normal(size=n), th,
+                  rng.normal(size=n)], axis=1)
+    h = _feet_heights_by_rotation(x, beta, ell, gam)
+    np.testing.assert_allclose(h.min(axis=1), low, rtol=0, atol=1e-12)  # the geometry above
+    on = (h <= tol).sum(axis=1)
+    want = np.where(on == 2, qh.LL, np.where(on == 1, qh.TL, qh.FF))
+    got = np.asarray(jax.jit(jax.vmap(lambda xx: contact_mode(xx, P64, tol)))(jnp.asarray(x)))
+    np.testing.assert_array_equal(got, want)
+    # Not vacuous: every mode occurs, on both sides of tol (P1 and P2 low: θ < 0 and θ > 0).
+    assert {int(q) for q in want} == {qh.LL, qh.TL, qh.FF}
+    assert ((want == qh.TL) & (th > 0)).any() and ((want == qh.TL) & (th < 0)).any()
+    # Hand cases: landed level -> LL; tilted on P2 -> TL; 1 cm up and level -> FF.
+    hand = jnp.asarray([[0, 0, beta + ell * math.sin(gam), 0, 0, 0],
+                        [0, 0, beta + ell * math.sin(gam + 0.2), 0, 0.2, 0],
+                        [0, 0, beta + ell * math.sin(gam) + 0.01, 0, 0, 0]], jnp.float64)
+    got = [int(contact_mode(xx, P64, tol)) for xx in hand]
+    assert got == [qh.LL, qh.TL, qh.FF]

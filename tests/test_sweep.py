@@ -7,18 +7,23 @@ share the session's persistent compilation cache (see conftest).
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import textwrap
 import time
 
+import jax.numpy as jnp
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from scipy.stats import binomtest
 
 from quadhybrid.config import ConfigError, parse_config
+from quadhybrid.model import FF as FF_
+from quadhybrid.model import LL as LL_
+from quadhybrid.model import TL as TL_
 from quadhybrid.stats import clopper_pearson
 
 SMALL = """
@@ -114,6 +119,28 @@ BAD = [
      "claim.sequential = 'yes': must be true or false"),
     (BASE + "sampling = 'sobol'\n[claim]\nproperty = 'sec6_supervisor'\n",
      "sweep.sampling = 'sobol': must be 'random' in a config with a [claim]"),
+    # JAX's key(seed) keeps 32 bits: 2**32 would run seed 0's streams
+    (BASE + "seed = 4294967296\n", "sweep.seed = 4294967296: must be in [0, 4294967295]"),
+    (BASE + "t_final = 0.01\nhold = 20\n", "sweep.hold = 20: must be <= the run's steps, "
+     "sweep.t_final / sweep.dt = 10"),
+    (BASE + "[tube]\nt_start = 5.0\n", "tube.t_start = 5.0: must be < sweep.t_final = 2.0"),
+    (BASE + "[design]\ntheta_on = -1.0\n", "design.theta_on = -1.0: must be > 0"),
+    (BASE + "[design]\nt_ramp = 0.0\n", "design.t_ramp = 0.0: must be > 0"),
+    (BASE + "[design]\ntheta_off = 0.25\n",
+     "design.theta_off = 0.25: must be < design.theta_on = 0.2"),
+    (BASE + "[design]\ntheta_on = 0.35\n", "design.theta_on = 0.35: must be < design.theta_bar"),
+    # β̄ + ℓ sin γ = 1.02 + 0.3046 sin 10° = 1.0729 m
+    ('[sweep]\nmaneuver = "landing"\nruns = 10\n[initial]\nheight = 0.5\n',
+     "initial.height = 0.5: must be above the landed height 1.073 m"),
+    ('[sweep]\nmaneuver = "landing"\nruns = 10\n[initial]\nheight = 1.2\n'
+     "[uncertainty]\nbeta = { values = [1.0, 1.2] }\n",
+     "initial.height = 1.2: must be above the landed height 1.253 m (ground up to β = 1.2 m"),
+    (BASE + "[uncertainty]\nbeta = { dist = 'truncnormal', mean = 5.0, std = 0.01, low = 0.97, "
+     "high = 1.02 }\n", "uncertainty.beta: [low, high] = [0.97, 1.02] lies 398 std from mean"),
+    (BASE + "[uncertainty]\nlam_h = { values = [6.0, 8.0, 6.0] }\n",
+     "uncertainty.lam_h.values[2] = 6.0: repeats an earlier value"),
+    (BASE + "[uncertainty]\nlam_h = { linspace = [6.0, 6.0, 3] }\n",
+     "uncertainty.lam_h.linspace = [6.0, 6.0, 3]: repeats one value"),
 ]
 
 
@@ -122,6 +149,45 @@ def test_bad_configs_name_the_key_and_value(text, needle):
     with pytest.raises(ConfigError) as e:
         parse_config(text)
     assert needle in str(e.value)
+
+
+def test_command_line_overrides_are_written_into_the_config_text():
+    cfg = parse_config(textwrap.dedent(SMALL.format(chunk=16)))
+    over = cfg.with_overrides(runs=4, seed=7, precision="float64")
+    # The rewritten text, read on its own, is the overridden config (what config.toml holds).
+    again = parse_config(over.source)
+    assert again.digest() == over.digest() == cfg.replace(runs=4, seed=7,
+                                                          precision="float64").digest()
+    assert (again.runs, again.seed, again.precision, again.chunk) == (4, 7, "float64", 16)
+    assert "runs = 4  # set on the command line (--runs)" in over.source
+    for kw, needle in ((dict(seed=-1), "--seed = -1: must be >= 0"),
+                       (dict(runs=0), "--runs = 0: must be > 0"),
+                       (dict(seed=2**32), "--seed = 4294967296: must be <= 4294967295")):
+        with pytest.raises(ConfigError, match=re.escape(needle)):
+            cfg.with_overrides(**kw)
+
+
+@pytest.mark.parametrize("mean,std,low,high", [
+    (1.0, 0.01, 0.97, 1.02),    # straddling the mean (the quickstart's β)
+    (1.0, 0.01, 1.05, 1.06),    # an upper tail, 5-6 std out
+    (1.0, 0.01, 1.075, 1.079),  # 7.5-7.9 std: there Φ rounds to 1 - 3e-14 in float64
+    (1.0, 0.01, 0.92, 0.925),   # a lower tail
+])
+def test_truncnormal_inverse_cdf_matches_scipy(mean, std, low, high):
+    # A second method: scipy's truncnorm.ppf (which handles either tail in log space).
+    from scipy.stats import truncnorm
+
+    from quadhybrid.config import Axis
+    from quadhybrid.sweep import _transform
+
+    u = np.linspace(0.001, 0.999, 41)
+    got = np.asarray(_transform(Axis("beta", "dist", dist="truncnormal",
+                                     args=(mean, std, low, high)), jnp.asarray(u)))
+    want = truncnorm.ppf(u, (low - mean) / std, (high - mean) / std, loc=mean, scale=std)
+    # float64 on both sides; the inverse CDF's conditioning in the tails, a few ulp of Φ's
+    # values around 1e-14 relative to the interval width: 1e-9 of the 5 mm width.
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * (high - low))
+    assert np.all(np.diff(got) > 0)  # increasing in u (QMC strata keep their order)
 
 
 def test_bad_config_cli_exit_2_nothing_written(tmp_path):
@@ -168,6 +234,58 @@ def test_clopper_pearson_coverage_on_synthetic_bernoulli():
         ks = rng.binomial(n, p, size=4000)
         cover = np.mean([lo <= p <= hi for lo, hi in (clopper_pearson(int(k), n) for k in ks)])
         assert cover >= 0.94, (p, n, cover)
+
+
+# --- Transition analysis (sweep.analyse_transitions): buffers built by hand --------------------
+
+def _analyse(maneuver, pairs, count=None, size=None):
+    """analyse_transitions on a buffer of `size` slots holding `pairs` at times 0.1, 0.2, ...;
+    `count` the engine's total (> len(pairs) when the buffer overflowed)."""
+    from quadhybrid.sweep import analyse_transitions
+
+    size = len(pairs) if size is None else size
+    t = np.full(size, np.nan)
+    q = np.full((2, size), -1)
+    t[:len(pairs)] = 0.1 * np.arange(1, len(pairs) + 1)
+    if pairs:
+        q[:, :len(pairs)] = np.asarray(pairs).T
+    return analyse_transitions(maneuver, t, q[0], q[1], len(pairs) if count is None else count)
+
+
+def test_analyse_transitions_counts_what_the_intended_sequence_leaves():
+    # The definition: a transition is spurious unless it is the next one of an intended
+    # sequence (take-off: LL>TL, TL>FF; landing: FF>TL, TL>LL or FF>LL), matched in order,
+    # keeping the intended sequence that leaves the fewest spurious (then fewest missing).
+    assert _analyse("takeoff", [(LL_, TL_), (TL_, FF_)]) == ("LL>TL>FF", 0, np.inf, "")
+    # A bounce back to LL during the tilt: TL>LL and the second LL>TL are extra (2, first at
+    # the bounce, 0.2 s); the intended pair is still found around them.
+    seq, spur, t1, kinds = _analyse("takeoff", [(LL_, TL_), (TL_, LL_), (LL_, TL_), (TL_, FF_)])
+    assert (seq, spur, kinds) == ("LL>TL>LL>TL>FF", 2, "TL>LL;LL>TL")
+    assert t1 == pytest.approx(0.2)
+    # Landing: straight into LL is an intended sequence of its own, no spurious transition.
+    assert _analyse("landing", [(FF_, LL_)])[:2] == ("FF>LL", 0)
+    assert _analyse("landing", [(FF_, TL_), (TL_, LL_)])[:2] == ("FF>TL>LL", 0)
+    # A touch-and-go then a level landing: against FF>TL>LL, TL>FF and FF>LL are extra (2,
+    # TL>LL missing); against FF>LL, FF>TL and TL>FF are (2, none missing): the latter kept.
+    seq, spur, t1, kinds = _analyse("landing", [(FF_, TL_), (TL_, FF_), (FF_, LL_)])
+    assert (seq, spur, kinds) == ("FF>TL>FF>LL", 2, "FF>TL;TL>FF")
+    assert t1 == pytest.approx(0.1)
+    # Nothing happened: no sequence, nothing spurious.
+    assert _analyse("takeoff", []) == ("", 0, np.inf, "")
+
+
+def test_analyse_transitions_counts_an_overflow_as_spurious_and_marks_it():
+    # The engine counts every transition but keeps only the buffer's: the ones past it are
+    # unknown, so each counts as spurious and the sequence ends in ">...".
+    pairs = [(LL_, TL_), (TL_, LL_), (LL_, TL_), (TL_, LL_)]
+    seq, spur, t1, kinds = _analyse("takeoff", pairs, count=7)
+    # kept: LL>TL intended, then TL>LL, LL>TL, TL>LL spurious (3); 7 − 4 = 3 beyond the buffer
+    assert (seq, spur, kinds) == ("LL>TL>LL>TL>LL>...", 3 + 3, "TL>LL;LL>TL;TL>LL")
+    assert t1 == pytest.approx(0.2)
+    # A buffer exactly full is not an overflow.
+    assert _analyse("takeoff", pairs, count=4)[:2] == ("LL>TL>LL>TL>LL", 3)
+    # The buffer's unused slots (count < size) are not read.
+    assert _analyse("takeoff", [(LL_, TL_), (TL_, FF_)], size=6) == ("LL>TL>FF", 0, np.inf, "")
 
 
 # --- Determinism, resume, replay, several processes ------------------------------------------
@@ -525,6 +643,41 @@ def test_replay_reproduces_metrics_bit_for_bit(reference_sweep, tmp_path, cache_
     assert fig.stat().st_size > 10_000
 
 
+def test_a_sweep_with_overrides_replays_and_reports_as_swept(reference_sweep, tmp_path,
+                                                            cache_env):
+    # --runs 4 on SMALL (2 noise cells): 8 runs; the same compiled programs as the reference's.
+    out = tmp_path / "over"
+    env = dict(cache_env, QUADHYBRID_CPU_DEVICES="1")
+    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
+            "--runs", "4", env=env)
+    assert r.returncode == 0, r.stderr
+    assert parse_config((out / "config.toml").read_text()).runs == 4
+    assert len(dataset(out)["run"]) == 8
+    # Run 6 is cell 1's third run: it exists in this sweep, and replays bit for bit.
+    r = cli("replay", str(out), "--run", "6", env=cache_env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "run 6 (cell 1)" in r.stdout and "identical to the stored ones" in r.stdout
+    before = json.loads((out / "summary.json").read_text())
+    r = cli("report", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    after = json.loads((out / "summary.json").read_text())
+    assert after["runs"] == 8 and after["runs_per_cell"] == 4 and after == before
+
+
+def test_report_refuses_a_sweep_with_chunks_missing(reference_sweep, tmp_path, cache_env):
+    # SMALL with chunk 16: 48 runs, 3 chunks; process 0 of 2 runs chunks 0 and 2 only.
+    out = tmp_path / "half"
+    env = dict(cache_env, QUADHYBRID_CPU_DEVICES="1")
+    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
+            "--num-processes", "2", "--process-id", "0", env=env)
+    assert r.returncode == 0, r.stderr
+    assert "other chunks are still missing" in r.stdout
+    r = cli("report", str(out), env=cache_env)
+    assert r.returncode == 2
+    assert "holds 2 of the sweep's 3 chunks" in r.stderr
+    assert not (out / "report.md").exists() and not (out / "summary.json").exists()
+
+
 # --- Physics sanity across a sweep ------------------------------------------------------------
 
 def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
@@ -547,8 +700,12 @@ def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
     assert s["overall"]["violation"]["k"] == 0 and s["overall"]["spurious"]["k"] == 0
     # Zero failures in 16: the reported upper bound is 1 − 0.025^(1/16).
     assert s["overall"]["violation"]["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 16))
-    # The inversion is exact on the nominal plant: errors at round-off, whatever β is.
-    assert np.nanmax(np.asarray(d["err_x"], float)) < 1e-6
+    # The inversion is exact on the nominal plant: the tube errors of x, z and θ are the
+    # integrator's, whatever β is. At dt = 1 ms they are < 1e-9
+    # (test_control.test_inversions_exact_on_nominal_plant); RK4's O(dt⁴) error is 16× that
+    # at this dt = 2 ms: 1e-8 (a wrong inversion or drag model errs by mm or more).
+    for col in ("err_x", "err_z", "err_theta"):
+        assert np.nanmax(np.asarray(d[col], float)) < 1e-8, col
 
 
 @pytest.mark.parametrize("path", sorted(
@@ -584,10 +741,15 @@ def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
     # |n| <= σ1 < σ2 (cells 0, 1): the TL law is never used in FF (Sec. VI), no violation.
     assert tl_ff[:2].sum() == 0 and fail[0]["k"] == fail[1]["k"] == 0
     # A monotone trend within the intervals: no cell's rate falls below an earlier cell's
-    # lower confidence bound as the noise grows.
-    for a, b in zip(fail, fail[1:]):
-        assert b["ci_high"] >= a["ci_low"]
+    # lower (95 %) confidence bound as the noise grows.
+    def monotone(cells):
+        return all(b["p"] >= a["ci_low"] for j, b in enumerate(cells) for a in cells[:j])
+
+    assert monotone(fail), [(c["k"], c["n"], c["ci_low"]) for c in fail]
     assert fail[-1]["k"] > 0  # far beyond σ2 (6 N) the guarantee is broken
+    # Not vacuous: the same cells in the opposite order (rate 0 after a cell with k > 0, whose
+    # lower bound is > 0) break it.
+    assert not monotone(fail[::-1])
 
 
 # --- Claim sweeps (the statistical form of tests/test_claims.py) ------------------------------
