@@ -36,7 +36,7 @@ from ._pytree import pytree_dataclass
 from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion, polynomial_jet,
                         ramp_jet, robustness_margins, smoothstep, tl_alpha_acc, tl_inversion,
                         tl_theta_only_inversion)
-from .model import FF, TL, rotor_forces
+from .model import FF, TL, contact_coordinates, contact_height, rotor_forces, tl_state, to_com
 from .params import Params
 from .signals import Controller
 
@@ -95,13 +95,6 @@ class FFGains:
 def _sat(s):
     """The saturation σ of eq. (17): clip to [−1, 1]."""
     return jnp.clip(s, -1.0, 1.0)
-
-
-def contact_coordinates(x_com, params: Params):
-    """(α, α̇) of the foot P2 from the centre-of-mass state (eq. 1)."""
-    v = params.vehicle
-    x, xd, _, _, th, thd = x_com
-    return x + v.ell * trig.cos(th + v.gamma), xd - v.ell * trig.sin(th + v.gamma) * thd
 
 
 def tl_theta_law(x_com, ref: TLRef, f_sum, gains: TLGains, params: Params):
@@ -174,12 +167,8 @@ def _ff_anchor(t, x_com, az, t_fade, params):
 
 def _com_of_tl_ref(ref: TLRef, params: Params):
     """The centre-of-mass state of a TL reference (eq. 1; z on the true ground, for plots)."""
-    v = params.vehicle
-    a, ad = ref.alpha[0], ref.alpha[1]
-    th, thd = ref.theta[0], ref.theta[1]
-    c, s = trig.cos(th + v.gamma), trig.sin(th + v.gamma)
-    return jnp.stack([a - v.ell * c, ad + v.ell * s * thd, params.env.beta + v.ell * s,
-                      v.ell * c * thd, th, thd])
+    return to_com(TL, tl_state(ref.alpha[0], ref.alpha[1], ref.theta[0], ref.theta[1], params),
+                  params)
 
 
 def _where_some(pred_b, fn, otherwise):
@@ -612,8 +601,7 @@ def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05,
 
 def contact_height_nominal(theta, params: Params):
     """β̄ + ℓ sin(θ + γ): the contact height the controller must assume (β <= β̄)."""
-    v = params.vehicle
-    return params.nominal.beta_bar + v.ell * trig.sin(theta + v.gamma)
+    return contact_height(theta, params, params.nominal.beta_bar)
 
 
 @jax.jit

@@ -63,8 +63,8 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import model, trig
-from .model import FF, LL, TL, contact_height, flow_ff, foot_heights, force_z, theta_max, \
-    tl_accelerations, to_com, torque_contact
+from .model import (FF, LL, TL, contact_height, flow_ff, foot_heights, force_z, theta_max,
+                    tl_accelerations, tl_state, to_com, torque_contact)
 from .model import flow_fused as flow
 from .model import reset_fused as reset
 from .params import Params
@@ -245,10 +245,8 @@ def by_law(controller, cstate, live, fn, *args):
 
 def _project(mode, xi, params):
     """Put (z, ż) back on the contact constraint in TL and LL (removes RK4 drift)."""
-    v = params.vehicle
     th, thd = xi[4], xi[5]
-    tl = xi.at[2].set(contact_height(th, params)).at[3].set(
-        v.ell * trig.cos(th + v.gamma) * thd)
+    tl = tl_state(xi[0], xi[1], th, thd, params)
     ll = xi.at[2].set(contact_height(jnp.zeros_like(th), params)).at[3:].set(0.0)
     return jnp.where(mode == TL, tl, jnp.where(mode == LL, ll, xi))
 

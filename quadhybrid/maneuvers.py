@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import trig
-from .model import (FF, TL, f_theta_tl, force_z, h_alpha, h_theta, rotor_forces, torque_contact,
-                    virtual_forces)
+from .model import (FF, TL, contact_height, f_theta_tl, force_z, h_alpha, h_theta, rotor_forces,
+                    torque_contact, virtual_forces)
 from .params import Params
 
 __all__ = [
@@ -220,7 +220,7 @@ def robustness_margins(mode, theta, u, z, eps, params: Params):
     fz = jax.vmap(force_z, in_axes=(0, 0, None))(th_c, u_c, params)
     ft = jax.vmap(torque_contact, in_axes=(0, 0, None))(th_c, u_c, params)
     beta_hi = nom.beta_bar
-    clearance = (z - eps_z) - (beta_hi + v.ell * trig.sin(th_c + v.gamma))
+    clearance = (z - eps_z) - contact_height(th_c, params, beta_hi)
     out = {
         "f_min": jnp.min(u) - eps_f - v.f_min,
         "f_max": v.f_max - (jnp.max(u) + eps_f),

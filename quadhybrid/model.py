@@ -22,7 +22,7 @@ __all__ = [
     "force_z", "torque_contact", "h_alpha", "h_theta", "g_matrix", "l_matrix",
     "virtual_forces", "rotor_forces", "f_theta_tl",
     "flow", "flow_ff", "flow_tl", "flow_ll", "flow_fused", "guard", "reset", "reset_fused",
-    "to_com",
+    "to_com", "contact_coordinates", "tl_state",
     "contact_height", "foot_heights", "theta_max",
 ]
 
@@ -179,10 +179,20 @@ def flow_fused(mode, xi, u, params: Params):
 
 # --- Geometry -------------------------------------------------------------------------------
 
-def contact_height(theta, params: Params):
-    """Height β + ℓ sin(θ + γ) of the centre of mass with P2 on the ground [m] (Sec. II-A.2)."""
+def contact_height(theta, params: Params, beta=None):
+    """Height β + ℓ sin(θ + γ) of the centre of mass with P2 on the ground [m] (Sec. II-A.2);
+    beta [m] the ground's height (default the true one, params.env.beta)."""
     v = params.vehicle
-    return params.env.beta + v.ell * trig.sin(theta + v.gamma)
+    beta = params.env.beta if beta is None else beta
+    return beta + v.ell * trig.sin(theta + v.gamma)
+
+
+def tl_state(alpha, alpha_dot, theta, theta_dot, params: Params, beta=None):
+    """The TL state ξ = (α, α̇, z, ż, θ, θ̇) (6,) with z, ż on the contact constraint:
+    z = β + ℓ sin(θ+γ), ż = ℓ cos(θ+γ) θ̇ (Sec. II-A.2); beta as in `contact_height`."""
+    v = params.vehicle
+    zd = v.ell * trig.cos(theta + v.gamma) * theta_dot
+    return jnp.stack([alpha, alpha_dot, contact_height(theta, params, beta), zd, theta, theta_dot])
 
 
 def foot_heights(xi_ff, params: Params):
@@ -214,11 +224,12 @@ def to_com(mode, xi, params: Params):
     return jnp.where(mode == FF, xi, contact)
 
 
-def _to_contact(xi_ff, params: Params):
-    """(α, α̇) of P2 from an FF state, eq. (1) and its derivative."""
+def contact_coordinates(x_com, params: Params):
+    """(α, α̇) [m, m/s] of the foot P2 from a centre-of-mass state (x, ẋ, z, ż, θ, θ̇)."""
     v = params.vehicle
-    x, xd, _, _, th, thd = xi_ff
-    return x + v.ell * trig.cos(th + v.gamma), xd - v.ell * trig.sin(th + v.gamma) * thd
+    x, xd, _, _, th, thd = x_com
+    return (x + v.ell * trig.cos(th + v.gamma),              # eq. (1)
+            xd - v.ell * trig.sin(th + v.gamma) * thd)
 
 
 # --- Guards G(q1, q2) (Sec. II-B.5, read as in MODEL_NOTES) --------------------------------
@@ -285,7 +296,7 @@ def _r_to_ll(xi, u, params):
 
 
 def _r_ff_ll(xi, u, params):
-    a, ad = _to_contact(xi, params)
+    a, ad = contact_coordinates(xi, params)
     return _r_to_ll(xi.at[0].set(a).at[1].set(ad), u, params)
 
 
@@ -294,7 +305,7 @@ def _r_ff_tl(xi, u, params):
     # z projected on the contact constraint (it differs by the localisation error only).
     v = params.vehicle
     _, _, _, zd, th, _ = xi
-    a, ad = _to_contact(xi, params)
+    a, ad = contact_coordinates(xi, params)
     thd = zd / (v.ell * trig.cos(_safe_tl_angle(th, v) + v.gamma))
     return jnp.stack([a, ad, contact_height(th, params), zd, th, thd])
 
