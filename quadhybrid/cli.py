@@ -360,15 +360,20 @@ def _cmd_report(args) -> int:
     _setup_jax("float64")
     import os
 
-    from . import report, runner
+    from . import claims, report, runner
 
     cfg = runner.load_output_config(args.dir)
     n_chunks = math.ceil(cfg.total_runs / cfg.chunk)
     have = sum(os.path.exists(runner.part_path(args.dir, c)) for c in range(n_chunks))
-    if have < n_chunks:
+    stopped = (have < n_chunks and bool(cfg.claim) and os.path.exists(
+        os.path.join(args.dir, "claim.json")) and claims.claim_rule(cfg)["sequential"])
+    if have < n_chunks and not stopped:
         raise UsageError(f"{args.dir!r} holds {have} of the sweep's {n_chunks} chunks: a report "
                          "of part of a sweep would read as the whole; finish the sweep first "
                          "(rerun it on the directory, or let every process finish)")
+    if stopped:
+        print(f"note: a sequential claim sweep that stopped after {have} of {n_chunks} chunks "
+              "(its verdict: claim.json); the report covers the runs it ran", file=sys.stderr)
     summary = report.write_report(cfg, args.dir, runner.read_dataset(args.dir))
     print(report.summary_table(summary))
     print(f"report: {args.dir}/report.md")

@@ -127,6 +127,7 @@ class SweepConfig:
     def normalized(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("source")
+        d["results_version"] = RESULTS_VERSION
         return d
 
     def digest(self) -> str:
@@ -265,7 +266,15 @@ def _axis(name, value) -> Axis:
                "{dist=...}")
 
 
-SEED_MAX = 2**32 - 1  #: the largest seed: JAX's key(seed) keeps 32 bits, larger ones alias
+#: Raised whenever a change of the model, the engine or the controllers changes what a config's
+#: runs give. It is part of every digest (`SweepConfig.normalized`), so a directory swept
+#: before such a change is refused ("a different config") instead of resumed with its old
+#: chunks pooled with new ones. 2: the take-off's (α, θ) anchor (session 11).
+RESULTS_VERSION = 2
+
+#: The largest seed. Sweeps run with JAX's 64-bit mode, where key(seed) takes 64 bits; without
+#: it JAX keeps 32 (key(2**32) is key(0)), so a seed is held to 32 bits everywhere.
+SEED_MAX = 2**32 - 1
 
 
 def _check_sweep_numbers(cfg: "SweepConfig"):
@@ -276,8 +285,7 @@ def _check_sweep_numbers(cfg: "SweepConfig"):
     if cfg.runs < 1:
         raise _err("sweep.runs", cfg.runs, "must be >= 1")
     if not 0 <= cfg.seed <= SEED_MAX:
-        raise _err("sweep.seed", cfg.seed, f"must be in [0, {SEED_MAX}] (a 32-bit PRNG seed: "
-                   "larger ones would give the streams of smaller ones)")
+        raise _err("sweep.seed", cfg.seed, f"must be in [0, {SEED_MAX}] (a 32-bit PRNG seed)")
     if cfg.hold > round(cfg.t_final / cfg.dt):
         raise _err("sweep.hold", cfg.hold, f"must be <= the run's steps, sweep.t_final / "
                    f"sweep.dt = {round(cfg.t_final / cfg.dt)} (the controller would never act)")
@@ -311,22 +319,33 @@ def _check_design(design_cls, given: dict) -> None:
                               "take over)")
 
 
+def _axis_range(a: Axis) -> tuple:
+    """(lowest, highest) value an axis can give; a normal one counted to 6 std."""
+    if a.kind in ("fixed", "grid"):
+        return min(a.values), max(a.values)
+    if a.dist == "normal":
+        mean, std = a.args
+        return mean - 6 * std, mean + 6 * std
+    return a.args[-2], a.args[-1]  # uniform, truncnormal: (low, high)
+
+
 def _check_hover_height(height, axes, vehicle: dict, nominal: dict) -> None:
-    """A landing starts in FF: above the highest ground it may meet (β̄, or the β axis's
-    upper end if higher) plus the landed height of the centre of mass, ℓ sin γ."""
+    """A landing starts in FF with both feet above the highest ground it may meet: the
+    lowest start (initial.height plus init_z's lowest value) above β̄, or the β axis's upper
+    end if higher, plus the lower foot's depth ℓ sin(γ + |θ0|) at the largest initial tilt."""
     from .params import PAPER_NOMINAL, PAPER_VEHICLE
 
     v = PAPER_VEHICLE | vehicle
-    beta_hi = (PAPER_NOMINAL | nominal)["beta_bar"]
-    a = next(a for a in axes if a.name == "beta")
-    if a.kind in ("fixed", "grid"):
-        beta_hi = max(beta_hi, max(a.values))
-    elif a.dist in ("uniform", "truncnormal"):
-        beta_hi = max(beta_hi, a.args[-1])
-    floor = beta_hi + v["ell"] * math.sin(v["gamma"])
-    if not height > floor:
+    rng = {a.name: _axis_range(a) for a in axes}
+    beta_hi = max((PAPER_NOMINAL | nominal)["beta_bar"], rng["beta"][1])
+    tilt = max(abs(t) for t in rng["init_theta"])
+    dz = rng["init_z"][0]
+    floor = beta_hi + v["ell"] * math.sin(v["gamma"] + tilt)
+    if not height + dz > floor:
+        start = f"initial.height + init_z = {height:g} + ({dz:g}) m" if dz else "it"
         raise _err("initial.height", height, f"must be above the landed height {floor:.4g} m "
-                   f"(ground up to β = {beta_hi:g} m, plus ℓ sin γ)")
+                   f"(ground up to β = {beta_hi:g} m, plus ℓ sin(γ + {tilt:g} rad)); {start} "
+                   "is not")
 
 
 def _set_sweep_keys(text: str, values: dict) -> str:

@@ -136,11 +136,11 @@ def _markdown(cfg, summary, figures) -> str:
         "", "## Worst runs", "",
         "By normalized tube error max_i |e_i|/tol_i (replay with `quadhybrid replay DIR --run K`): "
         + (", ".join(str(r) for r in summary["worst_runs_by_tube_error"]) or "none") + "."]
-    if summary["abnormal_runs"]:
-        k, shown = summary["overall"]["abnormal"]["k"], summary["abnormal_runs"]
-        out.append(f"Abnormal runs: {k} in all" + (f"; the first {len(shown)}" if k > len(shown)
-                                                  else "") + ": " + ", ".join(map(str, shown))
-                   + ".")
+    k, shown = summary["overall"]["abnormal"]["k"], summary["abnormal_runs"]
+    if k:
+        first = (f"; the first {len(shown)}" if k > len(shown) else "") + ": " + ", ".join(
+            map(str, shown)) if shown else ""
+        out.append(f"Abnormal runs: {k} in all{first}.")
     q = summary["tube_error_quantiles"]
     out += ["", "Normalized tube error quantiles (finished runs): " + ", ".join(
         f"p{k} = {v:.3f}" for k, v in q.items()) + "."]

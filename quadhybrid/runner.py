@@ -115,6 +115,10 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
     """
     if not out_dir:
         raise ConfigError("--out '': must name a directory")
+    if not cfg.source or parse_config(cfg.source).digest() != cfg.digest():
+        raise ConfigError("this config's TOML text (the directory's config.toml) does not hold "
+                          "its values: set [sweep] keys with SweepConfig.with_overrides, not "
+                          "replace, so that report and replay read the sweep it holds")
     manifest = os.path.join(out_dir, "manifest.json")
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise ConfigError(f"--out {out_dir!r} exists and is not a directory")

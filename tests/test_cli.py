@@ -40,7 +40,7 @@ def test_simulate_drop_prints_transitions():
     (("simulate", "fly"), "invalid choice"),
     (("simulate", "takeoff", "--hold", "0"), "--hold must be >= 1, got '0'"),
     (("simulate", "takeoff", "--seed", "-1"), "--seed must be in [0, 4294967295]"),
-    # JAX keeps 32 bits of a seed: 2**32 would silently run seed 0's noise
+    # seeds are held to 32 bits (without 64-bit mode JAX keeps only those: 2**32 is key(0))
     (("simulate", "landing", "--seed", str(2**32)), "--seed must be in [0, 4294967295]"),
     (("simulate", "drop", "--thrust", "4"), "--thrust 4.0: each rotor's force, 19.62 N, must "
                                             "be in [F_min, F_max] = [0, 9.81] N"),

@@ -119,7 +119,7 @@ BAD = [
      "claim.sequential = 'yes': must be true or false"),
     (BASE + "sampling = 'sobol'\n[claim]\nproperty = 'sec6_supervisor'\n",
      "sweep.sampling = 'sobol': must be 'random' in a config with a [claim]"),
-    # JAX's key(seed) keeps 32 bits: 2**32 would run seed 0's streams
+    # seeds are held to 32 bits (without 64-bit mode JAX keeps only those: 2**32 is key(0))
     (BASE + "seed = 4294967296\n", "sweep.seed = 4294967296: must be in [0, 4294967295]"),
     (BASE + "t_final = 0.01\nhold = 20\n", "sweep.hold = 20: must be <= the run's steps, "
      "sweep.t_final / sweep.dt = 10"),
@@ -135,6 +135,14 @@ BAD = [
     ('[sweep]\nmaneuver = "landing"\nruns = 10\n[initial]\nheight = 1.2\n'
      "[uncertainty]\nbeta = { values = [1.0, 1.2] }\n",
      "initial.height = 1.2: must be above the landed height 1.253 m (ground up to β = 1.2 m"),
+    # 1.1 − 0.5 m starts below the ground; tilted by 0.5 rad the lower foot reaches
+    # β̄ + ℓ sin(γ + 0.5) = 1.02 + 0.3046 sin(0.6745) = 1.2099 m
+    ('[sweep]\nmaneuver = "landing"\nruns = 10\n[initial]\nheight = 1.1\n'
+     "[uncertainty]\ninit_z = { dist = 'uniform', low = -0.5, high = 0.0 }\n",
+     "initial.height + init_z = 1.1 + (-0.5) m is not"),
+    ('[sweep]\nmaneuver = "landing"\nruns = 10\n[initial]\nheight = 1.1\n'
+     "[uncertainty]\ninit_theta = { values = [-0.5, 0.1] }\n",
+     "initial.height = 1.1: must be above the landed height 1.21 m"),
     (BASE + "[uncertainty]\nbeta = { dist = 'truncnormal', mean = 5.0, std = 0.01, low = 0.97, "
      "high = 1.02 }\n", "uncertainty.beta: [low, high] = [0.97, 1.02] lies 398 std from mean"),
     (BASE + "[uncertainty]\nlam_h = { values = [6.0, 8.0, 6.0] }\n",
@@ -149,6 +157,35 @@ def test_bad_configs_name_the_key_and_value(text, needle):
     with pytest.raises(ConfigError) as e:
         parse_config(text)
     assert needle in str(e.value)
+
+
+def test_a_directory_swept_before_a_results_change_is_not_resumed(tmp_path, monkeypatch):
+    # The digest holds config.RESULTS_VERSION: after a change of what runs give, the old
+    # directory is "a different config" (refused, or discarded with --force), never resumed.
+    from quadhybrid import config, runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    out = str(tmp_path / "out")
+    runner.prepare_output(out, cfg)
+    old = cfg.digest()
+    monkeypatch.setattr(config, "RESULTS_VERSION", config.RESULTS_VERSION + 1)
+    assert cfg.digest() != old
+    with pytest.raises(ConfigError, match="holds results of a different config"):
+        runner.prepare_output(out, cfg)
+
+
+def test_a_config_whose_text_does_not_hold_its_values_is_not_swept(tmp_path):
+    # replace() leaves the TOML text as it was: its directory's config.toml would describe
+    # another sweep, so nothing is created (with_overrides writes the values into the text).
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    with pytest.raises(ConfigError, match="does not hold its values"):
+        runner.prepare_output(str(out), cfg.replace(runs=3))
+    assert not out.exists()
+    runner.prepare_output(str(out), cfg.with_overrides(runs=3))
+    assert parse_config((out / "config.toml").read_text()).runs == 3
 
 
 def test_command_line_overrides_are_written_into_the_config_text():
@@ -768,6 +805,11 @@ def test_sequential_claim_sweep_stops_when_the_bound_is_reached(reference_sweep,
     assert (res["verdict"], res["runs"], res["violations"]) == ("holds", 16, 0)
     assert res["bound"] == pytest.approx(1 - 0.05 ** (1 / 16))
     assert len(os.listdir(out / "parts")) == 1
+    # Its report covers the 16 runs it ran (a stopped sequential sweep is whole as it is).
+    r = cli("report", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert "stopped after 1 of 3 chunks" in r.stderr
+    assert json.loads((out / "summary.json").read_text())["runs"] == 16
 
 
 def test_sequential_claim_sweep_stops_at_a_counterexample(reference_sweep, tmp_path,
