@@ -363,8 +363,7 @@ def _cmd_report(args) -> int:
     from . import claims, report, runner
 
     cfg = runner.load_output_config(args.dir)
-    n_chunks = math.ceil(cfg.total_runs / cfg.chunk)
-    have = sum(os.path.exists(runner.part_path(args.dir, c)) for c in range(n_chunks))
+    have, n_chunks = runner.chunks_present(args.dir, cfg)
     stopped = (have < n_chunks and bool(cfg.claim) and os.path.exists(
         os.path.join(args.dir, "claim.json")) and claims.claim_rule(cfg)["sequential"])
     if have < n_chunks and not stopped:

@@ -156,10 +156,9 @@ class SweepConfig:
                 _number(f"--{k}", v, positive=k != "seed", nonneg=True, integer=True)
                 if k == "seed" and v > SEED_MAX:
                     raise _err("--seed", v, f"must be <= {SEED_MAX} (a 32-bit PRNG seed)")
-        text = _set_sweep_keys(self.source, kw)
         want = dataclasses.replace(self, **kw)
-        _check_sweep_numbers(want)
-        got = parse_config(text, "the config with the command line's values")
+        got = parse_config(_set_sweep_keys(self.source, kw),
+                           "the config with the command line's values")  # checks it all
         if got.normalized() != want.normalized():  # a layout _set_sweep_keys does not handle
             raise ConfigError(f"cannot write {', '.join('--' + k for k in kw)} into this "
                               "config's text; set them in the file instead")

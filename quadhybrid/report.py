@@ -138,9 +138,9 @@ def _markdown(cfg, summary, figures) -> str:
         + (", ".join(str(r) for r in summary["worst_runs_by_tube_error"]) or "none") + "."]
     k, shown = summary["overall"]["abnormal"]["k"], summary["abnormal_runs"]
     if k:
-        first = (f"; the first {len(shown)}" if k > len(shown) else "") + ": " + ", ".join(
-            map(str, shown)) if shown else ""
-        out.append(f"Abnormal runs: {k} in all{first}.")
+        listed = ", ".join(map(str, shown))
+        some = f"; the first {len(shown)}" if k > len(shown) else ""
+        out.append(f"Abnormal runs: {k} in all" + (f"{some}: {listed}" if shown else "") + ".")
     q = summary["tube_error_quantiles"]
     out += ["", "Normalized tube error quantiles (finished runs): " + ", ".join(
         f"p{k} = {v:.3f}" for k, v in q.items()) + "."]

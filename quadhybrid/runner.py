@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from .config import AXES, ConfigError, SweepConfig, _decode, parse_config
+from .config import AXES, ConfigError, SweepConfig, load_config, parse_config
 from .io import atomic_bytes
 
 __all__ = ["run_sweep", "prepare_output", "chunk_rows", "read_dataset", "part_path"]
@@ -355,17 +355,22 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     return len(todo), n_chunks
 
 
-def all_parts_present(out_dir: str, cfg: SweepConfig) -> bool:
+def chunks_present(out_dir: str, cfg: SweepConfig) -> tuple[int, int]:
+    """(chunks whose part file exists, chunks of the sweep)."""
     n_chunks = math.ceil(cfg.total_runs / cfg.chunk)
-    return all(os.path.exists(part_path(out_dir, c)) for c in range(n_chunks))
+    return sum(os.path.exists(part_path(out_dir, c)) for c in range(n_chunks)), n_chunks
+
+
+def all_parts_present(out_dir: str, cfg: SweepConfig) -> bool:
+    have, n_chunks = chunks_present(out_dir, cfg)
+    return have == n_chunks
 
 
 def load_output_config(out_dir: str) -> SweepConfig:
     path = os.path.join(out_dir, "config.toml")
     if not os.path.exists(path):
         raise ConfigError(f"{out_dir!r} is not a sweep output directory (no config.toml)")
-    with open(path, "rb") as f:
-        cfg = parse_config(_decode(f.read(), path), path)
+    cfg = load_config(path)
     digest = _manifest_digest(out_dir)
     if digest is not None and digest != cfg.digest():
         raise ConfigError(f"{path}: not the config of the sweep in {out_dir!r} (its digest "
