@@ -173,7 +173,7 @@ def _cmd_maneuver(args) -> int:
     else:
         ctrl = C.Landing(design=C.LandingDesign(sigma2=args.sigma2))
         mode0, z0 = qh.FF, args.height
-        floor = float(params.env.beta + params.vehicle.ell * np.sin(float(params.vehicle.gamma)))
+        floor = float(qh.model.contact_height(0.0, params))
         if z0 <= floor:
             raise UsageError(f"--height {z0!r} must be above the landed height {floor:.4f} m")
     xi0 = jnp.asarray([0.0, 0.0, z0, 0.0, 0.0, 0.0], dtype)

@@ -62,7 +62,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import model, trig
+from . import model
 from .model import (FF, LL, TL, contact_height, flow_ff, foot_heights, force_z, theta_max,
                     tl_accelerations, tl_state, to_com, torque_contact)
 from .model import flow_fused as flow
@@ -395,12 +395,8 @@ def _instant(mode, xi, u, params, screen=False):
     if screen:
         low_dd = jnp.zeros_like(th)
     else:
-        acc = flow_ff(xi, u, params)
-        low_dd = jnp.where(p2,
-                           acc[3] - v.ell * (trig.cos(th + v.gamma) * acc[5]
-                                             - trig.sin(th + v.gamma) * xi[5] ** 2),
-                           acc[3] + v.ell * (trig.cos(v.gamma - th) * acc[5]
-                                             + trig.sin(v.gamma - th) * xi[5] ** 2))
+        (_, _, h1dd), (_, _, h2dd) = foot_heights(xi, params, flow_ff(xi, u, params))
+        low_dd = jnp.where(p2, h2dd, h1dd)
     # Tolerances at rounding scale: right after a jump into FF the foot is on the ground with
     # zero vertical velocity in exact arithmetic, and rounding must not read as an impact.
     eps = 64 * jnp.finfo(xi.dtype).eps

@@ -195,11 +195,12 @@ def tl_state(alpha, alpha_dot, theta, theta_dot, params: Params, beta=None):
     return jnp.stack([alpha, alpha_dot, contact_height(theta, params, beta), zd, theta, theta_dot])
 
 
-def foot_heights(xi_ff, params: Params):
+def foot_heights(xi_ff, params: Params, xi_dot=None):
     """Heights above the ground of P1 and P2 for an FF state, and their rates [m, m/s].
 
     P2 = (x + ℓ cos(θ+γ), z − ℓ sin(θ+γ)); P1 is its mirror, (x − ℓ cos(γ−θ), z − ℓ sin(γ−θ)).
-    Returns ((h1, h1_dot), (h2, h2_dot)).
+    Returns ((h1, h1_dot), (h2, h2_dot)); with xi_dot (6,), the FF state's rate (flow_ff),
+    ((h1, h1_dot, h1_ddot), (h2, h2_dot, h2_ddot)), the accelerations in m/s².
     """
     v = params.vehicle
     _, _, z, zd, th, thd = xi_ff
@@ -208,7 +209,12 @@ def foot_heights(xi_ff, params: Params):
     h1d = zd + v.ell * trig.cos(v.gamma - th) * thd
     h2 = z - v.ell * trig.sin(th + v.gamma) - beta
     h2d = zd - v.ell * trig.cos(th + v.gamma) * thd
-    return (h1, h1d), (h2, h2d)
+    if xi_dot is None:
+        return (h1, h1d), (h2, h2d)
+    zdd, thdd = xi_dot[3], xi_dot[5]  # the rates' time derivatives
+    h1dd = zdd + v.ell * (trig.cos(v.gamma - th) * thdd + trig.sin(v.gamma - th) * thd**2)
+    h2dd = zdd - v.ell * (trig.cos(th + v.gamma) * thdd - trig.sin(th + v.gamma) * thd**2)
+    return (h1, h1d, h1dd), (h2, h2d, h2dd)
 
 
 def to_com(mode, xi, params: Params):
@@ -255,9 +261,8 @@ def _g_tl_ff(xi, u, params):
 
 
 def _g_ff_ll(xi, u, params):
-    v = params.vehicle
-    level = jnp.abs(xi[4]) <= v.level_tol
-    low = xi[2] <= params.env.beta + v.ell * trig.sin(v.gamma)
+    level = jnp.abs(xi[4]) <= params.vehicle.level_tol
+    low = xi[2] <= contact_height(0.0, params)  # the landed height β + ℓ sin γ
     return level & low & (force_z(xi[4], u, params) < 0)
 
 
@@ -289,9 +294,8 @@ def _r_identity(xi, u, params):
 
 def _r_to_ll(xi, u, params):
     # R(*, LL) = (α, α̇, z, 0, 0, 0), with z on the landed height β + ℓ sin γ.
-    v = params.vehicle
     zero = jnp.zeros_like(xi[0])
-    z = params.env.beta + v.ell * trig.sin(v.gamma) + zero
+    z = contact_height(zero, params)
     return jnp.stack([xi[0], xi[1], z, zero, zero, zero])
 
 

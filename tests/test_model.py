@@ -258,6 +258,39 @@ def _feet_heights_by_rotation(x_com, beta, ell, gam):
     return z[:, None] + dz - beta  # (n, 2): P1, P2
 
 
+def test_foot_heights_rates_and_accelerations_are_the_rotated_feet_derivatives():
+    # An independent route: the feet rotated by θ (above, in jnp), along the curve
+    # z(t) = z + ż t + z̈ t²/2, θ(t) likewise, differentiated once and twice at t = 0 by
+    # nested jvp; model.foot_heights' rates and accelerations are written by hand.
+    beta, ell, gam = float(P64.env.beta), float(V.ell), float(V.gamma)
+    rng = np.random.default_rng(5)
+    n = 64
+    xi = jnp.asarray(np.stack([rng.normal(size=n), rng.normal(size=n), rng.uniform(0.9, 1.5, n),
+                               rng.normal(size=n), rng.uniform(-1.0, 1.0, n),
+                               rng.normal(size=n)], axis=1))
+    xi_dot = jnp.asarray(rng.normal(size=(n, 6)))
+    feet = jnp.asarray([[-ell * math.cos(gam), -ell * math.sin(gam)],
+                        [ell * math.cos(gam), -ell * math.sin(gam)]])  # P1, P2 in body
+
+    def heights_at(t, x, xd):
+        z = x[2] + x[3] * t + xd[3] * t**2 / 2
+        th = x[4] + x[5] * t + xd[5] * t**2 / 2
+        return z - jnp.sin(th) * feet[:, 0] + jnp.cos(th) * feet[:, 1] - beta  # (2,)
+
+    def derivs(x, xd):
+        d1 = lambda t: jax.jvp(lambda s: heights_at(s, x, xd), (t,), (1.0,))[1]  # noqa: E731
+        return heights_at(0.0, x, xd), d1(0.0), jax.jvp(d1, (0.0,), (1.0,))[1]
+
+    want = jax.vmap(derivs)(xi, xi_dot)  # each (n, 2): P1, P2
+    got = jax.vmap(lambda x, xd: model.foot_heights(x, P64, xd))(xi, xi_dot)
+    for k in range(3):  # height, rate, acceleration; float64 rounding of O(1) terms
+        np.testing.assert_allclose(got[0][k], want[k][:, 0], rtol=0, atol=1e-13)
+        np.testing.assert_allclose(got[1][k], want[k][:, 1], rtol=0, atol=1e-13)
+    # without xi_dot: the heights and rates alone, the same values
+    two = jax.vmap(lambda x: model.foot_heights(x, P64))(xi)
+    np.testing.assert_array_equal(two[1][1], got[1][1])
+
+
 def test_contact_mode_counts_the_feet_within_tol():
     from quadhybrid.signals import contact_mode
 
