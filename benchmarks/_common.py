@@ -106,11 +106,27 @@ def timed(fn, repeats=3):
     return statistics.median(ts), min(ts), max(ts), res
 
 
+def cpu_model():
+    """The CPU's model name, family and model numbers from /proc/cpuinfo (Linux), else
+    platform's processor or machine: the absolute rates are this machine's, so the report
+    names it (the same 2-core kind of machine has come with different CPUs)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            info = dict(line.split(":", 1) for line in f.read().split("\n\n")[0].splitlines()
+                        if ":" in line)
+        info = {k.strip(): v.strip() for k, v in info.items()}
+        return (f"{info['model name']} (family {info.get('cpu family', '?')}, "
+                f"model {info.get('model', '?')})")
+    except (OSError, KeyError):
+        return platform.processor() or platform.machine()
+
+
 def machine():
     dev = jax.devices()[0]
     return {"device_kind": dev.device_kind, "platform": dev.platform,
             "devices": len(jax.devices()), "jax": jax.__version__,
-            "cpu": platform.processor() or platform.machine(), "python": platform.python_version()}
+            "cpu": platform.machine(), "cpu_model": cpu_model(),
+            "python": platform.python_version()}
 
 
 def emit(obj):

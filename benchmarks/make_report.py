@@ -152,8 +152,19 @@ def render(profile):
            "on the same inputs.", ""]
     mach = (load("throughput_1dev") or [{}])[0]
     out += ["## Machine", "", f"- device: {mach.get('device_kind')} ({mach.get('platform')}), "
-            f"JAX {mach.get('jax')}, Python {mach.get('python')}, CPU {mach.get('cpu')}",
-            f"- {os.cpu_count()} cores; the CLI runs one XLA CPU device per core by default.", ""]
+            f"JAX {mach.get('jax')}, Python {mach.get('python')}, CPU {mach.get('cpu')}"
+            f"{', ' + mach['cpu_model'] if mach.get('cpu_model') else ''}",
+            f"- {os.cpu_count()} cores; the CLI runs one XLA CPU device per core by default."]
+    # Sections run on another CPU (results kept from another session's machine) say so.
+    cpus = {}
+    for name in SCRIPTS:
+        m = [r for r in load(name) if r.get("bench") == "machine"]
+        if m:
+            cpus.setdefault(m[0].get("cpu_model", "CPU not recorded"), []).append(name)
+    if len(cpus) > 1:
+        out += ["- the sections' JSON lines come from different CPUs: "
+                + "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in cpus.items())]
+    out += [""]
     # Throughput.
     t1 = rows("throughput_1dev", "throughput")
     t2 = rows("throughput_2dev", "throughput")

@@ -27,11 +27,12 @@ count) — the same keys as the engine's chunk output, so `_common.engine_metric
 
 Agreement with the engine (nominal sweep, seed 0): identical mode sequences (LL→TL→FF), TL→FF
 times identical (they fall on sample instants, after the supervisor's FF latch), err_max
-within ~3e-14 (float64) / ~2e-6 (float32). The LL→TL times differ (6.5e-4 s in float64): that
-guard starts tangentially, F_τ − tol ≈ c t³ − 4e-14 N m over the first step, so its root
-(1.505e-5 s) is defined only to ~1e-8 s; diffrax's Newton finds it (but never meets its 1e-12
-tolerance: 256 iterations, `n_root_fail` counts it), while the engine's 8 Illinois iterations
-plus one Newton step end near 2h/3 = 6.7e-4 s, where F_τ is already ~3e-9 N m.
+within ~3e-14 (float64) / ~2e-6 (float32). The LL→TL guard starts tangentially,
+F_τ − tol ≈ c t³ − 4e-14 N m over the first step, so its root (1.49e-5 s in float64) is defined
+only to ~1e-8 s; diffrax's Newton finds it (but never meets its 1e-12 tolerance: 256
+iterations, `n_root_fail` counts it); the engine's 12 safeguarded Illinois iterations plus one
+Newton step end within ~6e-7 s of it (its iterations before the safeguard, 8 then, ended near
+2h/3 = 6.7e-4 s, where F_τ is already ~3e-9 N m).
 
     python benchmarks/peer_diffrax.py [--batch 32] [--precision float64] [--big 256]
                                       [--engine-big] [--root-finder newton|bisection]

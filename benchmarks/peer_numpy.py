@@ -41,8 +41,8 @@ What differs between the runners is step 4:
   foot) read >= 0 at the step end are taken aside (fancy indexing) and the crossing is
   localised on the RK4 dense output tau -> RK4(xi_k, tau) (one RK4 step of length tau from the
   step start) by Illinois regula falsi (a bracketing secant). loc="engine" (default) does what
-  the engine does: 8 iterations, then one Newton step from the bracket's right end, its
-  derivative by a 5-point central difference (the engine uses jax.jvp). loc="converged"
+  the engine does: 12 safeguarded iterations, then one Newton step from the bracket's right
+  end, its derivative by a 5-point central difference (the engine uses jax.jvp). loc="converged"
   iterates to a bracket of 8 ulp and takes its right end: the true crossing of the RK4 dense
   output. Then the reset, the controller re-sampled, jumps settled and the rest of the step
   integrated in the new mode (RK4 of the remaining length), up to 3 events per step.
@@ -55,17 +55,18 @@ What differs between the runners is step 4:
   here, so the tolerance hardly matters: the default rtol = 1e-10, atol = 1e-12 gives tube
   errors within 1e-8 of the engine's (RK4, dt = 1 ms) and rtol = 1e-6 or 1e-3 the same.
 
-Measured agreement with the engine (float64, 64 runs, 8 for scipy): identical mode sequences
-(all LL -> TL -> FF) and statuses; tube errors within 1.4e-15 (numpy, loc="engine"),
-3e-14 (numpy, loc="converged"), 1.3e-8 (scipy); TL -> FF times identical (every lift-off is a
-jump at a sample instant: the supervisor's latch switches to the FF law, which makes F_Z >= 0
-at once). LL -> TL: 1.7e-10 s with loc="engine", but loc="converged" and scipy both find the
-crossing at t = 1.4905e-5 s where the engine reports 6.684e-4 s: F_tau - tol grows like t^3
-from 0 at t = 0 (the theta reference starts with a C4 smoothstep), a flat root on which 8
-Illinois iterations barely leave the left end, and the Newton step from the unmoved right end
-(t = dt) lands at 2/3 dt (Newton on c t^3 from t = dt). The state is unaffected (theta would
-move by ~1e-15 rad in the meantime), the recorded time is not. In float32 the crossing is at
-11.5 ms (the torque tolerance scales with eps) and the engine is within 1.2e-6 s of it.
+Measured agreement with the engine (float64, 64 runs; scipy on 2): identical mode sequences
+(all LL -> TL -> FF) and statuses; tube errors within 1.2e-15 (numpy, both localisations),
+4.2e-9 (scipy); TL -> FF times identical (every lift-off is a jump at a sample instant: the
+supervisor's latch switches to the FF law, which makes F_Z >= 0 at once). LL -> TL: F_tau - tol
+grows like t^3 from 0 at t = 0 (the theta reference starts with a C4 smoothstep), a flat root;
+loc="converged" and scipy find it at t = 1.4905e-5 s, the engine at 1.5469e-5 s (its Newton
+step from the bracket's end on the flat root), loc="engine" at 1.5165e-5 s (3.0e-7 s from the
+engine: its slope is a finite difference where the engine's is a jvp). Before the port took
+the engine's safeguard (bisect when an iteration does not halve the bracket) and its 12
+iterations, loc="engine" was 6.5e-4 s late, like the engine before its safeguard. The state is
+unaffected (theta would move by ~1e-15 rad in the meantime), the recorded time is not. In
+float32 the crossing is at 11.5 ms (the torque tolerance scales with eps).
 
 Noise-free parts of the engine that the take-off never exercises are still ported (FF
 touchdowns, the TL -> LL impact rule, overturn and jump/event caps, status codes), but the
@@ -89,7 +90,7 @@ THETA_ONLY, ALPHA_THETA, FREE_FLIGHT = 0, 1, 2
 FINISHED, OVERTURNED, MIRROR_CONTACT, JUMP_CAP, EVENT_CAP, NONFINITE = range(6)
 MAX_TRANSITIONS, MAX_JUMPS, MAX_EVENTS = 16, 6, 3
 LOC_ITERS, LOC_ULPS = 60, 8
-ENGINE_EVENT_ITERS = 8  # the engine's iterations before its safeguarded bracketing (now 12)
+ENGINE_EVENT_ITERS = 12  # integrate.SimConfig.event_iters: safeguarded Illinois iterations
 
 
 # --- Parameters -------------------------------------------------------------------------------
@@ -771,7 +772,8 @@ def _localize(S, t, xi, h, fb, D, P, loc="engine"):
     and the state there, on g(tau) = max surfaces(RK4(xi, tau)) (the RK4 dense output from the
     step start), by Illinois regula falsi (bracketing secant with the Illinois halving).
 
-    loc="engine": the engine's scheme: 8 Illinois iterations, then one Newton step from the
+    loc="engine": the engine's scheme: 12 Illinois iterations, each a bisection where the one
+    before did not halve the bracket (the engine's safeguard), then one Newton step from the
     bracket's right end b on the first surface that holds at b, its derivative by a 5-point
     central difference (the engine differentiates with jax.jvp), kept if it lands within one
     bracket width of the bracket. loc="converged": Illinois iterated until the bracket is below
@@ -789,6 +791,7 @@ def _localize(S, t, xi, h, fb, D, P, loc="engine"):
     start_active = fa >= 0
     a, b = np.zeros_like(h), h.copy()
     side = np.zeros(h.shape, np.int32)
+    w_prev = 4 * h  # the bracket's width before the last iteration (the engine's safeguard)
     tol = LOC_ULPS * P.eps * np.maximum(h, np.abs(t))
     iters = ENGINE_EVENT_ITERS if loc == "engine" else LOC_ITERS
     for _ in range(iters):
@@ -797,9 +800,11 @@ def _localize(S, t, xi, h, fb, D, P, loc="engine"):
         denom = fb - fa
         c_rf = np.where(denom > 0, (a * fb - b * fa) / np.where(denom > 0, denom, 1),
                         0.5 * (a + b))
-        inside = (c_rf > a) & (c_rf < b)
+        # the engine's safeguard: bisect when the last iteration did not halve the bracket
+        inside = (c_rf > a) & (c_rf < b) & (b - a <= 0.5 * w_prev)
         cc = np.where(inside, c_rf, 0.5 * (a + b))
         fc = np.max(g_vec(cc)[0], axis=0)
+        w_prev = b - a
         right = fc >= 0
         fa, fb = (np.where(right, np.where(side == 1, fa / 2, fa), fc),
                   np.where(right, fc, np.where(side == -1, fb / 2, fb)))

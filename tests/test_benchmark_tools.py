@@ -69,7 +69,7 @@ ENTRY %main (p: f32[8,6]) -> f32[8] {
   %cond.3 = (f32[8]{0}, f32[8,6]{1,0}, /*index=2*/s32[8]{0}) conditional(%x, %a, %b), branch_computations={%b0, %b1}
   ROOT %copy.1 = f32[6,8]{1,0} copy(%p)
 }
-"""
+"""  # noqa: E501 (XLA's HLO text: an instruction is one line)
 
 
 def test_the_hlo_index_reads_fusions_tuple_shapes_and_layout_classes():
