@@ -32,6 +32,11 @@ PROFILES = {
                       "--diffrax-batch", "64", "--repeats", "2"],
         "peers_f32": ["--precision", "float32", "--batch", "1024", "--skip", "scipy",
                       "--diffrax-batch", "64", "--repeats", "2"],
+        # the engine on both cores (the CLI's default) against numpy on one, in one process
+        "peers2_f64": ["--precision", "float64", "--batch", "2048", "--skip", "scipy",
+                       "diffrax", "--devices", "2", "--repeats", "3"],
+        "peers2_f32": ["--precision", "float32", "--batch", "2048", "--skip", "scipy",
+                       "diffrax", "--devices", "2", "--repeats", "3"],
         "accuracy": ["--dts", "0.004", "0.002", "0.001", "--runs", "1", "--batch", "256"],
         "scaling": ["--runs", "1000", "4000", "16000", "--devices", "1", "2", "4",
                     "--device-runs", "4096"],
@@ -52,6 +57,10 @@ PROFILES = {
                       "--diffrax-batch", "256", "--repeats", "3"],
         "peers_f32": ["--precision", "float32", "--batch", "4096", "--skip", "scipy",
                       "--diffrax-batch", "256", "--repeats", "3"],
+        "peers2_f64": ["--precision", "float64", "--batch", "4096", "--skip", "scipy",
+                       "diffrax", "--devices", "2", "--repeats", "3"],
+        "peers2_f32": ["--precision", "float32", "--batch", "4096", "--skip", "scipy",
+                       "diffrax", "--devices", "2", "--repeats", "3"],
         "accuracy": ["--dts", "0.004", "0.002", "0.001", "0.0005", "--runs", "2"],
         "scaling": ["--runs", "1000", "10000", "100000", "1000000", "--devices", "1", "2", "4"],
         "profile_f32": ["--precision", "float32", "--batch", "4096"],
@@ -62,7 +71,8 @@ PROFILES = {
 }
 SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py",
            "throughput_unroll": "throughput.py", "peers_f64": "peers.py",
-           "peers_f32": "peers.py", "accuracy": "accuracy.py", "scaling": "scaling.py",
+           "peers_f32": "peers.py", "peers2_f64": "peers.py", "peers2_f32": "peers.py",
+           "accuracy": "accuracy.py", "scaling": "scaling.py",
            "scaling_1m": "scaling.py", "profile_f32": "profile_step.py",
            "profile_f64": "profile_step.py", "compile_1dev": "profile_compile.py",
            "compile_2dev": "profile_compile.py"}
@@ -277,13 +287,16 @@ def render(profile):
                        f"{s1(r['fusion_compile_thread_s'])} ({r['fusions']}) |")
     # Peers.
     out += ["", "## Against the peers (same closed loop, dt, inputs and metrics)", ""]
-    for name in ("peers_f64", "peers_f32"):
+    for name in ("peers_f64", "peers_f32", "peers2_f64", "peers2_f32"):
         pr = rows(name, "peers")
         if not pr:
             continue
         ag = {r["runner"]: r for r in rows(name, "agreement")}
         ratio = (rows(name, "ratios") or [{}])[0]
-        out += [f"### {pr[0]['precision']}", "", "| runner | runs | runs/s | run-steps/s | "
+        n_dev = pr[0].get("devices", 1)
+        where = "" if n_dev == 1 else (f", the engine on {n_dev} devices (both cores; the "
+                                       "peers on one)")
+        out += [f"### {pr[0]['precision']}{where}", "", "| runner | runs | runs/s | run-steps/s | "
                 "agrees with the engine (sequences, max Δ tube error) | engine speed-up |",
                 "|---|---|---|---|---|---|"]
         for r in pr:
@@ -293,7 +306,8 @@ def render(profile):
                 f"max Δ {max(a['max_derr'].values()):.1e} (tol {a['tolerance']:g})")
             sp = ratio.get(f"engine_over_{r['runner']}")
             out.append(f"| {r['runner']} | {r['runs']} | {r['runs_per_s']} | "
-                       f"{fmt(r.get('run_steps_per_s'))} | {agree} | {fmt(sp)}× |"
+                       f"{fmt(r.get('run_steps_per_s'))} | {agree} | "
+                       f"{f'{sp:.1f}' if sp < 100 else fmt(sp)}× |"
                        if sp else f"| {r['runner']} | {r['runs']} | {r['runs_per_s']} | "
                        f"{fmt(r.get('run_steps_per_s'))} | {agree} | — |")
         out.append("")
