@@ -172,9 +172,19 @@ def render(profile):
         if m:
             cpus.setdefault(m[0].get("cpu_model", "CPU not recorded"), []).append(name)
     if len(cpus) > 1:
-        out += ["- the sections' JSON lines come from different CPUs: "
+        out += ["- the sections' JSON lines come from different (or unrecorded) CPUs: "
                 + "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in cpus.items())]
     out += [""]
+
+    def other_cpu(name):
+        """A line for a table whose JSON lines come from another CPU than the Machine
+        section's, or []."""
+        m = ([r for r in load(name) if r.get("bench") == "machine"] or [{}])[0]
+        cpu = m.get("cpu_model", "CPU not recorded")
+        if cpu == mach.get("cpu_model", "CPU not recorded"):
+            return []
+        return [f"Run on another CPU than the Machine section's: {cpu}; its ratios are from "
+                "one process run on it.", ""]
     # Throughput.
     t1 = rows("throughput_1dev", "throughput")
     t2 = rows("throughput_2dev", "throughput")
@@ -294,9 +304,10 @@ def render(profile):
         ag = {r["runner"]: r for r in rows(name, "agreement")}
         ratio = (rows(name, "ratios") or [{}])[0]
         n_dev = pr[0].get("devices", 1)
-        where = "" if n_dev == 1 else (f", the engine on {n_dev} devices (both cores; the "
-                                       "peers on one)")
-        out += [f"### {pr[0]['precision']}{where}", "", "| runner | runs | runs/s | run-steps/s | "
+        where = "" if n_dev == 1 else (f", the engine on {n_dev} devices (the peers on one "
+                                       "core)")
+        out += [f"### {pr[0]['precision']}{where}", "", *other_cpu(name),
+                "| runner | runs | runs/s | run-steps/s | "
                 "agrees with the engine (sequences, max Δ tube error) | engine speed-up |",
                 "|---|---|---|---|---|---|"]
         for r in pr:

@@ -61,7 +61,7 @@ Measured agreement with the engine (float64, 64 runs; scipy on 2): identical mod
 supervisor's latch switches to the FF law, which makes F_Z >= 0 at once). LL -> TL: F_tau - tol
 grows like t^3 from 0 at t = 0 (the theta reference starts with a C4 smoothstep), a flat root;
 loc="converged" and scipy find it at t = 1.4905e-5 s, the engine at 1.5469e-5 s (its Newton
-step from the bracket's end on the flat root), loc="engine" at 1.5165e-5 s (3.0e-7 s from the
+step from the bracket's end on the flat root), loc="engine" at 1.5411e-5 s (5.9e-8 s from the
 engine: its slope is a finite difference where the engine's is a jvp). Before the port took
 the engine's safeguard (bisect when an iteration does not halve the bracket) and its 12
 iterations, loc="engine" was 6.5e-4 s late, like the engine before its safeguard. The state is
@@ -775,9 +775,10 @@ def _localize(S, t, xi, h, fb, D, P, loc="engine"):
     loc="engine": the engine's scheme: 12 Illinois iterations, each a bisection where the one
     before did not halve the bracket (the engine's safeguard), then one Newton step from the
     bracket's right end b on the first surface that holds at b, its derivative by a 5-point
-    central difference (the engine differentiates with jax.jvp), kept if it lands within one
-    bracket width of the bracket. loc="converged": Illinois iterated until the bracket is below
-    LOC_ULPS ulp (at most LOC_ITERS iterations); tau = its right end (g >= 0 there).
+    central difference of step b/100 (the engine differentiates with jax.jvp), kept if it lands
+    within one bracket width of the bracket. loc="converged": the same safeguarded Illinois
+    iterated until the bracket is below LOC_ULPS ulp (at most LOC_ITERS iterations; the
+    safeguard keeps it from stalling on a flat root); tau = its right end (g >= 0 there).
     A surface already >= 0 at tau = 0 gives tau = 0 (the engine's start test). The index is the
     first surface that holds at the bracket's right end (_surfaces' priority order).
     """
@@ -818,7 +819,8 @@ def _localize(S, t, xi, h, fb, D, P, loc="engine"):
     if loc != "engine":
         return b, idx, x
     cols = np.arange(b.shape[0])
-    d = 1e-2 * h
+    # the stencil scaled to b (it closes in on the root since the safeguard), inside (0, 1.02 b]
+    d = 1e-2 * np.where(b > 0, b, h)
     gp = [g_vec(b + c * d)[0][idx, cols] for c in (-2, -1, 1, 2)]
     gdot = (gp[0] - 8 * gp[1] + 8 * gp[2] - gp[3]) / (12 * d)
     gi = gb[idx, cols]

@@ -585,7 +585,7 @@ def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05,
     """
     dtype = params.dtype
     start = jnp.asarray([0.0, 0.0, z0], dtype)
-    z_contact = contact_height(0.0, params, params.nominal.beta_bar)  # landed on β̄
+    z_contact = contact_height_nominal(0.0, params)  # landed on β̄
     t_end = ctrl.design.t_accel + (z0 - z_contact) / ctrl.design.v_descent
     t = jnp.linspace(0.0, 1.0, n, dtype=dtype) * t_end
     ref = jax.vmap(lambda s: ctrl.approach(start, s, params))(t)

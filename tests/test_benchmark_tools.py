@@ -146,3 +146,13 @@ def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_check
         t[name] = ref["t"][0][0]
     assert 0 < t["f64"] < 1e-4 and t["f32"] < 1.6e-2
     assert t["f32"] / t["f64"] == pytest.approx(2 ** (29 / 3), rel=0.1)
+
+
+def test_the_numpy_port_takes_the_engines_event_iterations():
+    # peer_numpy's loc="engine" copies the engine's event search; its iteration count is a
+    # constant of its own, so a change of the engine's default must show here.
+    import peer_numpy
+
+    from quadhybrid.integrate import SimConfig
+
+    assert peer_numpy.ENGINE_EVENT_ITERS == SimConfig._field_defaults["event_iters"]

@@ -259,7 +259,8 @@ def _feet_heights_by_rotation(x_com, beta, ell, gam):
 
 
 def test_foot_heights_rates_and_accelerations_are_the_rotated_feet_derivatives():
-    # An independent route: the feet rotated by θ (above, in jnp), along the curve
+    # An independent route: the feet rotated by θ (as in _feet_heights_by_rotation, here in
+    # jnp), along the curve
     # z(t) = z + ż t + z̈ t²/2, θ(t) likewise, differentiated once and twice at t = 0 by
     # nested jvp; model.foot_heights' rates and accelerations are written by hand.
     beta, ell, gam = float(P64.env.beta), float(V.ell), float(V.gamma)
@@ -288,7 +289,9 @@ def test_foot_heights_rates_and_accelerations_are_the_rotated_feet_derivatives()
         np.testing.assert_allclose(got[1][k], want[k][:, 1], rtol=0, atol=1e-13)
     # without xi_dot: the heights and rates alone, the same values
     two = jax.vmap(lambda x: model.foot_heights(x, P64))(xi)
-    np.testing.assert_array_equal(two[1][1], got[1][1])
+    for foot in range(2):
+        for k in range(2):
+            np.testing.assert_array_equal(two[foot][k], got[foot][k])
 
 
 def test_contact_mode_counts_the_feet_within_tol():
