@@ -166,11 +166,12 @@ def render(profile):
             f"{', ' + mach['cpu_model'] if mach.get('cpu_model') else ''}",
             f"- {os.cpu_count()} cores; the CLI runs one XLA CPU device per core by default."]
     # Sections run on another CPU (results kept from another session's machine) say so.
+    unrecorded = "CPU not recorded"
+    cpu_of = {name: m[0].get("cpu_model", unrecorded) for name in SCRIPTS
+              if (m := [r for r in load(name) if r.get("bench") == "machine"])}
     cpus = {}
-    for name in SCRIPTS:
-        m = [r for r in load(name) if r.get("bench") == "machine"]
-        if m:
-            cpus.setdefault(m[0].get("cpu_model", "CPU not recorded"), []).append(name)
+    for name, cpu in cpu_of.items():
+        cpus.setdefault(cpu, []).append(name)
     if len(cpus) > 1:
         out += ["- the sections' JSON lines come from different (or unrecorded) CPUs: "
                 + "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in cpus.items())]
@@ -179,9 +180,8 @@ def render(profile):
     def other_cpu(name):
         """A line for a table whose JSON lines come from another CPU than the Machine
         section's, or []."""
-        m = ([r for r in load(name) if r.get("bench") == "machine"] or [{}])[0]
-        cpu = m.get("cpu_model", "CPU not recorded")
-        if cpu == mach.get("cpu_model", "CPU not recorded"):
+        cpu = cpu_of.get(name, unrecorded)
+        if cpu == mach.get("cpu_model", unrecorded):
             return []
         return [f"Run on another CPU than the Machine section's: {cpu}; its ratios are from "
                 "one process run on it.", ""]
