@@ -32,7 +32,11 @@ def _compile_cache() -> None:
     (the same bits). Where: QUADHYBRID_CACHE_DIR, else $XDG_CACHE_HOME/quadhybrid/xla (or
     ~/.cache/quadhybrid/xla); QUADHYBRID_CACHE_DIR=off turns it off. A JAX_COMPILATION_CACHE_DIR
     already set is left as it is. The cache directory must be writable by this user only:
-    JAX loads what it finds there as code."""
+    JAX loads what it finds there as code.
+
+    Its `programs/` subdirectory keeps the sweep programs themselves, traced and lowered
+    (`program_cache`): a hit there skips tracing as well, about half of a cached sweep's
+    start-up. With JAX_COMPILATION_CACHE_DIR set, no program is kept (each run traces)."""
     import os
 
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
@@ -55,6 +59,9 @@ def _compile_cache() -> None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", where)
+    from . import program_cache
+
+    program_cache.set_directory(os.path.join(where, "programs"))
     # only programs that took a while to compile (the sweep's, the event path's), not every
     # small helper
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

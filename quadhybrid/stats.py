@@ -1,10 +1,15 @@
-"""Statistics a reviewer trusts: exact (Clopper–Pearson) binomial intervals, via scipy."""
+"""Statistics a reviewer trusts: exact (Clopper–Pearson) binomial intervals, via scipy.
+
+The beta quantiles are `scipy.special.betaincinv`, the inverse regularized incomplete beta
+function: scipy.stats.beta.ppf's value (equal bits, checked over k, n up to 10^6), without
+importing scipy.stats (2 s of every CLI command's start on a small CPU).
+"""
 
 from __future__ import annotations
 
 import math
 
-from scipy.stats import beta
+from scipy.special import betaincinv
 
 __all__ = ["clopper_pearson", "rate", "upper_bound", "runs_for_bound"]
 
@@ -18,8 +23,8 @@ def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     if n <= 0:
         return (0.0, 1.0)
     a = 1 - confidence
-    lo = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
-    hi = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    lo = 0.0 if k == 0 else float(betaincinv(k, n - k + 1, a / 2))
+    hi = 1.0 if k == n else float(betaincinv(k + 1, n - k, 1 - a / 2))
     return lo, hi
 
 
@@ -38,7 +43,7 @@ def upper_bound(k: int, n: int, confidence: float = 0.95) -> float:
         return 1.0
     if k >= n:
         return 1.0
-    return float(beta.ppf(confidence, k + 1, n - k))
+    return float(betaincinv(k + 1, n - k, confidence))
 
 
 def runs_for_bound(p_max: float, confidence: float = 0.95) -> int:

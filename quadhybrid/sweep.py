@@ -7,7 +7,9 @@ and everything about a run is computed from it and its index alone, so results d
 on the chunk size, the position in the chunk or the number of devices. No trajectory is kept.
 The CLI runs its chunks through `sweep_chunk_fn`: the runs' uncertain values are sampled by a
 small program of their own (`make_sampler`) and enter the simulation program as inputs
-(`make_chunk_fn(..., given=True)`), which then depends on the static config alone.
+(`make_chunk_fn(..., given=True)`), which then depends on the static config alone; that
+program runs as a `jax.export.Exported`, which `program_cache` may keep on disk, so that a
+later process neither traces nor compiles it.
 
 Runs are laid out cell-major: run i belongs to grid cell i // runs and is the (i % runs)-th
 Monte-Carlo sample of that cell.
@@ -269,6 +271,7 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     table = qmc_table(cfg)
     dtype = _dtype(cfg)
     width = -(-cfg.chunk // n_devices) * n_devices  # every device gets an equal share
+    key = (cfg.static_key(), n_devices)
 
     def run(indices):
         idx = np.asarray(indices, np.int64)
@@ -277,9 +280,44 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
         idx = np.concatenate([idx, np.full(width - len(idx), idx[-1])])
         u = np.zeros((len(idx), 0)) if table is None else table[idx % cfg.runs]
         i = jnp.asarray(idx, jnp.int32)
-        return jax.device_get(prog(i, sampler(i, jnp.asarray(u, dtype))))
+        s = sampler(i, jnp.asarray(u, dtype))
+        if key not in _CALLS:
+            _CALLS[key] = _exported_call(prog, (i, s), n_devices, cfg.static_key())
+        return jax.device_get(_CALLS[key](i, s))
 
     return run, sim
+
+
+_CALLS: dict = {}  # (static key, devices) -> the exported chunk program's jitted call
+
+
+def _exported_call(prog, args, n_devices: int, static_key: str):
+    """`prog` run through `jax.export`: exported (or read back from `program_cache`'s store,
+    untraced), then called under `jit`. Every sweep takes this one path, store or not, so its
+    compiled program is the same whether a process traced it or read it back
+    (test_sweep.test_a_second_run_reads_...). XLA compiles the exported module as `prog`'s
+    own: the take-off and landing sweeps of test_sweep gave the same Parquet bytes through
+    `prog` itself, on one and two devices, when this path came in."""
+    from . import program_cache
+
+    exp = program_cache.exported(prog, args, f"chunk{n_devices}", static_key)
+
+    def local(*a):  # named as `prog`'s body, so the compile cache's entries keep its name
+        return exp.call(*a)
+
+    if n_devices == 1:
+        return jax.jit(local)
+    from jax.sharding import NamedSharding, PartitionSpec as P
+
+    runs = NamedSharding(_runs_mesh(n_devices), P("runs"))
+    return jax.jit(local, in_shardings=runs, out_shardings=runs)
+
+
+def _runs_mesh(n_devices: int):
+    """The 1-D mesh ("runs") of the first `n_devices` local devices."""
+    from jax.sharding import Mesh
+
+    return Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))
 
 
 def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1, given: bool = False, unroll: int = 1):
@@ -339,11 +377,10 @@ def _make_chunk_fn(cfg: SweepConfig, n_devices: int, given: bool, unroll: int = 
     # conditions. XLA fuses this program differently from the one-device program, so its
     # results equal one device's bit for bit only without FMA contraction (quadhybrid.devices;
     # README, "Determinism").
-    from jax.sharding import Mesh, PartitionSpec as P
+    from jax.sharding import PartitionSpec as P
 
-    mesh = Mesh(np.asarray(jax.local_devices()[:n_devices]), ("runs",))
-    fn = jax.shard_map(local, mesh=mesh, in_specs=(P("runs"), P("runs")), out_specs=P("runs"),
-                       check_vma=False)
+    fn = jax.shard_map(local, mesh=_runs_mesh(n_devices), in_specs=(P("runs"), P("runs")),
+                       out_specs=P("runs"), check_vma=False)
     return jax.jit(fn), sim_cfg
 
 

@@ -104,7 +104,7 @@ def test_simulate_landing_bad_height():
 def test_the_compile_cache_goes_where_the_environment_says(monkeypatch, tmp_path):
     import jax
 
-    from quadhybrid import cli
+    from quadhybrid import cli, program_cache
 
     before = jax.config.jax_compilation_cache_dir
     try:
@@ -112,23 +112,101 @@ def test_the_compile_cache_goes_where_the_environment_says(monkeypatch, tmp_path
         monkeypatch.setenv("QUADHYBRID_CACHE_DIR", str(tmp_path / "xla"))
         cli._compile_cache()
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "xla")
+        assert program_cache.directory() == str(tmp_path / "xla" / "programs")
+        program_cache.set_directory(None)
         jax.config.update("jax_compilation_cache_dir", before)
         monkeypatch.setenv("QUADHYBRID_CACHE_DIR", "off")  # turned off: nothing set
         cli._compile_cache()
         assert jax.config.jax_compilation_cache_dir == before
+        assert program_cache.directory() is None
         monkeypatch.delenv("QUADHYBRID_CACHE_DIR")
         monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
         cli._compile_cache()
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "xdg" / "quadhybrid" / "xla")
+        assert program_cache.directory() == os.path.join(jax.config.jax_compilation_cache_dir,
+                                                         "programs")
         jax.config.update("jax_compilation_cache_dir", before)
+        program_cache.set_directory(None)
         monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))  # the user's wins
         cli._compile_cache()
         assert jax.config.jax_compilation_cache_dir == before
+        assert program_cache.directory() is None  # nor keeps programs there
         monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
         (tmp_path / "a_file").write_text("")
         monkeypatch.setenv("QUADHYBRID_CACHE_DIR", str(tmp_path / "a_file" / "xla"))
         with pytest.raises(cli.UsageError, match="QUADHYBRID_CACHE_DIR=.*a_file/xla"):
             cli._compile_cache()
         assert jax.config.jax_compilation_cache_dir == before
+        assert program_cache.directory() is None
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+        program_cache.set_directory(None)
+
+
+def test_a_stored_program_is_read_back_untraced_and_computes_the_same(tmp_path, capsys):
+    # program_cache on a small program: a Python counter counts its traces. A fresh `jit` of
+    # the same function (what a new process has) finds the stored program and never traces
+    # it; another key or argument shape is another program; a damaged file is noted and
+    # replaced, never read as a program.
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from quadhybrid import program_cache
+
+    traces = []
+
+    def make():  # a new function object each time: JAX's in-memory trace cache misses
+        def f(x, d):
+            traces.append(x.shape)
+            return {"y": jnp.sin(x) * d["a"] + x**2}
+        return jax.jit(f)
+
+    def get(args, key="k"):
+        return program_cache.exported(make(), args, "t", key)
+
+    args = (jnp.linspace(0.0, 1.0, 8), {"a": jnp.full(8, 2.0)})
+    want = np.asarray(make()(*args)["y"])
+    traces.clear()
+    program_cache.set_directory(str(tmp_path / "programs"))
+    try:
+        get(args)
+        assert len(traces) == 1 and len(list((tmp_path / "programs").iterdir())) == 1
+        exp = get(args)
+        assert len(traces) == 1  # read back
+        np.testing.assert_array_equal(np.asarray(jax.jit(exp.call)(*args)["y"]), want)
+        get(args, key="other")
+        get((jnp.zeros(4), {"a": jnp.ones(4)}))
+        assert len(traces) == 3 and len(list((tmp_path / "programs").iterdir())) == 3
+        [stored] = [p for p in (tmp_path / "programs").iterdir()
+                    if p.read_bytes() == bytes(exp.serialize())]
+        stored.write_bytes(b"not a program")
+        capsys.readouterr()
+        exp = get(args)
+        assert len(traces) == 4 and "not a stored program" in capsys.readouterr().err
+        assert stored.read_bytes() == bytes(exp.serialize())  # replaced whole
+        get(args)
+        assert len(traces) == 4
+    finally:
+        program_cache.set_directory(None)
+    get(args)  # no store: traced every time
+    assert len(traces) == 5
+
+
+def test_the_source_digest_changes_with_any_module(tmp_path):
+    from quadhybrid.program_cache import source_digest
+
+    for name in ("a", "b"):
+        (tmp_path / name / "sub").mkdir(parents=True)
+        (tmp_path / name / "m.py").write_text("x = 1\n")
+        (tmp_path / name / "sub" / "n.py").write_text("y = 2\n")
+        (tmp_path / name / "notes.txt").write_text(name)  # not source: ignored
+    assert source_digest(str(tmp_path / "a")) == source_digest(str(tmp_path / "b"))
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "m.py").write_text("x = 1\n")
+    (tmp_path / "c" / "n.py").write_text("y = 2\n")  # the same files, another layout
+    (tmp_path / "d" / "sub").mkdir(parents=True)
+    (tmp_path / "d" / "m.py").write_text("x = 1\n")
+    (tmp_path / "d" / "sub" / "n.py").write_text("y = 3\n")  # one byte
+    digests = {source_digest(str(tmp_path / n)) for n in "acd"}
+    assert len(digests) == 3

@@ -256,6 +256,22 @@ def test_clopper_pearson_matches_scipy_binomtest(k, n):
     assert lo == pytest.approx(ci.low, abs=1e-12) and hi == pytest.approx(ci.high, abs=1e-12)
 
 
+def test_the_intervals_are_scipy_stats_beta_quantiles_to_the_bit():
+    # stats takes them from scipy.special.betaincinv so as not to import scipy.stats: the
+    # summaries' numbers must stay those of beta.ppf, the textbook form, exactly.
+    from scipy.stats import beta
+
+    from quadhybrid.stats import upper_bound
+
+    a = 1 - 0.95  # 0.05000000000000004, as clopper_pearson computes it
+    for n in (1, 2, 7, 16, 48, 100, 2995, 10_000, 1_000_000):
+        for k in sorted({0, 1, 3, n // 3, n // 2, n - 1, n} & set(range(n + 1))):
+            lo, hi = clopper_pearson(k, n)
+            assert lo == (0.0 if k == 0 else beta.ppf(a / 2, k, n - k + 1)), (k, n)
+            assert hi == (1.0 if k == n else beta.ppf(1 - a / 2, k + 1, n - k)), (k, n)
+            assert upper_bound(k, n) == (1.0 if k == n else beta.ppf(0.95, k + 1, n - k))
+
+
 def test_zero_failures_upper_bound_is_rule_of_three():
     # Two-sided 95 %: 1 − 0.025^(1/n) ≈ 3.69 / n; the one-sided rule of three is 3 / n.
     _, hi = clopper_pearson(0, 3000)
@@ -360,30 +376,45 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
     assert all(s == "LL>TL>FF" for s in data["mode_sequence"])
 
 
-def test_same_results_for_another_chunk_size(reference_sweep, tmp_path, cache_env):
+def test_same_results_for_another_chunk_size_on_four_devices(reference_sweep, tmp_path,
+                                                              cache_env):
+    # Both invariances in one compile: chunk 48 (one chunk of 48 runs) on four forced
+    # devices (12 runs each) against the reference's chunk 16 on one device; every column,
+    # bit for bit (the CLI compiles without FMA contraction: quadhybrid.devices). Another
+    # device count with the other maneuver: test_same_results_on_one_and_four_devices_...
     _, ref, _ = reference_sweep
+    env = dict(cache_env, XLA_FLAGS="--xla_force_host_platform_device_count=4")
     out = tmp_path / "out"
-    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=48))), "--out", str(out),
-            env=cache_env)
+    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=48))), "--out", str(out), env=env)
     assert r.returncode == 0, r.stderr
+    assert len(json.loads((out / "manifest.json").read_text())["versions"]["devices"]) == 4
+    assert len(os.listdir(out / "parts")) == 1
     assert_same(dataset(out), ref)
 
 
 def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sweep, tmp_path,
                                                                     cache_env, cli_cache_dir):
-    # The reference sweep compiled its program into the CLI's cache (QUADHYBRID_CACHE_DIR);
-    # the same config again must read the sweep program back (JAX logs the hit when it logs
-    # compiles), write no new entry, and give the same bits.
+    # The reference sweep compiled its program into the CLI's cache (QUADHYBRID_CACHE_DIR)
+    # and kept the traced program in its programs/ (program_cache); the same config again
+    # must read both back: the traced program, so that only the ms-long wrapper that calls
+    # it is traced (JAX logs each trace when it logs compiles: a run that traces the engine
+    # logs `local` twice, the engine's then the wrapper's), and the compiled one (JAX logs
+    # the hit); it must write no new entry, and give the same bits.
     _, ref, _ = reference_sweep
     before = set(os.listdir(cli_cache_dir))
+    programs = set(os.listdir(cli_cache_dir / "programs"))
     assert any(name.startswith("jit_local") for name in before), sorted(before)
+    assert any(name.startswith("chunk1-") for name in programs), sorted(programs)
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
             env=dict(cache_env, QUADHYBRID_CPU_DEVICES="1", JAX_LOG_COMPILES="1"))
     assert r.returncode == 0, r.stderr
+    assert r.stderr.count("Finished tracing local for jit") == 1, r.stderr
     assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
     assert "Error reading persistent compilation cache" not in r.stderr
+    assert "not a stored program" not in r.stderr
     assert set(os.listdir(cli_cache_dir)) == before
+    assert set(os.listdir(cli_cache_dir / "programs")) == programs
     assert_same(dataset(out), ref)
 
 
@@ -395,6 +426,7 @@ def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, t
     # reference's (lam_x in [2, 3] and noise 0.3 N occur nowhere in the reference).
     _, ref, _ = reference_sweep
     before = {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")}
+    programs = set(os.listdir(cli_cache_dir / "programs"))
     text = (SMALL.format(chunk=16).replace("runs = 24", "runs = 8")
             .replace("low = 0.5, high = 1.5", "low = 2.0, high = 3.0")
             .replace("values = [0.0, 0.8]", "values = [0.0, 0.3]"))
@@ -404,23 +436,13 @@ def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, t
     assert r.returncode == 0, r.stderr
     assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
     assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
+    assert set(os.listdir(cli_cache_dir / "programs")) == programs  # nor traced it again
     d = dataset(out)
     assert len(d["run"]) == 16
     assert all(2.0 <= v <= 3.0 for v in d["lam_x"]) and max(ref["lam_x"]) <= 1.5
     assert sorted(set(d["noise_uniform"])) == [0.0, pytest.approx(0.3)]
     # A different plant: the tube errors differ from the reference's runs of the same index.
     assert d["err_x"] != ref["err_x"][:16]
-
-
-def test_same_results_on_four_devices(reference_sweep, tmp_path, cache_env):
-    _, ref, _ = reference_sweep
-    env = dict(cache_env, XLA_FLAGS="--xla_force_host_platform_device_count=4")
-    out = tmp_path / "out"
-    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out), env=env)
-    assert r.returncode == 0, r.stderr
-    assert len(json.loads((out / "manifest.json").read_text())["versions"]["devices"]) == 4
-    # Every column, bit for bit (the CLI compiles without FMA contraction: quadhybrid.devices).
-    assert_same(dataset(out), ref)
 
 
 LANDING_F64 = """
@@ -756,14 +778,16 @@ def test_shipped_sweeps_are_valid(path):
 
 
 def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
+    # SMALL's static config (the same compiled program as the other default-device sweeps
+    # here: a cache hit), its axes replaced by four noise levels, 24 runs each.
     text = """
     [sweep]
     maneuver = "takeoff"
     runs = 24
-    chunk = 96
-    seed = 5
+    chunk = 16
+    seed = 3
     precision = "float32"
-    t_final = 2.0
+    t_final = 1.6
     dt = 0.002
     worst = 0
     [design]
@@ -772,21 +796,29 @@ def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
     [uncertainty]
     noise_uniform = { values = [0.0, 0.9, 3.0, 6.0] }
     """
+    assert (parse_config(textwrap.dedent(text)).static_key()
+            == parse_config(SMALL.format(chunk=16)).static_key())
     s, d = run_sweep_text(tmp_path, cache_env, text)
     fail = [c["violation"] for c in s["cell_results"]]
+    spur = [c["spurious"] for c in s["cell_results"]]
     tl_ff = np.asarray(d["tl_law_in_ff_steps"]).reshape(4, 24)
-    # |n| <= σ1 < σ2 (cells 0, 1): the TL law is never used in FF (Sec. VI), no violation.
-    assert tl_ff[:2].sum() == 0 and fail[0]["k"] == fail[1]["k"] == 0
+    # |n| <= σ1 < σ2 (cells 0, 1): the TL law is never used in FF (Sec. VI), no violation,
+    # no spurious transition.
+    assert tl_ff[:2].sum() == 0
+    assert fail[0]["k"] == fail[1]["k"] == spur[0]["k"] == spur[1]["k"] == 0
     # A monotone trend within the intervals: no cell's rate falls below an earlier cell's
     # lower (95 %) confidence bound as the noise grows.
     def monotone(cells):
         return all(b["p"] >= a["ci_low"] for j, b in enumerate(cells) for a in cells[:j])
 
-    assert monotone(fail), [(c["k"], c["n"], c["ci_low"]) for c in fail]
-    assert fail[-1]["k"] > 0  # far beyond σ2 (6 N) the guarantee is broken
+    for rates in (fail, spur):
+        assert monotone(rates), [(c["k"], c["n"], c["ci_low"]) for c in rates]
+    # Far beyond σ2 (6 N) the guarantee is broken: spurious transitions (LL -> FF). (The
+    # tube violations that a 2 s horizon shows at 6 N come after this one's 1.6 s.)
+    assert spur[-1]["k"] > 0
     # Not vacuous: the same cells in the opposite order (rate 0 after a cell with k > 0, whose
     # lower bound is > 0) break it.
-    assert not monotone(fail[::-1])
+    assert not monotone(spur[::-1])
 
 
 # --- Claim sweeps (the statistical form of tests/test_claims.py) ------------------------------
