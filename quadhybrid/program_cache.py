@@ -10,16 +10,19 @@ cache.
 
 The digest covers everything the traced program depends on besides its caller's `key` (the
 sweep's static config and device count: `sweep.sweep_chunk_fn`): the argument shapes and
-dtypes, the source of every module of this package, the JAX, jaxlib and numpy versions, the
-JAX settings that change tracing (64-bit mode, dtype promotion, matmul precision) and the
-backend. So an edit of the package, an upgrade or another setting finds no stored program and
-traces afresh; nothing stale is ever read. A file that cannot be read back (truncated,
-another format) is noted on stderr and replaced. Files appear whole (`io.atomic_bytes`), so
-processes sharing the directory never read half of one.
+dtypes, the source of every module of this package (read when the store is turned on), the
+JAX, jaxlib and numpy versions, the backend and `trace_settings()`: the settings that change
+what is traced (the trigonometry choice of `trig`; JAX's 64-bit mode, dtype promotion,
+matmul precision, PRNG implementation and partitioning, seed offset, partitioner). So an
+edit of the package, an upgrade or another setting finds no stored program and traces
+afresh. A file that cannot be read back (truncated, another format), or whose program then
+fails to lower here, is replaced, with a warning (`ProgramCacheWarning`). Files appear whole
+(`io.atomic_bytes`), so processes sharing the directory never read half of one. Nothing is
+ever deleted: a new digest adds a file; remove the directory to reclaim its space.
 
-The store is process-wide, like JAX's cache: `set_directory(path)` (the CLI does it, beside
-the compilation cache) or None (the default: nothing is stored, programs are exported in
-memory only). The numerical core does no file I/O of its own; `exported` is its one hook.
+The store is process-wide, like JAX's compilation cache: `set_directory(path)` (the CLI does
+it, beside the compilation cache) or None (the default: nothing is stored, programs are
+exported in memory only). This is the one way the numerical core touches files.
 """
 
 from __future__ import annotations
@@ -27,17 +30,35 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
+import warnings
 
-__all__ = ["set_directory", "directory", "exported", "source_digest"]
+__all__ = ["set_directory", "directory", "exported", "source_digest", "trace_settings",
+           "ProgramCacheWarning"]
 
 _DIR: list[str | None] = [None]
 _SOURCE: dict[str, str] = {}
 FORMAT = 1  # of the file names and the digest's fields
+#: JAX settings that change a trace (read with getattr: a JAX without one reads None).
+_JAX_SETTINGS = ("jax_enable_x64", "jax_numpy_dtype_promotion", "jax_default_matmul_precision",
+                 "jax_default_prng_impl", "jax_threefry_partitionable", "jax_random_seed_offset",
+                 "jax_use_shardy_partitioner", "jax_enable_custom_prng", "jax_dynamic_shapes")
+
+
+class ProgramCacheWarning(UserWarning):
+    """A stored program could not be read back or stored (the run goes on, tracing it)."""
+
+
+def _warn(text: str) -> None:
+    warnings.warn(text, ProgramCacheWarning, stacklevel=3)
 
 
 def set_directory(path: str | None) -> None:
-    """Keep exported programs in `path` (created on the first store), or nowhere (None)."""
+    """Keep exported programs in `path` (created on the first store), or nowhere (None).
+    The package's source digest is taken now, so an edit made later in this process's life
+    cannot be stored under it; without the sources (no *.py files) nothing is stored."""
+    if path is not None and source_digest() is None:
+        _warn("quadhybrid's Python sources are not on disk: traced programs are not stored")
+        path = None
     _DIR[0] = None if path is None else os.path.abspath(path)
 
 
@@ -45,12 +66,13 @@ def directory() -> str | None:
     return _DIR[0]
 
 
-def source_digest(package_dir: str | None = None) -> str:
+def source_digest(package_dir: str | None = None) -> str | None:
     """SHA-256 over the package's Python sources (relative path and bytes of every *.py file
-    under `package_dir`, this package's directory by default), computed once per directory."""
+    under `package_dir`, this package's directory by default), computed once per directory;
+    None if it holds none."""
     root = package_dir or os.path.dirname(os.path.abspath(__file__))
     if root not in _SOURCE:
-        h = hashlib.sha256()
+        h, n = hashlib.sha256(), 0
         for dirpath, dirnames, files in os.walk(root):
             dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
             for name in sorted(f for f in files if f.endswith(".py")):
@@ -58,8 +80,19 @@ def source_digest(package_dir: str | None = None) -> str:
                 h.update(os.path.relpath(path, root).encode() + b"\0")
                 with open(path, "rb") as f:
                     h.update(hashlib.sha256(f.read()).digest())
-        _SOURCE[root] = h.hexdigest()
+                n += 1
+        _SOURCE[root] = h.hexdigest() if n else None
     return _SOURCE[root]
+
+
+def trace_settings() -> tuple:
+    """((name, value), ...): the process's settings that change what a trace computes."""
+    import jax
+
+    from . import trig
+
+    return (("trig_library", trig.using_library()),
+            *((k, str(getattr(jax.config, k, None))) for k in _JAX_SETTINGS))
 
 
 def _specs(args):
@@ -79,22 +112,17 @@ def _digest(name: str, key: str, args) -> str:
         "args": [[list(s.shape), str(s.dtype)] for s in leaves],
         "source": source_digest(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
         "numpy": np.__version__, "backend": jax.default_backend(),
-        "x64": bool(jax.config.jax_enable_x64),
-        "promotion": str(jax.config.jax_numpy_dtype_promotion),
-        "matmul": str(jax.config.jax_default_matmul_precision),
+        "settings": [list(kv) for kv in trace_settings()],
     }
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
 
 
-def _note(text: str) -> None:
-    print(f"note: {text}", file=sys.stderr, flush=True)
-
-
-def exported(fn, args, name: str, key: str):
-    """`fn` (a jitted function) exported for arguments shaped like `args`: a
-    `jax.export.Exported`, read from the store when it holds this program (no tracing),
-    else traced, lowered and (with a store) saved. `name` names the file; `key` is what the
-    program depends on besides the digest's fields (module docstring)."""
+def exported(fn, args, name: str, key: str, fresh: bool = False):
+    """(exp, stored): `fn` (a jitted function) exported for arguments shaped like `args`,
+    a `jax.export.Exported`, and whether it was read from the store (then not traced here).
+    Otherwise (no store, no such program, an unreadable file, or `fresh`) it is traced and
+    lowered, and with a store saved. `name` names the file; `key` is what the program depends
+    on besides the digest's fields (module docstring)."""
     from jax import export
 
     from .io import atomic_bytes
@@ -104,19 +132,20 @@ def exported(fn, args, name: str, key: str):
     if where is not None:
         path = os.path.join(where, f"{name}-{_digest(name, key, args)[:40]}.jaxexport")
         try:
-            with open(path, "rb") as f:
-                return export.deserialize(bytearray(f.read()))
+            if not fresh:
+                with open(path, "rb") as f:
+                    return export.deserialize(bytearray(f.read())), True
         except FileNotFoundError:
             pass
         except Exception as err:  # noqa: BLE001 -- a cache: any unreadable file is a miss
-            _note(f"{path}: not a stored program ({type(err).__name__}: {err}); "
-                  "tracing it again")
+            _warn(f"{path}: not a stored program ({type(err).__name__}: {err}); tracing it "
+                  "again")
     exp = export.export(fn)(*_specs(args))
     if path is not None:
         try:
             os.makedirs(where, mode=0o700, exist_ok=True)
             atomic_bytes(path, bytes(exp.serialize()))
-        except (OSError, ImportError) as err:  # ImportError: flatbuffers, which it needs
-            _note(f"{path}: cannot store the traced program ({err}); the next run traces it "
-                  "again")
-    return exp
+        except Exception as err:  # noqa: BLE001 -- a cache: the run goes on without it
+            _warn(f"{path}: cannot store the traced program ({type(err).__name__}: {err}); "
+                  "the next run traces it again")
+    return exp, False

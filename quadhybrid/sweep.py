@@ -1,10 +1,12 @@
 """The Monte-Carlo sweep engine: sampling, per-run metrics, and one compiled chunk function.
 
-Pure numerical core (no files): `make_chunk_fn(cfg)` returns a jitted function of the global
-run indices of one chunk (shape (B,)) and, for quasi-random sampling, their unit-cube points
-(B, d), returning per-run metric arrays. Each run's PRNG key is fold_in(key(seed), run index)
-and everything about a run is computed from it and its index alone, so results do not depend
-on the chunk size, the position in the chunk or the number of devices. No trajectory is kept.
+Pure numerical core (no files of its own; `program_cache`'s store, off unless the CLI turns it
+on, is the one exception, as JAX's compilation cache is JAX's): `make_chunk_fn(cfg)` returns a
+jitted function of the global run indices of one chunk (shape (B,)) and, for quasi-random
+sampling, their unit-cube points (B, d), returning per-run metric arrays. Each run's PRNG key
+is fold_in(key(seed), run index) and everything about a run is computed from it and its index
+alone, so results do not depend on the chunk size, the position in the chunk or the number of
+devices. No trajectory is kept.
 The CLI runs its chunks through `sweep_chunk_fn`: the runs' uncertain values are sampled by a
 small program of their own (`make_sampler`) and enter the simulation program as inputs
 (`make_chunk_fn(..., given=True)`), which then depends on the static config alone; that
@@ -30,6 +32,7 @@ from .control import (ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign,
                       TakeoffDesign, TLGains)
 from .integrate import RunState, SimConfig, Status, _run, by_law
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
+from . import program_cache
 from .params import paper_params
 from .signals import NoisySensor
 
@@ -271,8 +274,6 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     table = qmc_table(cfg)
     dtype = _dtype(cfg)
     width = -(-cfg.chunk // n_devices) * n_devices  # every device gets an equal share
-    key = (cfg.static_key(), n_devices)
-
     def run(indices):
         idx = np.asarray(indices, np.int64)
         if not 1 <= len(idx) <= width:
@@ -281,6 +282,7 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
         u = np.zeros((len(idx), 0)) if table is None else table[idx % cfg.runs]
         i = jnp.asarray(idx, jnp.int32)
         s = sampler(i, jnp.asarray(u, dtype))
+        key = (cfg.static_key(), n_devices, program_cache.trace_settings())
         if key not in _CALLS:
             _CALLS[key] = _exported_call(prog, (i, s), n_devices, cfg.static_key())
         return jax.device_get(_CALLS[key](i, s))
@@ -288,20 +290,35 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     return run, sim
 
 
-_CALLS: dict = {}  # (static key, devices) -> the exported chunk program's jitted call
+#: (static key, devices, trace settings) -> the exported chunk program's jitted call
+_CALLS: dict = {}
 
 
 def _exported_call(prog, args, n_devices: int, static_key: str):
     """`prog` run through `jax.export`: exported (or read back from `program_cache`'s store,
-    untraced), then called under `jit`. Every sweep takes this one path, store or not, so its
-    compiled program is the same whether a process traced it or read it back
-    (test_sweep.test_a_second_run_reads_...). XLA compiles the exported module as `prog`'s
-    own: the take-off and landing sweeps of test_sweep gave the same Parquet bytes through
-    `prog` itself, on one and two devices, when this path came in."""
-    from . import program_cache
+    untraced), then called under `jit`, lowered here (a stored program that fails to lower,
+    say for another partitioner, is replaced by a fresh trace). Every sweep takes this one
+    path, store or not, so its compiled program is the same whether a process traced it or
+    read it back (test_sweep.test_a_second_run_reads_...). XLA compiles the exported module
+    as `prog`'s own: the take-off and landing sweeps of test_sweep gave the same Parquet
+    bytes through `prog` itself, on one and two devices, when this path came in."""
+    name = f"chunk{n_devices}"
+    exp, stored = program_cache.exported(prog, args, name, static_key)
+    call = _call_exported(exp, n_devices)
+    if stored:
+        try:
+            call.lower(*args)  # the call's lowering, kept by jit for the first call
+        except Exception as err:  # noqa: BLE001 -- the store's file, not this sweep, is bad
+            import warnings
 
-    exp = program_cache.exported(prog, args, f"chunk{n_devices}", static_key)
+            warnings.warn(f"the stored program {name} does not lower here ({err}); tracing "
+                          "it again", program_cache.ProgramCacheWarning, stacklevel=2)
+            exp, _ = program_cache.exported(prog, args, name, static_key, fresh=True)
+            call = _call_exported(exp, n_devices)
+    return call
 
+
+def _call_exported(exp, n_devices: int):
     def local(*a):  # named as `prog`'s body, so the compile cache's entries keep its name
         return exp.call(*a)
 
@@ -334,7 +351,7 @@ def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1, given: bool = False, unr
     `shard_map`, each device running its share with its own (local) event conditions.
     """
     if given:
-        key = (cfg.static_key(), n_devices, unroll)
+        key = (cfg.static_key(), n_devices, unroll, program_cache.trace_settings())
         if key not in _PROGRAMS:
             _PROGRAMS[key] = _make_chunk_fn(cfg, n_devices, True, unroll)
         return _PROGRAMS[key]

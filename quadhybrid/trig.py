@@ -31,7 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library", "library"]
+__all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library", "library",
+           "using_library"]
 
 _LIBRARY = os.environ.get("QUADHYBRID_POLY_TRIG", "0") != "1"
 
@@ -41,6 +42,12 @@ def use_library(flag: bool) -> None:
     later traces only."""
     global _LIBRARY
     _LIBRARY = bool(flag)
+
+
+def using_library() -> bool:
+    """The choice later traces take (part of what a stored program depends on:
+    program_cache.trace_settings)."""
+    return _LIBRARY
 
 
 @contextlib.contextmanager

@@ -143,54 +143,54 @@ def test_the_compile_cache_goes_where_the_environment_says(monkeypatch, tmp_path
         program_cache.set_directory(None)
 
 
-def test_a_stored_program_is_read_back_untraced_and_computes_the_same(tmp_path, capsys):
+def test_a_stored_program_is_read_back_untraced_and_computes_the_same(tmp_path):
     # program_cache on a small program: a Python counter counts its traces. A fresh `jit` of
-    # the same function (what a new process has) finds the stored program and never traces
-    # it; another key or argument shape is another program; a damaged file is noted and
-    # replaced, never read as a program.
+    # a fresh function (what a new process has) finds the stored program and never traces
+    # it; another key, argument shape or trace setting (trig's choice) is another program; a
+    # damaged file is warned of and replaced, never read as a program.
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from quadhybrid import program_cache
+    from quadhybrid import program_cache, trig
 
     traces = []
 
     def make():  # a new function object each time: JAX's in-memory trace cache misses
         def f(x, d):
             traces.append(x.shape)
-            return {"y": jnp.sin(x) * d["a"] + x**2}
+            return {"y": trig.sin(x) * d["a"] + x**2}
         return jax.jit(f)
 
     def get(args, key="k"):
         return program_cache.exported(make(), args, "t", key)
 
+    store = tmp_path / "programs"
     args = (jnp.linspace(0.0, 1.0, 8), {"a": jnp.full(8, 2.0)})
     want = np.asarray(make()(*args)["y"])
     traces.clear()
-    program_cache.set_directory(str(tmp_path / "programs"))
+    program_cache.set_directory(str(store))
     try:
-        get(args)
-        assert len(traces) == 1 and len(list((tmp_path / "programs").iterdir())) == 1
-        exp = get(args)
-        assert len(traces) == 1  # read back
+        assert get(args)[1] is False and len(traces) == 1
+        assert len(list(store.iterdir())) == 1
+        exp, stored = get(args)
+        assert stored and len(traces) == 1  # read back
         np.testing.assert_array_equal(np.asarray(jax.jit(exp.call)(*args)["y"]), want)
         get(args, key="other")
         get((jnp.zeros(4), {"a": jnp.ones(4)}))
-        assert len(traces) == 3 and len(list((tmp_path / "programs").iterdir())) == 3
-        [stored] = [p for p in (tmp_path / "programs").iterdir()
-                    if p.read_bytes() == bytes(exp.serialize())]
-        stored.write_bytes(b"not a program")
-        capsys.readouterr()
-        exp = get(args)
-        assert len(traces) == 4 and "not a stored program" in capsys.readouterr().err
-        assert stored.read_bytes() == bytes(exp.serialize())  # replaced whole
-        get(args)
-        assert len(traces) == 4
+        with trig.library(not trig.using_library()):
+            assert get(args)[1] is False
+        assert len(traces) == 4 and len(list(store.iterdir())) == 4
+        [path] = [p for p in store.iterdir() if p.read_bytes() == bytes(exp.serialize())]
+        path.write_bytes(b"not a program")
+        with pytest.warns(program_cache.ProgramCacheWarning, match="not a stored program"):
+            exp, stored = get(args)
+        assert not stored and len(traces) == 5
+        assert path.read_bytes() == bytes(exp.serialize())  # replaced whole
+        assert get(args)[1] and len(traces) == 5
     finally:
         program_cache.set_directory(None)
-    get(args)  # no store: traced every time
-    assert len(traces) == 5
+    assert get(args)[1] is False and len(traces) == 6  # no store: traced every time
 
 
 def test_the_source_digest_changes_with_any_module(tmp_path):

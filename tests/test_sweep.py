@@ -33,7 +33,7 @@ runs = 24
 chunk = {chunk}
 seed = 3
 precision = "float32"
-t_final = 1.6
+t_final = 2.0
 dt = 0.002
 worst = 0
 
@@ -436,7 +436,8 @@ def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, t
     assert r.returncode == 0, r.stderr
     assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
     assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
-    assert set(os.listdir(cli_cache_dir / "programs")) == programs  # nor traced it again
+    assert set(os.listdir(cli_cache_dir / "programs")) == programs
+    assert r.stderr.count("Finished tracing local for jit") == 1, r.stderr  # nor traced it
     d = dataset(out)
     assert len(d["run"]) == 16
     assert all(2.0 <= v <= 3.0 for v in d["lam_x"]) and max(ref["lam_x"]) <= 1.5
@@ -485,7 +486,7 @@ def test_same_results_on_one_and_four_devices_landing_float64(tmp_path, cache_en
 def test_same_results_for_chunks_1000_and_4096(tmp_path, cache_env):
     # The sizes: 5000 runs (t_final shortened: the claim is about chunking, and the
     # first 0.3 s hold the LL -> TL event and the supervisor's first switches).
-    text = SMALL.replace("runs = 24", "runs = 2500").replace("t_final = 1.6", "t_final = 0.3")
+    text = SMALL.replace("runs = 24", "runs = 2500").replace("t_final = 2.0", "t_final = 0.3")
     outs = []
     for chunk in (1000, 4096):
         out = tmp_path / f"out{chunk}"
@@ -787,7 +788,7 @@ def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
     chunk = 16
     seed = 3
     precision = "float32"
-    t_final = 1.6
+    t_final = 2.0
     dt = 0.002
     worst = 0
     [design]
@@ -813,12 +814,12 @@ def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
 
     for rates in (fail, spur):
         assert monotone(rates), [(c["k"], c["n"], c["ci_low"]) for c in rates]
-    # Far beyond σ2 (6 N) the guarantee is broken: spurious transitions (LL -> FF). (The
-    # tube violations that a 2 s horizon shows at 6 N come after this one's 1.6 s.)
-    assert spur[-1]["k"] > 0
+    # Far beyond σ2 (6 N) the guarantee is broken: runs leave their tube, after spurious
+    # transitions (LL -> FF).
+    assert fail[-1]["k"] > 0 and spur[-1]["k"] > 0
     # Not vacuous: the same cells in the opposite order (rate 0 after a cell with k > 0, whose
     # lower bound is > 0) break it.
-    assert not monotone(spur[::-1])
+    assert not monotone(fail[::-1]) and not monotone(spur[::-1])
 
 
 # --- Claim sweeps (the statistical form of tests/test_claims.py) ------------------------------
