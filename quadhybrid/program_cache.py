@@ -15,8 +15,9 @@ JAX, jaxlib and numpy versions, the backend and `trace_settings()`: the settings
 what is traced (the trigonometry choice of `trig`; JAX's 64-bit mode, dtype promotion,
 matmul precision, PRNG implementation and partitioning, seed offset, partitioner). So an
 edit of the package, an upgrade or another setting finds no stored program and traces
-afresh. A file that cannot be read back (truncated, another format), or whose program then
-fails to lower here, is replaced, with a warning (`ProgramCacheWarning`). Files appear whole
+afresh. A file that cannot be read back (truncated, another format) is replaced, with a
+warning (`ProgramCacheWarning`; under `-W error` an error); `sweep` also replaces one whose
+program then fails to lower or compile here (`exported(..., fresh=True)`). Files appear whole
 (`io.atomic_bytes`), so processes sharing the directory never read half of one. Nothing is
 ever deleted: a new digest adds a file; remove the directory to reclaim its space.
 
@@ -37,11 +38,12 @@ __all__ = ["set_directory", "directory", "exported", "source_digest", "trace_set
 
 _DIR: list[str | None] = [None]
 _SOURCE: dict[str, str] = {}
-FORMAT = 1  # of the file names and the digest's fields
-#: JAX settings that change a trace (read with getattr: a JAX without one reads None).
+FORMAT = 2  # of the file names and the digest's fields
+#: JAX settings that change a trace, besides those JAX itself lists as its trace context
+#: (`_jax_settings`); a JAX without one of them skips it.
 _JAX_SETTINGS = ("jax_enable_x64", "jax_numpy_dtype_promotion", "jax_default_matmul_precision",
                  "jax_default_prng_impl", "jax_threefry_partitionable", "jax_random_seed_offset",
-                 "jax_use_shardy_partitioner", "jax_enable_custom_prng", "jax_dynamic_shapes")
+                 "jax_use_shardy_partitioner", "jax_enable_custom_prng")
 
 
 class ProgramCacheWarning(UserWarning):
@@ -85,14 +87,30 @@ def source_digest(package_dir: str | None = None) -> str | None:
     return _SOURCE[root]
 
 
+def _jax_settings() -> list[str]:
+    """_JAX_SETTINGS and the flags of JAX's trace context (the settings its own trace caches
+    are keyed by; a private list, so read defensively), those this JAX has, sorted."""
+    import jax
+
+    names = set(_JAX_SETTINGS)
+    try:
+        from jax._src import config as jax_config
+
+        names.update(jax_config.trace_context_names())
+    except (ImportError, AttributeError):
+        pass
+    return sorted(n for n in names if n in jax.config.values)
+
+
 def trace_settings() -> tuple:
-    """((name, value), ...): the process's settings that change what a trace computes."""
+    """((name, value), ...): the process's settings that change what a trace computes:
+    trig's choice of functions and JAX's settings (`_jax_settings`)."""
     import jax
 
     from . import trig
 
     return (("trig_library", trig.using_library()),
-            *((k, str(getattr(jax.config, k, None))) for k in _JAX_SETTINGS))
+            *((k, str(jax.config.values[k])) for k in _jax_settings()))
 
 
 def _specs(args):

@@ -32,7 +32,7 @@ from .control import (ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign,
                       TakeoffDesign, TLGains)
 from .integrate import RunState, SimConfig, Status, _run, by_law
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
-from . import program_cache
+from . import program_cache, trig
 from .params import paper_params
 from .signals import NoisySensor
 
@@ -269,11 +269,12 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     that differ only in their uncertainty axes, run counts or sampling share it, in this
     process and through a persistent compilation cache. The CLI's sweep, resume and replay go
     through here."""
-    prog, sim = make_chunk_fn(cfg, n_devices, given=True)
+    sim = make_chunk_fn(cfg, n_devices, given=True)[1]
     sampler = make_sampler(cfg)
     table = qmc_table(cfg)
     dtype = _dtype(cfg)
     width = -(-cfg.chunk // n_devices) * n_devices  # every device gets an equal share
+
     def run(indices):
         idx = np.asarray(indices, np.int64)
         if not 1 <= len(idx) <= width:
@@ -283,7 +284,8 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
         i = jnp.asarray(idx, jnp.int32)
         s = sampler(i, jnp.asarray(u, dtype))
         key = (cfg.static_key(), n_devices, program_cache.trace_settings())
-        if key not in _CALLS:
+        if key not in _CALLS:  # the program of this key's settings (make_chunk_fn's memo)
+            prog = make_chunk_fn(cfg, n_devices, given=True)[0]
             _CALLS[key] = _exported_call(prog, (i, s), n_devices, cfg.static_key())
         return jax.device_get(_CALLS[key](i, s))
 
@@ -296,8 +298,9 @@ _CALLS: dict = {}
 
 def _exported_call(prog, args, n_devices: int, static_key: str):
     """`prog` run through `jax.export`: exported (or read back from `program_cache`'s store,
-    untraced), then called under `jit`, lowered here (a stored program that fails to lower,
-    say for another partitioner, is replaced by a fresh trace). Every sweep takes this one
+    untraced), then called under `jit`, lowered and compiled here (a stored program that
+    fails to, a damaged module say, is replaced by a fresh trace; the first call reuses the
+    compile). Every sweep takes this one
     path, store or not, so its compiled program is the same whether a process traced it or
     read it back (test_sweep.test_a_second_run_reads_...). XLA compiles the exported module
     as `prog`'s own: the take-off and landing sweeps of test_sweep gave the same Parquet
@@ -307,12 +310,13 @@ def _exported_call(prog, args, n_devices: int, static_key: str):
     call = _call_exported(exp, n_devices)
     if stored:
         try:
-            call.lower(*args)  # the call's lowering, kept by jit for the first call
+            call.lower(*args).compile()  # kept by jit for the first call
         except Exception as err:  # noqa: BLE001 -- the store's file, not this sweep, is bad
             import warnings
 
-            warnings.warn(f"the stored program {name} does not lower here ({err}); tracing "
-                          "it again", program_cache.ProgramCacheWarning, stacklevel=2)
+            warnings.warn(f"the stored program {name} does not lower or compile here "
+                          f"({type(err).__name__}: {err}); tracing it again",
+                          program_cache.ProgramCacheWarning, stacklevel=2)
             exp, _ = program_cache.exported(prog, args, name, static_key, fresh=True)
             call = _call_exported(exp, n_devices)
     return call
@@ -363,8 +367,13 @@ def _make_chunk_fn(cfg: SweepConfig, n_devices: int, given: bool, unroll: int = 
                         zoh=cfg.hold > 1, save=False, unroll=unroll)
 
     use_qmc = not given and qmc_table(cfg) is not None
+    lib = trig.using_library()  # traced with the functions chosen now, whenever it is traced
 
     def local(indices, u_qmc):
+        with trig.library(lib):
+            return _local(indices, u_qmc)
+
+    def _local(indices, u_qmc):
         B = indices.shape[0]
         if given:  # u_qmc is the dict of sampled values
             inputs = jax.vmap(lambda i, s: build_run_inputs(cfg, i, sampled=s))(indices, u_qmc)

@@ -193,6 +193,47 @@ def test_a_stored_program_is_read_back_untraced_and_computes_the_same(tmp_path):
     assert get(args)[1] is False and len(traces) == 6  # no store: traced every time
 
 
+def test_a_stored_program_that_does_not_lower_here_is_replaced(tmp_path):
+    # sweep's call of a stored program: a file that deserializes but holds a program for
+    # other argument shapes (what a damaged or mismatched module amounts to) fails to lower;
+    # it is warned of and replaced by a fresh trace, and the call computes the right values.
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from quadhybrid import program_cache, sweep
+
+    prog = jax.jit(lambda x: {"y": 2 * x + 1})
+    small, big = (jnp.arange(4.0),), (jnp.arange(8.0),)
+    store = tmp_path / "programs"
+    program_cache.set_directory(str(store))
+    try:
+        sweep._exported_call(prog, small, 1, "k")
+        [other] = list(store.iterdir())
+        sweep._exported_call(prog, big, 1, "k")
+        [path] = [p for p in store.iterdir() if p != other]
+        path.write_bytes(other.read_bytes())  # reads back as a program of shape (4,)
+        with pytest.warns(program_cache.ProgramCacheWarning, match="does not lower or compile"):
+            call = sweep._exported_call(prog, big, 1, "k")
+        np.testing.assert_array_equal(np.asarray(call(*big)["y"]), 2 * np.arange(8.0) + 1)
+        assert path.read_bytes() != other.read_bytes()  # replaced
+    finally:
+        program_cache.set_directory(None)
+
+
+def test_the_trace_settings_name_settings_this_jax_has():
+    import jax
+
+    from quadhybrid import program_cache
+
+    # a misspelt name would be skipped silently by trace_settings: every listed one exists
+    missing = [n for n in program_cache._JAX_SETTINGS if n not in jax.config.values]
+    assert not missing, missing
+    names = dict(program_cache.trace_settings())
+    assert {"trig_library", "jax_enable_x64", "jax_default_prng_impl"} <= set(names)
+    assert names["jax_enable_x64"] == str(jax.config.jax_enable_x64)
+
+
 def test_the_source_digest_changes_with_any_module(tmp_path):
     from quadhybrid.program_cache import source_digest
 

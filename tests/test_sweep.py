@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 import pytest
 from scipy.stats import binomtest
 
-from quadhybrid.config import ConfigError, parse_config
+from quadhybrid.config import AXES, ConfigError, parse_config
 from quadhybrid.model import FF as FF_
 from quadhybrid.model import LL as LL_
 from quadhybrid.model import TL as TL_
@@ -374,6 +374,21 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
     assert sorted(data["run"]) == list(range(48))
     assert set(data["cell"]) == {0, 1}
     assert all(s == "LL>TL>FF" for s in data["mode_sequence"])
+
+
+def test_a_chunk_program_traces_the_trigonometry_chosen_when_it_was_made():
+    # The program's memo and a stored program's key hold trig's choice when make_chunk_fn is
+    # called (program_cache.trace_settings), so a trace taken later, under another choice,
+    # must still be of the functions chosen then: library sin/cos, no polynomial.
+    from quadhybrid import trig
+    from quadhybrid.sweep import make_chunk_fn
+
+    cfg = parse_config(SMALL.format(chunk=4))
+    prog, _ = make_chunk_fn(cfg, 1, given=True)
+    args = (jnp.arange(4, dtype=jnp.int32), {a: jnp.ones(4, jnp.float32) for a in AXES})
+    with trig.library(False):
+        text = str(prog.trace(*args).jaxpr)
+    assert " sin " in text and " cos " in text
 
 
 def test_same_results_for_another_chunk_size_on_four_devices(reference_sweep, tmp_path,
