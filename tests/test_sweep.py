@@ -414,11 +414,17 @@ def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sw
     # must read both back: the traced program, so that only the ms-long wrapper that calls
     # it is traced (JAX logs each trace when it logs compiles: a run that traces the engine
     # logs `local` twice, the engine's then the wrapper's), and the compiled one (JAX logs
-    # the hit); it must write no new entry, and give the same bits.
+    # the hit); it must write no new sweep-program entry (the small sampling program's is
+    # written only when its compile took over the cache's 1 s threshold, which on a busy
+    # machine one run may and another may not), and give the same bits.
     _, ref, _ = reference_sweep
-    before = set(os.listdir(cli_cache_dir))
+
+    def sweep_entries():
+        return {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")}
+
+    before = sweep_entries()
     programs = set(os.listdir(cli_cache_dir / "programs"))
-    assert any(name.startswith("jit_local") for name in before), sorted(before)
+    assert before, sorted(os.listdir(cli_cache_dir))
     assert any(name.startswith("chunk1-") for name in programs), sorted(programs)
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
@@ -428,7 +434,7 @@ def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sw
     assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
     assert "Error reading persistent compilation cache" not in r.stderr
     assert "not a stored program" not in r.stderr
-    assert set(os.listdir(cli_cache_dir)) == before
+    assert sweep_entries() == before
     assert set(os.listdir(cli_cache_dir / "programs")) == programs
     assert_same(dataset(out), ref)
 
