@@ -20,6 +20,7 @@ Monte-Carlo sample of that cell.
 from __future__ import annotations
 
 import math
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -31,8 +32,8 @@ from .config import AXES, SweepConfig
 from .control import (ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff,
                       TakeoffDesign, TLGains)
 from .integrate import RunState, SimConfig, Status, _run, by_law
-from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from . import program_cache, trig
+from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
 from .signals import NoisySensor
 
@@ -274,6 +275,7 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     table = qmc_table(cfg)
     dtype = _dtype(cfg)
     width = -(-cfg.chunk // n_devices) * n_devices  # every device gets an equal share
+    static = cfg.static_key()
 
     def run(indices):
         idx = np.asarray(indices, np.int64)
@@ -283,10 +285,10 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
         u = np.zeros((len(idx), 0)) if table is None else table[idx % cfg.runs]
         i = jnp.asarray(idx, jnp.int32)
         s = sampler(i, jnp.asarray(u, dtype))
-        key = (cfg.static_key(), n_devices, program_cache.trace_settings())
+        key = (static, n_devices, program_cache.trace_settings())
         if key not in _CALLS:  # the program of this key's settings (make_chunk_fn's memo)
             prog = make_chunk_fn(cfg, n_devices, given=True)[0]
-            _CALLS[key] = _exported_call(prog, (i, s), n_devices, cfg.static_key())
+            _CALLS[key] = _exported_call(prog, (i, s), n_devices, static)
         return jax.device_get(_CALLS[key](i, s))
 
     return run, sim
@@ -300,11 +302,11 @@ def _exported_call(prog, args, n_devices: int, static_key: str):
     """`prog` run through `jax.export`: exported (or read back from `program_cache`'s store,
     untraced), then called under `jit`, lowered and compiled here (a stored program that
     fails to, a damaged module say, is replaced by a fresh trace; the first call reuses the
-    compile). Every sweep takes this one
-    path, store or not, so its compiled program is the same whether a process traced it or
-    read it back (test_sweep.test_a_second_run_reads_...). XLA compiles the exported module
-    as `prog`'s own: the take-off and landing sweeps of test_sweep gave the same Parquet
-    bytes through `prog` itself, on one and two devices, when this path came in."""
+    compile). Every sweep takes this one path, store or not, so its compiled program is the
+    same whether a process traced it or read it back (test_sweep.test_a_second_run_reads_...).
+    XLA compiles the exported module as `prog`'s own: the take-off and landing sweeps of
+    test_sweep gave the same Parquet bytes through `prog` itself, on one and two devices,
+    when this path came in."""
     name = f"chunk{n_devices}"
     exp, stored = program_cache.exported(prog, args, name, static_key)
     call = _call_exported(exp, n_devices)
@@ -312,8 +314,6 @@ def _exported_call(prog, args, n_devices: int, static_key: str):
         try:
             call.lower(*args).compile()  # kept by jit for the first call
         except Exception as err:  # noqa: BLE001 -- the store's file, not this sweep, is bad
-            import warnings
-
             warnings.warn(f"the stored program {name} does not lower or compile here "
                           f"({type(err).__name__}: {err}); tracing it again",
                           program_cache.ProgramCacheWarning, stacklevel=2)
