@@ -28,6 +28,7 @@ exported in memory only). This is the one way the numerical core touches files.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -87,7 +88,8 @@ def source_digest(package_dir: str | None = None) -> str | None:
     return _SOURCE[root]
 
 
-def _jax_settings() -> list[str]:
+@functools.cache
+def _jax_settings() -> tuple[str, ...]:
     """_JAX_SETTINGS and the flags of JAX's trace context (the settings its own trace caches
     are keyed by; a private list, so read defensively), those this JAX has, sorted."""
     import jax
@@ -99,12 +101,13 @@ def _jax_settings() -> list[str]:
         names.update(jax_config.trace_context_names())
     except (ImportError, AttributeError):
         pass
-    return sorted(n for n in names if n in jax.config.values)
+    return tuple(sorted(n for n in names if n in jax.config.values))
 
 
 def trace_settings() -> tuple:
     """((name, value), ...): the process's settings that change what a trace computes:
-    trig's choice of functions and JAX's settings (`_jax_settings`)."""
+    trig's choice of functions and JAX's settings (`_jax_settings`, whose names are read
+    once: they are fixed in a process; their values are read on every call)."""
     import jax
 
     from . import trig
