@@ -802,23 +802,9 @@ def test_shipped_sweeps_are_valid(path):
 def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
     # SMALL's static config (the same compiled program as the other default-device sweeps
     # here: a cache hit), its axes replaced by four noise levels, 24 runs each.
-    text = """
-    [sweep]
-    maneuver = "takeoff"
-    runs = 24
-    chunk = 16
-    seed = 3
-    precision = "float32"
-    t_final = 2.0
-    dt = 0.002
-    worst = 0
-    [design]
-    sigma1 = 0.5
-    sigma2 = 1.0
-    [uncertainty]
-    noise_uniform = { values = [0.0, 0.9, 3.0, 6.0] }
-    """
-    assert (parse_config(textwrap.dedent(text)).static_key()
+    head = SMALL.format(chunk=16).split("[uncertainty]")[0]
+    text = head + '[uncertainty]\nnoise_uniform = { values = [0.0, 0.9, 3.0, 6.0] }\n'
+    assert (parse_config(text).static_key()
             == parse_config(SMALL.format(chunk=16)).static_key())
     s, d = run_sweep_text(tmp_path, cache_env, text)
     fail = [c["violation"] for c in s["cell_results"]]
