@@ -5,6 +5,7 @@ vehicle" (equation numbers in the code refer to it). Everything exported here is
 `jit`/`vmap`-able unless it says otherwise; float64 needs `jax_enable_x64`.
 """
 
+from . import program_cache as program_cache  # first: it digests the sources before they load
 from .config import ConfigError as ConfigError
 from .config import SweepConfig as SweepConfig
 from .config import load_config as load_config

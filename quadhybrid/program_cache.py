@@ -10,7 +10,8 @@ cache.
 
 The digest covers everything the traced program depends on besides its caller's `key` (the
 sweep's static config and device count: `sweep.sweep_chunk_fn`): the argument shapes and
-dtypes, the source of every module of this package (read when the store is turned on), the
+dtypes, the source of every module of this package (read when the package is imported; a
+program traced after the files changed on disk is not stored), the
 JAX, jaxlib and numpy versions, the backend and `trace_settings()`: the settings that change
 what is traced (the trigonometry choice of `trig`; JAX's 64-bit mode, dtype promotion,
 matmul precision, PRNG implementation and partitioning, seed offset, partitioner). So an
@@ -39,6 +40,7 @@ __all__ = ["set_directory", "directory", "exported", "source_digest", "trace_set
 
 _DIR: list[str | None] = [None]
 _SOURCE: dict[str, str] = {}
+_PACKAGE = os.path.dirname(os.path.abspath(__file__))
 FORMAT = 2  # of the file names and the digest's fields
 #: JAX settings that change a trace, besides those JAX itself lists as its trace context
 #: (`_jax_settings`); a JAX without one of them skips it.
@@ -57,8 +59,9 @@ def _warn(text: str) -> None:
 
 def set_directory(path: str | None) -> None:
     """Keep exported programs in `path` (created on the first store), or nowhere (None).
-    The package's source digest is taken now, so an edit made later in this process's life
-    cannot be stored under it; without the sources (no *.py files) nothing is stored."""
+    The package's source digest is the one taken when quadhybrid was imported (its
+    `__init__` does it before importing any module of its own); without the sources (no *.py
+    files) nothing is stored."""
     if path is not None and source_digest() is None:
         _warn("quadhybrid's Python sources are not on disk: traced programs are not stored")
         path = None
@@ -73,19 +76,24 @@ def source_digest(package_dir: str | None = None) -> str | None:
     """SHA-256 over the package's Python sources (relative path and bytes of every *.py file
     under `package_dir`, this package's directory by default), computed once per directory;
     None if it holds none."""
-    root = package_dir or os.path.dirname(os.path.abspath(__file__))
+    root = package_dir or _PACKAGE
     if root not in _SOURCE:
-        h, n = hashlib.sha256(), 0
-        for dirpath, dirnames, files in os.walk(root):
-            dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
-            for name in sorted(f for f in files if f.endswith(".py")):
-                path = os.path.join(dirpath, name)
-                h.update(os.path.relpath(path, root).encode() + b"\0")
-                with open(path, "rb") as f:
-                    h.update(hashlib.sha256(f.read()).digest())
-                n += 1
-        _SOURCE[root] = h.hexdigest() if n else None
+        _SOURCE[root] = _read_digest(root)
     return _SOURCE[root]
+
+
+def _read_digest(root: str) -> str | None:
+    """`source_digest` of the files as they are on disk now (not memoized)."""
+    h, n = hashlib.sha256(), 0
+    for dirpath, dirnames, files in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__")
+        for name in sorted(f for f in files if f.endswith(".py")):
+            path = os.path.join(dirpath, name)
+            h.update(os.path.relpath(path, root).encode() + b"\0")
+            with open(path, "rb") as f:
+                h.update(hashlib.sha256(f.read()).digest())
+            n += 1
+    return h.hexdigest() if n else None
 
 
 @functools.cache
@@ -99,7 +107,7 @@ def _jax_settings() -> tuple[str, ...]:
         from jax._src import config as jax_config
 
         names.update(jax_config.trace_context_names())
-    except (ImportError, AttributeError):
+    except Exception:  # noqa: BLE001 -- private: missing, or unsupported by this jaxlib
         pass
     return tuple(sorted(n for n in names if n in jax.config.values))
 
@@ -162,6 +170,10 @@ def exported(fn, args, name: str, key: str, fresh: bool = False):
             _warn(f"{path}: not a stored program ({type(err).__name__}: {err}); tracing it "
                   "again")
     exp = export.export(fn)(*_specs(args))
+    if path is not None and _read_digest(_PACKAGE) != source_digest():
+        _warn(f"quadhybrid's sources changed on disk since this process imported them: the "
+              f"program traced now is not stored ({path} would name the files' old digest)")
+        path = None
     if path is not None:
         try:
             os.makedirs(where, mode=0o700, exist_ok=True)
@@ -170,3 +182,8 @@ def exported(fn, args, name: str, key: str, fresh: bool = False):
             _warn(f"{path}: cannot store the traced program ({type(err).__name__}: {err}); "
                   "the next run traces it again")
     return exp, False
+
+
+# The package's digest, taken when it is imported (quadhybrid/__init__ imports this module
+# before any other of its own), so that it describes the code the process runs.
+source_digest()

@@ -221,6 +221,34 @@ def test_a_stored_program_that_does_not_lower_here_is_replaced(tmp_path):
         program_cache.set_directory(None)
 
 
+def test_a_program_traced_after_the_sources_changed_is_not_stored(tmp_path):
+    # The digest names the sources as the process imported them; if the files on disk no
+    # longer match it (an edit since, which a lazily imported module may already carry), a
+    # traced program is not stored under either digest. The memo stands in for the edit.
+    import jax
+    import jax.numpy as jnp
+
+    from quadhybrid import program_cache
+
+    store = tmp_path / "programs"
+    root = program_cache._PACKAGE
+    taken = program_cache._SOURCE[root]
+    assert taken == program_cache._read_digest(root)  # taken at import, of these files
+    program_cache.set_directory(str(store))
+    try:
+        program_cache._SOURCE[root] = "0" * 64
+        with pytest.warns(program_cache.ProgramCacheWarning, match="sources changed"):
+            exp, stored = program_cache.exported(jax.jit(lambda x: x + 1), (jnp.zeros(3),),
+                                                 "t", "k")
+        assert not stored and not store.exists()
+        program_cache._SOURCE[root] = taken
+        program_cache.exported(jax.jit(lambda x: x + 1), (jnp.zeros(3),), "t", "k")
+        assert len(list(store.iterdir())) == 1  # the files match again: stored
+    finally:
+        program_cache._SOURCE[root] = taken
+        program_cache.set_directory(None)
+
+
 def test_the_trace_settings_name_settings_this_jax_has():
     import jax
 
