@@ -384,7 +384,8 @@ def test_a_chunk_program_traces_the_trigonometry_chosen_when_it_was_made():
     from quadhybrid.sweep import make_chunk_fn
 
     cfg = parse_config(SMALL.format(chunk=4))
-    prog, _ = make_chunk_fn(cfg, 1, given=True)
+    with trig.library(True):  # made under the library functions, whatever the environment's
+        prog, _ = make_chunk_fn(cfg, 1, given=True)
     args = (jnp.arange(4, dtype=jnp.int32), {a: jnp.ones(4, jnp.float32) for a in AXES})
     with trig.library(False):
         text = str(prog.trace(*args).jaxpr)
