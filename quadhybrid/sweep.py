@@ -276,6 +276,7 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     dtype = _dtype(cfg)
     width = -(-cfg.chunk // n_devices) * n_devices  # every device gets an equal share
     static = cfg.static_key()
+    call = []  # the chunk program, found on the first chunk: every chunk of the sweep runs it
 
     def run(indices):
         idx = np.asarray(indices, np.int64)
@@ -285,11 +286,13 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
         u = np.zeros((len(idx), 0)) if table is None else table[idx % cfg.runs]
         i = jnp.asarray(idx, jnp.int32)
         s = sampler(i, jnp.asarray(u, dtype))
-        key = (static, n_devices, program_cache.trace_settings())
-        if key not in _CALLS:  # the program of this key's settings (make_chunk_fn's memo)
-            prog = make_chunk_fn(cfg, n_devices, given=True)[0]
-            _CALLS[key] = _exported_call(prog, (i, s), n_devices, static)
-        return jax.device_get(_CALLS[key](i, s))
+        if not call:
+            key = (static, n_devices, program_cache.trace_settings())
+            if key not in _CALLS:  # the program of this key's settings (make_chunk_fn's memo)
+                prog = make_chunk_fn(cfg, n_devices, given=True)[0]
+                _CALLS[key] = _exported_call(prog, (i, s), n_devices, static)
+            call.append(_CALLS[key])
+        return jax.device_get(call[0](i, s))
 
     return run, sim
 
