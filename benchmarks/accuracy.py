@@ -36,12 +36,17 @@ def drop_touchdown(z0, thrust, p):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dts", type=float, nargs="+", default=[0.004, 0.002, 0.001, 0.0005])
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dts", type=float, nargs="+", default=[0.004, 0.002, 0.001, 0.0005],
+                    help="step sizes (and sample periods) [s]")
     ap.add_argument("--runs", type=int, default=2, help="closed-loop runs against scipy")
     ap.add_argument("--batch", type=int, default=256, help="batch for the engine's timing")
-    ap.add_argument("--precision", nargs="+", default=["float64", "float32"])
-    ap.add_argument("--skip-closed-loop", action="store_true")
+    ap.add_argument("--precision", nargs="+", default=["float64", "float32"],
+                    choices=["float32", "float64"],
+                    help="engine precisions (the scipy reference is float64)")
+    ap.add_argument("--skip-closed-loop", action="store_true",
+                    help="only the open-loop drop (a)")
     args = ap.parse_args()
     import _common as c
     import jax

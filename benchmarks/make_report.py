@@ -424,9 +424,12 @@ def render(profile):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--from-results", action="store_true")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true",
+                    help="the quick profile: small batches and run counts")
+    ap.add_argument("--from-results", action="store_true",
+                    help="render from the JSON lines kept in benchmarks/results/, running nothing")
     ap.add_argument("--million", action="store_true",
                     help="also run the 1,000,000-run sweep through the CLI (≈ 30 min here)")
     ap.add_argument("--only", nargs="+", metavar="NAME",

@@ -469,12 +469,17 @@ def check(B=32, precision="float64", big=256, repeats=2, engine_big=False, **opt
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--batch", type=int, default=32)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, default=32,
+                    help="runs of the agreement check")
     ap.add_argument("--big", type=int, default=256, help="second batch size for runs/s (0: none)")
-    ap.add_argument("--precision", default="float64", choices=["float32", "float64"])
-    ap.add_argument("--root-finder", default="newton", choices=["newton", "bisection"])
-    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--precision", default="float64", choices=["float32", "float64"],
+                    help="precision of both")
+    ap.add_argument("--root-finder", default="newton", choices=["newton", "bisection"],
+                    help="optimistix root finder of the events")
+    ap.add_argument("--repeats", type=int, default=2,
+                    help="timed calls per point")
     ap.add_argument("--engine-big", action="store_true", help="time the engine at --big too")
     args = ap.parse_args()
     _common.emit(_common.machine())

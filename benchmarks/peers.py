@@ -23,15 +23,24 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--precision", default="float64", choices=["float32", "float64"])
-    ap.add_argument("--batch", type=int, default=1024)
-    ap.add_argument("--scipy-runs", type=int, default=4)
-    ap.add_argument("--diffrax-batch", type=int, default=256)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--devices", type=int, default=1)
-    ap.add_argument("--t-final", type=float, default=2.0)
-    ap.add_argument("--skip", nargs="*", default=[], choices=["scipy", "numpy", "diffrax"])
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--precision", default="float64", choices=["float32", "float64"],
+                    help="precision of the engine and of every peer")
+    ap.add_argument("--batch", type=int, default=1024,
+                    help="runs of the engine and of the numpy port")
+    ap.add_argument("--scipy-runs", type=int, default=4,
+                    help="runs of the per-run scipy loop (its first runs of the batch)")
+    ap.add_argument("--diffrax-batch", type=int, default=256,
+                    help="runs of the vmapped diffrax peer")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="timed calls per runner (the median is quoted)")
+    ap.add_argument("--devices", type=int, default=1,
+                    help="host CPU devices for the engine (the peers run on one core)")
+    ap.add_argument("--t-final", type=float, default=2.0,
+                    help="simulated seconds per run")
+    ap.add_argument("--skip", nargs="*", default=[], choices=["scipy", "numpy", "diffrax"],
+                    help="peers not to run")
     args = ap.parse_args()
     import jax
 

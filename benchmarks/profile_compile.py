@@ -64,10 +64,14 @@ def phase_times(events):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--precision", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--batch", type=int, default=1024)
-    ap.add_argument("--devices", type=int, default=1)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--precision", default="float32", choices=["float32", "float64"],
+                    help="precision of the program")
+    ap.add_argument("--batch", type=int, default=1024,
+                    help="runs per chunk")
+    ap.add_argument("--devices", type=int, default=1,
+                    help="host CPU devices the chunk is sharded over")
     args = ap.parse_args()
     if args.batch <= 0 or args.devices <= 0:
         raise SystemExit("profile_compile.py: --batch and --devices must be positive, got "

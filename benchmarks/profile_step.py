@@ -150,12 +150,18 @@ def profiled(call, who):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--precision", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--batch", type=int, default=2048)
-    ap.add_argument("--t-final", type=float, default=0.5)
-    ap.add_argument("--devices", type=int, default=1)
-    ap.add_argument("--top", type=int, default=12)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--precision", default="float32", choices=["float32", "float64"],
+                    help="precision of the program")
+    ap.add_argument("--batch", type=int, default=2048,
+                    help="runs per chunk")
+    ap.add_argument("--t-final", type=float, default=0.5,
+                    help="simulated seconds of the profiled chunk")
+    ap.add_argument("--devices", type=int, default=1,
+                    help="host CPU devices the chunk is sharded over")
+    ap.add_argument("--top", type=int, default=12,
+                    help="how many of the costliest kernels to list")
     args = ap.parse_args()
     if args.batch <= 0 or args.t_final <= 0 or args.devices <= 0:
         raise SystemExit("profile_step.py: --batch, --t-final and --devices must be positive, "

@@ -49,11 +49,16 @@ def sweep(cfg_text, runs, chunk, env, tmp):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, nargs="+", default=[1000, 10000, 100000])
-    ap.add_argument("--devices", type=int, nargs="*", default=[1, 2, 4])
-    ap.add_argument("--device-runs", type=int, default=4000)
-    ap.add_argument("--chunk", type=int, default=4096)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, nargs="+", default=[1000, 10000, 100000],
+                    help="run counts of the CLI sweeps (two CPU devices)")
+    ap.add_argument("--devices", type=int, nargs="*", default=[1, 2, 4],
+                    help="host CPU device counts, each a sweep of --device-runs runs (none: skip)")
+    ap.add_argument("--device-runs", type=int, default=4000,
+                    help="runs of each device-count sweep")
+    ap.add_argument("--chunk", type=int, default=4096,
+                    help="the sweeps' chunk size")
     args = ap.parse_args()
     import _common as c
 

@@ -25,14 +25,24 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--batches", type=int, nargs="+", default=[256, 1024, 4096])
-    ap.add_argument("--precision", nargs="+", default=["float32", "float64"])
-    ap.add_argument("--unroll", type=int, nargs="+", default=[1])
-    ap.add_argument("--devices", type=int, default=1)
-    ap.add_argument("--t-final", type=float, default=2.0)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--no-floor", action="store_true")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batches", type=int, nargs="+", default=[256, 1024, 4096],
+                    help="runs per chunk (the vectorised axis), each timed apart")
+    ap.add_argument("--precision", nargs="+", default=["float32", "float64"],
+                    choices=["float32", "float64"],
+                    help="float32 and/or float64")
+    ap.add_argument("--unroll", type=int, nargs="+", default=[1],
+                    help="lax.scan unroll factors of the step loop")
+    ap.add_argument("--devices", type=int, default=1,
+                    help="host CPU devices the chunk is sharded over (the CLI's default: "
+                         "one per core)")
+    ap.add_argument("--t-final", type=float, default=2.0,
+                    help="simulated seconds per run (steps = t_final / dt, dt = 1 ms)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="timed calls per point (the median is quoted, with min and max)")
+    ap.add_argument("--no-floor", action="store_true",
+                    help="skip the bare-FF floor")
     ap.add_argument("--floor-forms", nargs="+", default=["engine"],
                     choices=["engine", "scalar", "scalar_poly"],
                     help="the floor's formulations (benchmarks/_common.floor_compiled)")
