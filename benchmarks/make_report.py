@@ -147,6 +147,122 @@ def _finish(fig, ax, name, xlabel, ylabel, alt):
     return ["", f"![{alt}](report/{name}.png)"]
 
 
+def throughput_rate(get=None):
+    """throughput.py's float32 runs/s for 4096-run chunks on 2 devices (the CLI sweeps'
+    program, chunk and devices), or None if not measured. `get(name, bench)` gives the rows
+    of a benchmark (the kept JSON lines by default)."""
+    tp = [r for r in (get or rows)("throughput_2dev", "throughput")
+          if r["precision"] == "float32" and r["batch"] == 4096]
+    return tp[0]["runs_per_s"] if tp else None
+
+
+def predict_from_throughput(r, rate):
+    """A CLI point's wall time predicted from the throughput: its fitted fixed cost plus the
+    computed runs (whole chunks of 4096) at `rate` runs/s; (prediction [s], wall /
+    prediction), or (None, None) without a rate."""
+    if rate is None:
+        return None, None
+    pred = r["fixed_s"] + -(-r["runs"] // 4096) * 4096 / rate
+    return round(pred, 1), round(r["wall_s"] / pred, 3)
+
+
+def _verdict(value, target, at_least=True):
+    """'met', or 'missed by F×' with F the factor between `value` and `target`."""
+    if value is None:
+        return "not measured"
+    if (value >= target) if at_least else (value <= target):
+        return "met"
+    return f"missed by {(target / value) if at_least else (value / target):.2g}×"
+
+
+def _span(xs, digits=3):
+    """'lo–hi' of a list of numbers, or one number if they are all the same."""
+    lo, hi = (fmt(float(x), digits) for x in (min(xs), max(xs)))
+    return lo if lo == hi else f"{lo}–{hi}"
+
+
+def targets(get=None):
+    """The targets of issue 5, each measured from this report's results: a list of
+    (target, measured, verdict) strings. `get(name, bench)` gives the rows of a benchmark
+    (the kept JSON lines by default); a target whose benchmark is missing says "not
+    measured". Ratios are read where the peers agreed with the engine; a peer that did not
+    agree is named instead of a verdict."""
+    get = get or rows
+    out = []
+
+    def peer(name, runner):
+        """(engine/runner ratio, agreement ok or None, engine devices) of one peers run."""
+        ratio = (get(name, "ratios") or [{}])[0].get(f"engine_over_{runner}")
+        ag = [r["ok"] for r in get(name, "agreement") if r["runner"] == runner]
+        eng = [r for r in get(name, "peers") if r["runner"] == "engine"]
+        return ratio, (ag[0] if ag else None), (eng[0].get("devices", 1) if eng else None)
+
+    def peer_row(target, name, runner, at_least, label):
+        ratio, ok, dev = peer(name, runner)
+        if ratio is None:
+            return (target, "—", "not measured")
+        measured = (f"{fmt(ratio)}× ({label}, the engine on {dev} "
+                    f"device{'s' if dev != 1 else ''})")
+        if not ok:
+            return (target, measured, f"not settled: {runner}'s metrics differ from the engine's "
+                    "beyond the tolerance (the notes say why)")
+        return (target, measured, _verdict(ratio, at_least))
+
+    out.append(peer_row("≥ 1000× the per-run scipy loop (runs/s)", "peers_f64", "scipy",
+                        1000, "float64"))
+    for prec, tgt, both, single in (("float32", 10, "peers2_f32", "peers_f32"),
+                                    ("float64", 5, "peers2_f64", "peers_f64")):
+        row = peer_row(f"≥ {tgt}× numpy vectorised ({prec}, both cores in use)", both,
+                       "numpy", tgt, prec)
+        one = peer(single, "numpy")[0]
+        if one is not None and row[1] != "—":
+            row = (row[0], f"{row[1]}; {fmt(one)}× with the engine on one device", row[2])
+        out.append(row)
+    for prec, name in (("float64", "peers_f64"), ("float32", "peers_f32")):
+        out.append(peer_row(f"ahead of diffrax ({prec}, matched accuracy)", name, "diffrax",
+                            1, prec))
+    t1 = get("throughput_1dev", "throughput")
+    fl = [r["engine_over_floor"] for r in t1 if r.get("engine_over_floor")]
+    out.append(("engine ≤ 3× the bare-FF floor per run-step",
+                f"{_span(fl)}× (one device, batches {_span([r['batch'] for r in t1])}; the "
+                "verdict takes the best)"
+                if fl else "—", _verdict(min(fl), 3, at_least=False) if fl else "not measured"))
+    t2 = get("throughput_2dev", "throughput")
+    for prec, tgt in (("float32", 30e6), ("float64", 10e6)):
+        rs = [r["run_steps_per_s"] for r in t2 if r["precision"] == prec]
+        out.append((f"≥ {tgt / 1e6:.0f} M run-steps/s, {prec} (2 devices)",
+                    f"{_span([x / 1e6 for x in rs])} M over the batches (the verdict takes "
+                    "the best)" if rs else "—",
+                    _verdict(max(rs), tgt) if rs else "not measured"))
+    big = [r for r in get("scaling_1m", "scaling_prediction") if r["runs"] == 1_000_000]
+    if big:
+        r = big[0]
+        rss = [x["peak_rss_mib"] for x in get("scaling_1m", "scaling_runs")
+               if x["runs"] == 1_000_000]
+        pred, ratio = predict_from_throughput(r, throughput_rate(get))
+        ok_rss = bool(rss) and rss[0] < 2048
+        ok_time = ratio is not None and abs(ratio - 1) <= 0.2
+        out.append(("1,000,000-run sweep through the CLI: peak RSS < 2 GiB, time within "
+                    "±20 % of the throughput's prediction",
+                    f"{r['wall_s']} s against {fmt(pred)} s predicted (ratio {fmt(ratio)}), "
+                    f"peak RSS {rss[0] if rss else '—'} MiB",
+                    "met" if ok_rss and ok_time else
+                    "missed: " + ", ".join(w for w, bad in (("memory", not ok_rss),
+                                                             ("time", not ok_time)) if bad)))
+    else:
+        out.append(("1,000,000-run sweep through the CLI", "—", "not measured (--million)"))
+    comp = {d: [r["compile_s"] for r in t if r.get("compile_s") is not None]
+            for d, t in ((1, t1), (2, t2))}
+    allc = comp[1] + comp[2]
+    out.append(("compile time of a sweep config < 20 s",
+                "; ".join(f"{_span(c)} s on {d} device{'s' if d > 1 else ''}"
+                          for d, c in comp.items() if c) or "—",
+                _verdict(max(allc), 20, at_least=False) + (
+                    f" (the slowest; {sum(c < 20 for c in allc)} of {len(allc)} under 20 s)"
+                    if allc and max(allc) >= 20 else "") if allc else "not measured"))
+    return out
+
+
 def render(profile):
     import matplotlib
 
@@ -389,15 +505,10 @@ def render(profile):
         # The throughput's prediction: the CLI's fixed cost (the fit's) plus the computed runs
         # (whole chunks of 4096) at the rate throughput.py measured for the same program
         # (float32, 4096 runs a chunk, 2 devices, 2000 steps a run).
-        tp = [r for r in rows("throughput_2dev", "throughput")
-              if r["precision"] == "float32" and r["batch"] == 4096]
-        rate = tp[0]["runs_per_s"] if tp else None
+        rate = throughput_rate(rows)
 
         def from_throughput(r):
-            if rate is None:
-                return None, None
-            pred = r["fixed_s"] + -(-r["runs"] // 4096) * 4096 / rate
-            return round(pred, 1), round(r["wall_s"] / pred, 3)
+            return predict_from_throughput(r, rate)
 
         out += ["", "### The 1,000,000-run sweep (`make_report.py --million`)", "",
                 "Two predictions: fitted on the two smaller CLI points (fixed cost + computed "
@@ -414,6 +525,11 @@ def render(profile):
             out.append(f"| {r['runs']:,} | {r['wall_s']} | {r['predicted_s']} | {r['ratio']} | "
                        f"{fmt(pt)} | {fmt(rt)} | {rss.get(r['runs'], '—')} | "
                        f"{'yes' if r['fitted'] else 'no'} |")
+    out += ["", "## Targets of issue 5, measured in this report", "",
+            "Each verdict is computed from the tables above (`make_report.targets`); the "
+            "notes below say what bounds each miss and what was tried.", "",
+            "| target | measured | verdict |", "|---|---|---|"]
+    out += [f"| {t} | {m} | {v} |" for t, m, v in targets()]
     notes = os.path.join(HERE, "REPORT_NOTES.md")
     if os.path.exists(notes):
         with open(notes) as f:

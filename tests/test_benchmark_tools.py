@@ -156,3 +156,59 @@ def test_the_numpy_port_takes_the_engines_event_iterations():
     from quadhybrid.integrate import SimConfig
 
     assert peer_numpy.ENGINE_EVENT_ITERS == SimConfig._field_defaults["event_iters"]
+
+
+def test_the_report_verdicts_follow_the_targets_of_issue_5():
+    # Synthetic JSON lines; each expected verdict is the issue's target worked by hand.
+    import make_report
+
+    def engine(dev):
+        return {"bench": "peers", "runner": "engine", "devices": dev}
+
+    def agreement(runner, ok=True):
+        return {"bench": "agreement", "runner": runner, "ok": ok}
+
+    def tp(prec, batch, rate, compile_s, floor=None):
+        return {"bench": "throughput", "precision": prec, "batch": batch,
+                "run_steps_per_s": rate, "runs_per_s": rate / 2000, "compile_s": compile_s,
+                "engine_over_floor": floor}
+
+    data = {
+        "peers_f64": [engine(1), agreement("scipy"), agreement("numpy"), agreement("diffrax"),
+                      {"bench": "ratios", "engine_over_scipy": 2990.0,
+                       "engine_over_numpy": 3.4, "engine_over_diffrax": 3.2}],
+        "peers_f32": [engine(1), agreement("diffrax", ok=False),
+                      {"bench": "ratios", "engine_over_diffrax": 3.6}],
+        "peers2_f32": [engine(2), agreement("numpy"),
+                       {"bench": "ratios", "engine_over_numpy": 7.4}],
+        "peers2_f64": [engine(2), agreement("numpy"),
+                       {"bench": "ratios", "engine_over_numpy": 6.0}],
+        "throughput_1dev": [tp("float32", 256, 1.4e6, 18.0, floor=16.0),
+                            tp("float32", 1024, 1.8e6, 19.0, floor=11.5)],
+        "throughput_2dev": [tp("float32", 4096, 4e6, 25.0), tp("float32", 1024, 3.8e6, 22.0)],
+        "scaling_1m": [{"bench": "scaling_runs", "runs": 1_000_000, "peak_rss_mib": 1600},
+                       {"bench": "scaling_prediction", "runs": 1_000_000, "wall_s": 560.0,
+                        "fixed_s": 15.0}],
+    }
+
+    def get(name, bench):
+        return [r for r in data.get(name, []) if r["bench"] == bench]
+
+    got = {t: v for t, _, v in make_report.targets(get)}
+    want = ["met",                                    # 2990 ≥ 1000
+            "missed by 1.4×",                         # 10 / 7.4 = 1.35
+            "met",                                    # 6.0 ≥ 5
+            "met",                                    # float64 diffrax 3.2 > 1, agrees
+            "not settled: diffrax's metrics differ from the engine's beyond the tolerance "
+            "(the notes say why)",                    # float32 agreement failed
+            "missed by 3.8×",                         # best floor ratio 11.5 / 3 = 3.83
+            "missed by 7.5×",                         # best float32 rate: 30 M / 4 M
+            "not measured",                           # no float64 two-device rows
+            # 245 chunks of 4096 at 4e6 / 2000 = 2000 runs/s: 15 + 501.76 s, and 560 s is
+            # 1.08 of it (within ±20 %); 1600 MiB < 2 GiB
+            "met",
+            "missed by 1.2× (the slowest; 2 of 4 under 20 s)"]  # 25 / 20; 18 and 19 pass
+    assert list(got.values()) == want
+    # The time check fails outside ±20 %: 700 s is 1.35 of the 516.8 s predicted.
+    data["scaling_1m"][1]["wall_s"] = 700.0
+    assert make_report.targets(get)[8][2] == "missed: time"
