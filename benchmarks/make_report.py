@@ -175,6 +175,11 @@ def _verdict(value, target, at_least=True):
     return f"missed by {(target / value) if at_least else (value / target):.2g}×"
 
 
+def _times(x):
+    """A speed-up for a table: 4260 → '4.26e+03×', 6.3 → '6.3×'."""
+    return f"{fmt(float(x))}×" if x >= 100 else f"{x:.1f}×"
+
+
 def _span(xs, digits=3):
     """'lo–hi' of a list of numbers, or one number if they are all the same."""
     lo, hi = (fmt(float(x), digits) for x in (min(xs), max(xs)))
@@ -201,7 +206,7 @@ def targets(get=None):
         ratio, ok, dev = peer(name, runner)
         if ratio is None:
             return (target, "—", "not measured")
-        measured = (f"{fmt(ratio)}× ({label}, the engine on {dev} "
+        measured = (f"{_times(ratio)} ({label}, the engine on {dev} "
                     f"device{'s' if dev != 1 else ''})")
         if not ok:
             return (target, measured, f"not settled: {runner}'s metrics differ from the engine's "
@@ -216,7 +221,7 @@ def targets(get=None):
                        "numpy", tgt, prec)
         one = peer(single, "numpy")[0]
         if one is not None and row[1] != "—":
-            row = (row[0], f"{row[1]}; {fmt(one)}× with the engine on one device", row[2])
+            row = (row[0], f"{row[1]}; {_times(one)} with the engine on one device", row[2])
         out.append(row)
     for prec, name in (("float64", "peers_f64"), ("float32", "peers_f32")):
         out.append(peer_row(f"ahead of diffrax ({prec}, matched accuracy)", name, "diffrax",
@@ -224,7 +229,8 @@ def targets(get=None):
     t1 = get("throughput_1dev", "throughput")
     fl = [r["engine_over_floor"] for r in t1 if r.get("engine_over_floor")]
     out.append(("engine ≤ 3× the bare-FF floor per run-step",
-                f"{_span(fl)}× (one device, batches {_span([r['batch'] for r in t1])}; the "
+                f"{_span(fl)}× (one device, batches {min(r['batch'] for r in t1):,}–"
+                f"{max(r['batch'] for r in t1):,}; the "
                 "verdict takes the best)"
                 if fl else "—", _verdict(min(fl), 3, at_least=False) if fl else "not measured"))
     t2 = get("throughput_2dev", "throughput")
@@ -244,7 +250,8 @@ def targets(get=None):
         ok_time = ratio is not None and abs(ratio - 1) <= 0.2
         out.append(("1,000,000-run sweep through the CLI: peak RSS < 2 GiB, time within "
                     "±20 % of the throughput's prediction",
-                    f"{r['wall_s']} s against {fmt(pred)} s predicted (ratio {fmt(ratio)}), "
+                    f"{r['wall_s']:.0f} s against {fmt(pred, 4)} s predicted (ratio "
+                    f"{fmt(ratio)}), "
                     f"peak RSS {rss[0] if rss else '—'} MiB",
                     "met" if ok_rss and ok_time else
                     "missed: " + ", ".join(w for w, bad in (("memory", not ok_rss),
@@ -481,11 +488,13 @@ def render(profile):
         fit = [r for r in rows("scaling", "scaling_prediction") if r["fitted"]]
         if wu and fit:
             out.append(f"\nThe first sweep compiles: {wu[0]['runs']:,} runs took "
-                       f"{wu[0]['wall_s']} s. Every later one reads the compiled programs "
-                       "from the persistent compilation cache (the CLI's own, "
+                       f"{wu[0]['wall_s']} s. Every later one reads the sweep's traced "
+                       "program from the CLI's store and the compiled programs from the "
+                       "persistent compilation cache (the CLI's own, "
                        "`QUADHYBRID_CACHE_DIR`), which leaves a fixed cost of "
-                       f"{fit[0]['fixed_s']} s (start-up, tracing the programs to find them "
-                       "in the cache, the report and its worst-run replays) and "
+                       f"{fit[0]['fixed_s']} s (start-up, the sampling program, tracing the "
+                       "worst-run replays' programs to find them in the cache, the report "
+                       "and its plots) and "
                        f"{fit[0]['marginal_runs_per_s']:,} runs/s after it.")
         ex = rows("scaling", "scaling_extrapolation")
         if ex and not rows("scaling_1m", "scaling_prediction"):  # measured below instead
@@ -523,7 +532,7 @@ def render(profile):
         for r in big:
             pt, rt = from_throughput(r)
             out.append(f"| {r['runs']:,} | {r['wall_s']} | {r['predicted_s']} | {r['ratio']} | "
-                       f"{fmt(pt)} | {fmt(rt)} | {rss.get(r['runs'], '—')} | "
+                       f"{fmt(pt, 4)} | {fmt(rt)} | {rss.get(r['runs'], '—')} | "
                        f"{'yes' if r['fitted'] else 'no'} |")
     out += ["", "## Targets of issue 5, measured in this report", "",
             "Each verdict is computed from the tables above (`make_report.targets`); the "
