@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 
@@ -166,13 +167,19 @@ def predict_from_throughput(r, rate):
     return round(pred, 1), round(r["wall_s"] / pred, 3)
 
 
-def _verdict(value, target, at_least=True):
-    """'met', or 'missed by F×' with F the factor between `value` and `target`."""
+def _verdict(value, target, at_least=True, strict=False):
+    """'met', or 'missed by F×' with F the factor between `value` and `target` (3
+    significant digits, so a miss is not rounded into a pass). `at_least`: the target is a
+    floor (value ≥ target), else a ceiling (value ≤ target, or < with `strict`)."""
     if value is None:
         return "not measured"
-    if (value >= target) if at_least else (value <= target):
+    if at_least:
+        if value >= target:
+            return "met"
+        return "missed (nothing measured)" if value <= 0 else f"missed by {target / value:.3g}×"
+    if value < target or (value == target and not strict):
         return "met"
-    return f"missed by {(target / value) if at_least else (value / target):.2g}×"
+    return f"missed by {value / target:.3g}×"
 
 
 def _times(x):
@@ -180,9 +187,11 @@ def _times(x):
     return f"{fmt(float(x))}×" if x >= 100 else f"{x:.1f}×"
 
 
-def _span(xs, digits=3):
-    """'lo–hi' of a list of numbers, or one number if they are all the same."""
-    lo, hi = (fmt(float(x), digits) for x in (min(xs), max(xs)))
+def _span(xs, digits=3, form=None):
+    """'lo–hi' of a list of numbers, or one number if they are all the same; `form` formats
+    each (3 significant digits by default)."""
+    form = form or (lambda x: fmt(float(x), digits))
+    lo, hi = form(min(xs)), form(max(xs))
     return lo if lo == hi else f"{lo}–{hi}"
 
 
@@ -190,27 +199,37 @@ def targets(get=None):
     """The targets of issue 5, each measured from this report's results: a list of
     (target, measured, verdict) strings. `get(name, bench)` gives the rows of a benchmark
     (the kept JSON lines by default); a target whose benchmark is missing says "not
-    measured". Ratios are read where the peers agreed with the engine; a peer that did not
-    agree is named instead of a verdict."""
+    measured". A speed-up is the ratio of the runs/s in the peers rows of one process run,
+    read only where the peer agreed with the engine (a peer that disagreed, or whose
+    agreement is not recorded, gets no verdict). Rates take the best batch (what the engine
+    reaches), compile times the slowest (every sweep config must compile in time), the
+    floor ratio the median over the batches (engine and floor are timed one after the
+    other, so a single batch's ratio carries the machine's drift)."""
     get = get or rows
     out = []
 
     def peer(name, runner):
-        """(engine/runner ratio, agreement ok or None, engine devices) of one peers run."""
-        ratio = (get(name, "ratios") or [{}])[0].get(f"engine_over_{runner}")
+        """(engine runs/s over the runner's, agreement ok or None, engine's devices, engine
+        runs, runner runs) of one peers run; the first is None if either is missing."""
+        by = {r["runner"]: r for r in get(name, "peers")}
         ag = [r["ok"] for r in get(name, "agreement") if r["runner"] == runner]
-        eng = [r for r in get(name, "peers") if r["runner"] == "engine"]
-        return ratio, (ag[0] if ag else None), (eng[0].get("devices", 1) if eng else None)
+        eng, other = by.get("engine"), by.get(runner)
+        if not eng or not other or not other.get("runs_per_s"):
+            return None, None, None, None, None
+        return (eng["runs_per_s"] / other["runs_per_s"], ag[0] if ag else None,
+                eng.get("devices", 1), eng.get("runs"), other.get("runs"))
 
     def peer_row(target, name, runner, at_least, label):
-        ratio, ok, dev = peer(name, runner)
+        ratio, ok, dev, n_eng, n_peer = peer(name, runner)
         if ratio is None:
             return (target, "—", "not measured")
-        measured = (f"{_times(ratio)} ({label}, the engine on {dev} "
-                    f"device{'s' if dev != 1 else ''})")
+        measured = (f"{_times(ratio)} ({label}; the engine on {dev} "
+                    f"device{'s' if dev != 1 else ''}, {n_eng} runs; {runner} {n_peer} runs)")
+        if ok is None:
+            return (target, measured, "not settled: the agreement check is not recorded")
         if not ok:
-            return (target, measured, f"not settled: {runner}'s metrics differ from the engine's "
-                    "beyond the tolerance (the notes say why)")
+            return (target, measured, f"not settled: {runner}'s metrics differ from the "
+                    "engine's beyond the tolerance (the notes say why)")
         return (target, measured, _verdict(ratio, at_least))
 
     out.append(peer_row("≥ 1000× the per-run scipy loop (runs/s)", "peers_f64", "scipy",
@@ -227,46 +246,54 @@ def targets(get=None):
         out.append(peer_row(f"ahead of diffrax ({prec}, matched accuracy)", name, "diffrax",
                             1, prec))
     t1 = get("throughput_1dev", "throughput")
-    fl = [r["engine_over_floor"] for r in t1 if r.get("engine_over_floor")]
-    out.append(("engine ≤ 3× the bare-FF floor per run-step",
-                f"{_span(fl)}× (one device, batches {min(r['batch'] for r in t1):,}–"
-                f"{max(r['batch'] for r in t1):,}; the "
-                "verdict takes the best)"
-                if fl else "—", _verdict(min(fl), 3, at_least=False) if fl else "not measured"))
+    fr = [r for r in t1 if r.get("engine_over_floor")]
+    if fr:
+        fl = [r["engine_over_floor"] for r in fr]
+        med = statistics.median(fl)
+        out.append(("engine ≤ 3× the bare-FF floor per run-step (the floor in the engine's "
+                    "formulation)",
+                    f"{fmt(med)}× median, {_span(fl)}× over the batches "
+                    f"{min(r['batch'] for r in fr):,}–{max(r['batch'] for r in fr):,} "
+                    "(one device)", _verdict(med, 3, at_least=False)))
+    else:
+        out.append(("engine ≤ 3× the bare-FF floor per run-step", "—", "not measured"))
     t2 = get("throughput_2dev", "throughput")
     for prec, tgt in (("float32", 30e6), ("float64", 10e6)):
         rs = [r["run_steps_per_s"] for r in t2 if r["precision"] == prec]
         out.append((f"≥ {tgt / 1e6:.0f} M run-steps/s, {prec} (2 devices)",
-                    f"{_span([x / 1e6 for x in rs])} M over the batches (the verdict takes "
-                    "the best)" if rs else "—",
+                    f"{_span(rs, form=lambda x: f'{x / 1e6:.2f}')} M over the batches (the "
+                    "verdict takes the best)" if rs else "—",
                     _verdict(max(rs), tgt) if rs else "not measured"))
     big = [r for r in get("scaling_1m", "scaling_prediction") if r["runs"] == 1_000_000]
     if big:
         r = big[0]
         rss = [x["peak_rss_mib"] for x in get("scaling_1m", "scaling_runs")
-               if x["runs"] == 1_000_000]
+               if x["runs"] == 1_000_000 and x.get("peak_rss_mib") is not None]
         pred, ratio = predict_from_throughput(r, throughput_rate(get))
-        ok_rss = bool(rss) and rss[0] < 2048
-        ok_time = ratio is not None and abs(ratio - 1) <= 0.2
+        checks = {"memory": None if not rss else rss[0] < 2048,
+                  "time": None if ratio is None else abs(ratio - 1) <= 0.2}
+        missed = [k for k, ok in checks.items() if ok is False]
+        unmeasured = [k for k, ok in checks.items() if ok is None]
+        verdict = ("missed: " + ", ".join(missed) if missed else
+                   "not measured: " + ", ".join(unmeasured) if unmeasured else "met")
         out.append(("1,000,000-run sweep through the CLI: peak RSS < 2 GiB, time within "
                     "±20 % of the throughput's prediction",
                     f"{r['wall_s']:.0f} s against {fmt(pred, 4)} s predicted (ratio "
-                    f"{fmt(ratio)}), "
-                    f"peak RSS {rss[0] if rss else '—'} MiB",
-                    "met" if ok_rss and ok_time else
-                    "missed: " + ", ".join(w for w, bad in (("memory", not ok_rss),
-                                                             ("time", not ok_time)) if bad)))
+                    f"{fmt(ratio)}; the CLI points' own fit: ratio {fmt(r.get('ratio'))}), "
+                    f"peak RSS {rss[0] if rss else '—'} MiB", verdict))
     else:
         out.append(("1,000,000-run sweep through the CLI", "—", "not measured (--million)"))
     comp = {d: [r["compile_s"] for r in t if r.get("compile_s") is not None]
             for d, t in ((1, t1), (2, t2))}
     allc = comp[1] + comp[2]
+    verdict = "not measured"
+    if allc:
+        verdict = _verdict(max(allc), 20, at_least=False, strict=True)
+        if verdict != "met":
+            verdict += f" (the slowest; {sum(c < 20 for c in allc)} of {len(allc)} under 20 s)"
     out.append(("compile time of a sweep config < 20 s",
                 "; ".join(f"{_span(c)} s on {d} device{'s' if d > 1 else ''}"
-                          for d, c in comp.items() if c) or "—",
-                _verdict(max(allc), 20, at_least=False) + (
-                    f" (the slowest; {sum(c < 20 for c in allc)} of {len(allc)} under 20 s)"
-                    if allc and max(allc) >= 20 else "") if allc else "not measured"))
+                          for d, c in comp.items() if c) or "—", verdict))
     return out
 
 
@@ -279,7 +306,8 @@ def render(profile):
     os.makedirs(FIGS, exist_ok=True)
     out = ["# Benchmark report", "",
            "Regenerated by `python benchmarks/make_report.py"
-           f"{' --quick' if profile == 'quick' else ''}`"
+           f"{' --quick' if profile == 'quick' else ''}"
+           f"{' --million' if rows('scaling_1m', 'scaling_prediction') else ''}`"
            f" (profile: {profile}). Times are medians over repeats (min–max in the JSON lines "
            "in benchmarks/results/), compile timed apart; ratios come from one process run "
            "on the same inputs.", ""]

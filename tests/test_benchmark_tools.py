@@ -162,8 +162,9 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
     # Synthetic JSON lines; each expected verdict is the issue's target worked by hand.
     import make_report
 
-    def engine(dev):
-        return {"bench": "peers", "runner": "engine", "devices": dev}
+    def peers(runner, runs_per_s, runs=64, dev=1):
+        return {"bench": "peers", "runner": runner, "runs_per_s": runs_per_s, "runs": runs,
+                "devices": dev}
 
     def agreement(runner, ok=True):
         return {"bench": "agreement", "runner": runner, "ok": ok}
@@ -174,41 +175,55 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
                 "engine_over_floor": floor}
 
     data = {
-        "peers_f64": [engine(1), agreement("scipy"), agreement("numpy"), agreement("diffrax"),
-                      {"bench": "ratios", "engine_over_scipy": 2990.0,
-                       "engine_over_numpy": 3.4, "engine_over_diffrax": 3.2}],
-        "peers_f32": [engine(1), agreement("diffrax", ok=False),
-                      {"bench": "ratios", "engine_over_diffrax": 3.6}],
-        "peers2_f32": [engine(2), agreement("numpy"),
-                       {"bench": "ratios", "engine_over_numpy": 7.4}],
-        "peers2_f64": [engine(2), agreement("numpy"),
-                       {"bench": "ratios", "engine_over_numpy": 6.0}],
+        "peers_f64": [peers("engine", 299.0, 1024), peers("scipy", 0.1, 2),
+                      peers("numpy", 88.0, 1024), peers("diffrax", 93.4), agreement("scipy"),
+                      agreement("numpy"), agreement("diffrax")],
+        "peers_f32": [peers("engine", 360.0, 1024), peers("diffrax", 100.0),
+                      agreement("diffrax", ok=False)],
+        "peers2_f32": [peers("engine", 740.0, 2048, 2), peers("numpy", 100.0, 2048),
+                       agreement("numpy")],
+        "peers2_f64": [peers("engine", 600.0, 2048, 2), peers("numpy", 100.0, 2048),
+                       agreement("numpy")],
         "throughput_1dev": [tp("float32", 256, 1.4e6, 18.0, floor=16.0),
                             tp("float32", 1024, 1.8e6, 19.0, floor=11.5)],
         "throughput_2dev": [tp("float32", 4096, 4e6, 25.0), tp("float32", 1024, 3.8e6, 22.0)],
         "scaling_1m": [{"bench": "scaling_runs", "runs": 1_000_000, "peak_rss_mib": 1600},
                        {"bench": "scaling_prediction", "runs": 1_000_000, "wall_s": 560.0,
-                        "fixed_s": 15.0}],
+                        "fixed_s": 15.0, "ratio": 1.3}],
     }
 
     def get(name, bench):
         return [r for r in data.get(name, []) if r["bench"] == bench]
 
-    got = {t: v for t, _, v in make_report.targets(get)}
-    want = ["met",                                    # 2990 ≥ 1000
-            "missed by 1.4×",                         # 10 / 7.4 = 1.35
-            "met",                                    # 6.0 ≥ 5
-            "met",                                    # float64 diffrax 3.2 > 1, agrees
-            "not settled: diffrax's metrics differ from the engine's beyond the tolerance "
-            "(the notes say why)",                    # float32 agreement failed
-            "missed by 3.8×",                         # best floor ratio 11.5 / 3 = 3.83
-            "missed by 7.5×",                         # best float32 rate: 30 M / 4 M
-            "not measured",                           # no float64 two-device rows
-            # 245 chunks of 4096 at 4e6 / 2000 = 2000 runs/s: 15 + 501.76 s, and 560 s is
-            # 1.08 of it (within ±20 %); 1600 MiB < 2 GiB
-            "met",
-            "missed by 1.2× (the slowest; 2 of 4 under 20 s)"]  # 25 / 20; 18 and 19 pass
-    assert list(got.values()) == want
-    # The time check fails outside ±20 %: 700 s is 1.35 of the 516.8 s predicted.
+    def verdicts():
+        return [v for _, _, v in make_report.targets(get)]
+
+    assert verdicts() == [
+        "met",                                        # 299 / 0.1 = 2990 ≥ 1000
+        "missed by 1.35×",                            # 740 / 100 = 7.4; 10 / 7.4 = 1.351
+        "met",                                        # 600 / 100 = 6.0 ≥ 5
+        "met",                                        # float64 diffrax 299 / 93.4 = 3.2 > 1
+        "not settled: diffrax's metrics differ from the engine's beyond the tolerance "
+        "(the notes say why)",                        # float32 agreement failed
+        "missed by 4.58×",                            # median(16, 11.5) = 13.75; / 3 = 4.583
+        "missed by 7.5×",                             # best float32 rate: 30 M / 4 M
+        "not measured",                               # no float64 two-device rows
+        # 245 chunks of 4096 at 4e6 / 2000 = 2000 runs/s: 15 + 501.76 s, and 560 s is
+        # 1.08 of it (within ±20 %); 1600 MiB < 2 GiB
+        "met",
+        "missed by 1.25× (the slowest; 2 of 4 under 20 s)"]  # 25 / 20; 18 and 19 pass
+    # A ratio just under its target is a miss, not rounded into a pass: 996 / 100 = 9.96.
+    data["peers2_f32"][0]["runs_per_s"] = 996.0
+    assert verdicts()[1] == "missed by 1×"
+    # A peer without a recorded agreement check gets no verdict.
+    data["peers2_f64"] = data["peers2_f64"][:2]
+    assert verdicts()[2] == "not settled: the agreement check is not recorded"
+    # The time check fails outside ±20 %: 700 s is 1.35 of the 516.8 s predicted ...
     data["scaling_1m"][1]["wall_s"] = 700.0
-    assert make_report.targets(get)[8][2] == "missed: time"
+    assert verdicts()[8] == "missed: time"
+    # ... and, without the throughput's rate, is not measured rather than missed.
+    data["throughput_2dev"] = [tp("float32", 1024, 3.8e6, 19.0)]
+    assert verdicts()[8] == "not measured: time"
+    # The compile target is strict: exactly 20 s is not under 20 s.
+    data["throughput_2dev"] = [tp("float32", 1024, 3.8e6, 20.0)]
+    assert verdicts()[9] == "missed by 1× (the slowest; 2 of 3 under 20 s)"
