@@ -32,7 +32,6 @@ This is the measurement behind the report's "what bounds the compile".
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -64,19 +63,12 @@ def phase_times(events):
 
 
 def main():
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--precision", default="float32", choices=["float32", "float64"],
-                    help="precision of the program")
-    ap.add_argument("--batch", type=int, default=1024,
-                    help="runs per chunk")
-    ap.add_argument("--devices", type=int, default=1,
-                    help="host CPU devices the chunk is sharded over")
-    args = ap.parse_args()
+    from profile_step import chunk_parser, profiled, takeoff_chunk
+
+    args = chunk_parser(__doc__, batch=1024).parse_args()
     if args.batch <= 0 or args.devices <= 0:
         raise SystemExit("profile_compile.py: --batch and --devices must be positive, got "
                          f"{args.batch}, {args.devices}")
-    from profile_step import profiled, takeoff_chunk
 
     import jax
 

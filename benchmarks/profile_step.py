@@ -149,17 +149,25 @@ def profiled(call, who):
     return wall, trace["traceEvents"] if isinstance(trace, dict) else trace
 
 
-def main():
+def chunk_parser(doc, batch):
+    """An argument parser whose --help prints `doc`, with the take-off chunk's options
+    (`takeoff_chunk`'s): --precision, --batch (default `batch`) and --devices. Shared with
+    profile_compile.py."""
     ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--precision", default="float32", choices=["float32", "float64"],
                     help="precision of the program")
-    ap.add_argument("--batch", type=int, default=2048,
+    ap.add_argument("--batch", type=int, default=batch,
                     help="runs per chunk")
-    ap.add_argument("--t-final", type=float, default=0.5,
-                    help="simulated seconds of the profiled chunk")
     ap.add_argument("--devices", type=int, default=1,
                     help="host CPU devices the chunk is sharded over")
+    return ap
+
+
+def main():
+    ap = chunk_parser(__doc__, batch=2048)
+    ap.add_argument("--t-final", type=float, default=0.5,
+                    help="simulated seconds of the profiled chunk")
     ap.add_argument("--top", type=int, default=12,
                     help="how many of the costliest kernels to list")
     args = ap.parse_args()
