@@ -306,7 +306,8 @@ def _cmd_sweep(args) -> int:
         if not runner.all_parts_present(args.out, cfg):
             return 0
     if runner.all_parts_present(args.out, cfg):
-        summary = report.write_report(cfg, args.out, runner.read_dataset(args.out))
+        summary = report.write_report(
+            cfg, args.out, runner.read_dataset(args.out, columns=report.columns(cfg)))
         print(report.summary_table(summary))
         print(f"report: {args.out}/report.md, data: {args.out}/parts/*.parquet")
     else:
@@ -380,7 +381,8 @@ def _cmd_report(args) -> int:
     if stopped:
         print(f"note: a sequential claim sweep that stopped after {have} of {n_chunks} chunks "
               "(its verdict: claim.json); the report covers the runs it ran", file=sys.stderr)
-    summary = report.write_report(cfg, args.dir, runner.read_dataset(args.dir))
+    summary = report.write_report(
+        cfg, args.dir, runner.read_dataset(args.dir, columns=report.columns(cfg)))
     print(report.summary_table(summary))
     print(f"report: {args.dir}/report.md")
     return 0
@@ -404,12 +406,9 @@ def _cmd_replay(args) -> int:
 
     if not 0 <= args.run < cfg.total_runs:
         raise UsageError(f"--run {args.run} is not a run of this sweep (0..{cfg.total_runs - 1})")
-    table = runner.read_dataset(args.dir)
-    runs = table.column("run").to_numpy()
-    hit = np.nonzero(runs == args.run)[0]
-    if hit.size == 0:
+    stored = runner.read_run(args.dir, cfg, args.run)
+    if stored is None:
         raise UsageError(f"--run {args.run}: its chunk has not been run yet")
-    stored = {k: v[0] for k, v in table.slice(int(hit[0]), 1).to_pydict().items()}
     qt = qmc_table(cfg)
     dtype = np.float64 if cfg.precision == "float64" else np.float32
     # The sweep's own program, the same chunk width, filled with copies of run K. Any device

@@ -30,8 +30,36 @@ OUTPUTS = ("summary.json", "report.md", "claim.json", "tube_error_hist.png",
            "rates_by_axis.png", "heatmap_*.png", "worst_run_*.png")
 
 
+#: The dataset's columns the summary and the figures read, besides the grid's axes (a large
+#: sweep's report loads only these: `runner.read_dataset(dir, columns=columns(cfg))`).
+_COLUMNS = ("run", "cell", "status", "violation", "spurious", "err_x", "err_z", "err_theta",
+            "tl_law_in_ff_steps", "mode_sequence", "spurious_kinds")
+_STRINGS = ("mode_sequence", "spurious_kinds")
+
+
+def columns(cfg: SweepConfig) -> list[str]:
+    """The columns of a sweep's dataset that `write_report` reads."""
+    return list(_COLUMNS) + [a.name for a in cfg.grid_axes if a.name not in _COLUMNS]
+
+
 def _cols(table):
-    return {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
+    """The numeric columns as numpy arrays (no copy where Arrow allows); the string columns
+    are left out (`_counts` reads them in Arrow, without a Python object per run)."""
+    return {name: table.column(name).to_numpy(zero_copy_only=False)
+            for name in table.column_names if name not in _STRINGS}
+
+
+def _counts(column) -> list[tuple[str, int]]:
+    """(value, runs) of a string column, each value once, in the order of its first run (the
+    order `collections.Counter` would meet them in)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if isinstance(column, pa.ChunkedArray):
+        column = column.combine_chunks()
+    enc = pc.dictionary_encode(pc.fill_null(column, ""))
+    n = np.bincount(enc.indices.to_numpy(), minlength=len(enc.dictionary))
+    return [(v, int(c)) for v, c in zip(enc.dictionary.to_pylist(), n) if c]
 
 
 def _normalized_error(d, cfg):
@@ -56,9 +84,10 @@ def build_summary(cfg: SweepConfig, table) -> dict:
                       "spurious": rate(int(spur[m].sum()), int(m.sum())),
                       "abnormal": rate(int(abnormal[m].sum()), int(m.sum()))})
     kinds = collections.Counter()
-    for s in d["spurious_kinds"]:
+    for s, c in _counts(table.column("spurious_kinds")):
         for k in (s.split(";") if s else []):
-            kinds[k] += 1
+            kinds[k] += c
+    sequences = collections.Counter(dict(_counts(table.column("mode_sequence"))))
     norm = _normalized_error(d, cfg)
     finite = np.isfinite(norm)
     order = np.argsort(np.where(finite, -norm, -np.inf))
@@ -74,7 +103,7 @@ def build_summary(cfg: SweepConfig, table) -> dict:
                     "tl_law_in_ff": rate(int((d["tl_law_in_ff_steps"] > 0).sum()), n)},
         "status_counts": {STATUS_NAMES[s]: int(c) for s, c in
                           zip(*np.unique(d["status"], return_counts=True))},
-        "mode_sequences": dict(collections.Counter(d["mode_sequence"]).most_common(10)),
+        "mode_sequences": dict(sequences.most_common(10)),
         "spurious_kinds": dict(kinds.most_common()),
         "worst_runs_by_tube_error": worst,
         "abnormal_runs": worst_abn,

@@ -28,7 +28,8 @@ import numpy as np
 from .config import AXES, ConfigError, SweepConfig, load_config, parse_config
 from .io import atomic_bytes
 
-__all__ = ["run_sweep", "prepare_output", "chunk_rows", "read_dataset", "part_path"]
+__all__ = ["run_sweep", "prepare_output", "chunk_rows", "read_dataset", "read_run",
+           "part_path"]
 
 
 def part_path(out_dir: str, c: int) -> str:
@@ -260,9 +261,10 @@ def _check_parts(out_dir: str, files, digest: str) -> None:
                               "remove the part or choose another directory")
 
 
-def read_dataset(out_dir: str):
+def read_dataset(out_dir: str, columns=None):
     """All part files of a sweep as one pyarrow Table, sorted by run; a part that another
-    config wrote (its digest against the manifest's) is refused."""
+    config wrote (its digest against the manifest's) is refused. columns: the names to read
+    (default all; a report of a large sweep reads the few it needs, `report.columns`)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -274,8 +276,28 @@ def read_dataset(out_dir: str):
     digest = _manifest_digest(out_dir)
     if digest is not None:
         _check_parts(out_dir, files, digest)
-    table = pa.concat_tables([pq.read_table(f) for f in files])
-    return table.sort_by("run")
+    if columns is not None and "run" not in columns:
+        columns = ["run", *columns]
+    table = pa.concat_tables([pq.read_table(f, columns=columns) for f in files])
+    # Parts are named by chunk and hold their chunk's runs in order, so the table is sorted
+    # already: sort (a copy of every column) only if it is not.
+    run = table.column("run").to_numpy()
+    return table if bool(np.all(run[1:] > run[:-1])) else table.sort_by("run")
+
+
+def read_run(out_dir: str, cfg: SweepConfig, run: int) -> dict | None:
+    """The stored record of one run (column -> value), read from its chunk's part file
+    alone; None if that chunk has not been written yet."""
+    import pyarrow.parquet as pq
+
+    path = part_path(out_dir, run // cfg.chunk)
+    if not os.path.exists(path):
+        return None
+    digest = _manifest_digest(out_dir)
+    if digest is not None:
+        _check_parts(out_dir, [path], digest)
+    rows = pq.read_table(path, filters=[("run", "==", run)]).to_pylist()
+    return rows[0] if rows else None
 
 
 class _Progress:

@@ -687,6 +687,78 @@ def test_a_part_of_another_config_is_never_read_as_this_ones(tmp_path):
         runner.run_sweep(cfg, str(out), quiet=True)
 
 
+def test_the_dataset_is_read_in_run_order_whole_or_by_column(tmp_path):
+    # Parts out of run order are sorted; a column list reads those columns (and "run") only.
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    runner.prepare_output(str(out), cfg)
+    runs = [np.arange(16, 24), np.arange(0, 16)]  # chunk 0's file holds the later runs
+    for c, r in enumerate(runs):
+        runner._write_part(runner.part_path(str(out), c),
+                           {"run": r.astype(np.int64), "x": r * 2.0, "y": -r}, cfg.digest())
+    t = runner.read_dataset(str(out))
+    assert t.column("run").to_pylist() == list(range(24))
+    assert t.column("x").to_pylist() == [2.0 * i for i in range(24)]
+    t = runner.read_dataset(str(out), columns=["y"])
+    assert t.column_names == ["run", "y"] and t.column("y").to_pylist() == [-i for i in range(24)]
+
+
+def test_the_report_counts_strings_as_a_counter_over_the_runs_does():
+    # `_counts` (Arrow, no Python object per run) against collections.Counter over the rows:
+    # the same counts, ties in the order of the first run, across chunks, a null read as "".
+    import collections
+
+    import pyarrow as pa
+
+    from quadhybrid.report import _counts
+
+    rows = ["b", "a", "", "a;c", "b", None, "c", "a", "b;a", "c", "", "a;c"]
+    col = pa.chunked_array([rows[:5], rows[5:9], rows[9:]], pa.string())
+    want = collections.Counter("" if v is None else v for v in rows)
+    got = _counts(col)
+    # By hand: b at rows 0 and 4, a at 1 and 7, "" at 2, 5 (the null) and 10, ...
+    assert got == list(want.items()) == [("b", 2), ("a", 2), ("", 3), ("a;c", 2), ("c", 2),
+                                         ("b;a", 1)]
+    assert collections.Counter(dict(got)).most_common(3) == [("", 3), ("b", 2), ("a", 2)]
+
+
+def test_the_report_of_its_columns_is_the_report_of_the_whole_dataset(reference_sweep):
+    # The CLI reads only `report.columns(cfg)` for the report (a large sweep's memory): the
+    # summary must be the one built from every column.
+    from quadhybrid import report, runner
+
+    out, data, _ = reference_sweep
+    cfg = runner.load_output_config(str(out))
+    whole = report.build_summary(cfg, runner.read_dataset(str(out)))
+    part = runner.read_dataset(str(out), columns=report.columns(cfg))
+    assert len(part.column_names) < len(data)
+    assert report.strict_json(report.build_summary(cfg, part)) == report.strict_json(whole)
+    assert report.strict_json(whole) == (out / "summary.json").read_bytes()
+
+
+def test_a_stored_run_is_read_from_its_chunk_alone(reference_sweep, tmp_path):
+    # `read_run` (replay) reads one part file: the run's row of the dataset, or None when its
+    # chunk is missing (process 0 of 2 wrote chunks 0 and 2 of 3).
+    import shutil
+
+    from quadhybrid import runner
+
+    out, data, _ = reference_sweep
+    cfg = runner.load_output_config(str(out))
+    k = 21  # chunk 1 of 16-run chunks
+    row, i = runner.read_run(str(out), cfg, k), data["run"].index(k)
+    assert set(row) == set(data)
+    for c, v in data.items():
+        assert row[c] == v[i] or (row[c] != row[c] and v[i] != v[i]), c  # NaN == NaN here
+    half = tmp_path / "half"
+    shutil.copytree(out, half)
+    os.remove(runner.part_path(str(half), 1))
+    assert runner.read_run(str(half), cfg, k) is None
+    assert runner.read_run(str(half), cfg, 40)["run"] == 40
+
+
 def test_force_is_refused_with_several_processes(tmp_path, cache_env):
     cfg = write(tmp_path, SMALL.format(chunk=16))
     r = cli("sweep", str(cfg), "--out", str(tmp_path / "out"), "--force", "--num-processes",
