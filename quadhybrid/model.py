@@ -148,9 +148,7 @@ def flow_tl(xi, u, params: Params):
     _, ad, _, _, th, thd = xi
     add, thdd = tl_accelerations(xi, u, params)
     th = _safe_tl_angle(th, v)
-    c, s = trig.cos(th + v.gamma), trig.sin(th + v.gamma)
-    zd = v.ell * c * thd                           # ż = ℓ cos(θ+γ) θ̇ (Sec. II-A.2)
-    zdd = v.ell * (c * thdd - s * thd**2)
+    zd, zdd = contact_rates(th, thd, v, thdd)
     return jnp.stack([ad, add, zd, zdd, thd, thdd])
 
 
@@ -187,11 +185,20 @@ def contact_height(theta, params: Params, beta=None):
     return beta + v.ell * trig.sin(theta + v.gamma)
 
 
+def contact_rates(theta, theta_dot, v: Vehicle, theta_ddot=None):
+    """ż [m/s] of the centre of mass with P2 on the ground, the rate of `contact_height`;
+    with theta_ddot [rad/s²], (ż, z̈) [m/s, m/s²]. P1's, its mirror, at (−θ, −θ̇, −θ̈)."""
+    c = trig.cos(theta + v.gamma)
+    zd = v.ell * c * theta_dot  # ż = ℓ cos(θ+γ) θ̇ (Sec. II-A.2)
+    if theta_ddot is None:
+        return zd
+    return zd, v.ell * (c * theta_ddot - trig.sin(theta + v.gamma) * theta_dot**2)
+
+
 def tl_state(alpha, alpha_dot, theta, theta_dot, params: Params, beta=None):
     """The TL state ξ = (α, α̇, z, ż, θ, θ̇) (6,) with z, ż on the contact constraint:
     z = β + ℓ sin(θ+γ), ż = ℓ cos(θ+γ) θ̇ (Sec. II-A.2); beta as in `contact_height`."""
-    v = params.vehicle
-    zd = v.ell * trig.cos(theta + v.gamma) * theta_dot
+    zd = contact_rates(theta, theta_dot, params.vehicle)
     return jnp.stack([alpha, alpha_dot, contact_height(theta, params, beta), zd, theta, theta_dot])
 
 
@@ -206,15 +213,14 @@ def foot_heights(xi_ff, params: Params, xi_dot=None):
     _, _, z, zd, th, thd = xi_ff
     beta = params.env.beta
     h1 = z - v.ell * trig.sin(v.gamma - th) - beta
-    h1d = zd + v.ell * trig.cos(v.gamma - th) * thd
     h2 = z - v.ell * trig.sin(th + v.gamma) - beta
-    h2d = zd - v.ell * trig.cos(th + v.gamma) * thd
     if xi_dot is None:
-        return (h1, h1d), (h2, h2d)
+        return ((h1, zd - contact_rates(-th, -thd, v)),
+                (h2, zd - contact_rates(th, thd, v)))
     zdd, thdd = xi_dot[3], xi_dot[5]  # the rates' time derivatives
-    h1dd = zdd + v.ell * (trig.cos(v.gamma - th) * thdd + trig.sin(v.gamma - th) * thd**2)
-    h2dd = zdd - v.ell * (trig.cos(th + v.gamma) * thdd - trig.sin(th + v.gamma) * thd**2)
-    return (h1, h1d, h1dd), (h2, h2d, h2dd)
+    r1, r1d = contact_rates(-th, -thd, v, -thdd)
+    r2, r2d = contact_rates(th, thd, v, thdd)
+    return (h1, zd - r1, zdd - r1d), (h2, zd - r2, zdd - r2d)
 
 
 def to_com(mode, xi, params: Params):
@@ -305,12 +311,13 @@ def _r_ff_ll(xi, u, params):
 
 
 def _r_ff_tl(xi, u, params):
-    # R(FF, TL): α from eq. (1), foot velocity α̇ continuous, ż kept, θ̇⁺ = ż / (ℓ cos(θ+γ));
+    # R(FF, TL): α from eq. (1), foot velocity α̇ continuous, ż kept, θ̇⁺ = ż / (ℓ cos(θ+γ))
+    # (the contact's ż = ℓ cos(θ+γ) θ̇ solved for θ̇: ∂z/∂θ is `contact_rates` at θ̇ = 1);
     # z projected on the contact constraint (it differs by the localisation error only).
     v = params.vehicle
     _, _, _, zd, th, _ = xi
     a, ad = contact_coordinates(xi, params)
-    thd = zd / (v.ell * trig.cos(_safe_tl_angle(th, v) + v.gamma))
+    thd = zd / contact_rates(_safe_tl_angle(th, v), 1.0, v)
     return jnp.stack([a, ad, contact_height(th, params), zd, th, thd])
 
 
