@@ -119,9 +119,14 @@ def format_transitions(traj) -> list[str]:
 def _cmd_drop(args) -> int:
     dtype = _setup_jax(args.precision)
     import jax.numpy as jnp
+    import numpy as np
 
     import quadhybrid as qh
+    from . import io
 
+    if args.out is not None:
+        io.check_output_dir(args.out, force=args.force)
+    _check_plot(args.plot, args.force)
     params = qh.validate_params(qh.paper_params(dtype))
     v = params.vehicle
     thrust = args.thrust * float(v.m * v.g)
@@ -140,7 +145,25 @@ def _cmd_drop(args) -> int:
           f"({args.thrust:g} m g), dt = {args.dt} s, {args.precision}")
     print("mode transitions:")
     print("\n".join(format_transitions(traj)))
+    # Open loop: no state reference (NaN), the input's reference is the applied constant.
+    n = np.asarray(traj.t).shape[0]
+    _write_run(args, traj, np.full((n, 6), np.nan), np.full((n, 2), thrust / 2), "drop")
     return 0
+
+
+def _write_run(args, traj, x_ref, u_ref, title) -> None:
+    """A single run's --out DIR (trajectory.csv, run.json) and --plot FILE (Fig. 2), both
+    checked before the run (`io.check_output_dir`, `_check_plot`)."""
+    from . import io
+
+    if args.out is not None:
+        io.save_trajectory(args.out, traj, x_ref, u_ref, vars(args))
+        print(f"trajectory written to {args.out}/trajectory.csv (see README, 'Trajectory files')")
+    if args.plot is not None:
+        from .plots import plot_fig2
+
+        plot_fig2(traj, x_ref, u_ref, args.plot, title=title)
+        print(f"figure written to {args.plot}")
 
 
 def _finite_nonneg(name):
@@ -199,13 +222,7 @@ def _cmd_maneuver(args) -> int:
         print(f"  t = {t:.3f} s  {C.PHASE_NAMES[a]} -> {C.PHASE_NAMES[b]}")
     peak = np.abs(np.asarray(err)).max(axis=0)
     print(f"peak tracking errors: x {peak[0]:.4f} m, z {peak[2]:.4f} m, theta {peak[4]:.4f} rad")
-    if args.out is not None:
-        io.save_trajectory(args.out, traj, x_ref, u_ref, vars(args))
-        print(f"trajectory written to {args.out}/trajectory.csv (see README, 'Trajectory files')")
-    if args.plot is not None:
-        from .plots import plot_fig2
-        plot_fig2(traj, x_ref, u_ref, args.plot, title=args.maneuver)
-        print(f"figure written to {args.plot}")
+    _write_run(args, traj, x_ref, u_ref, args.maneuver)
     return 0
 
 
@@ -459,6 +476,14 @@ def _cmd_replay(args) -> int:
     return 0
 
 
+def _run_outputs(p) -> None:
+    """A single-run command's --plot, --out and --force (`_write_run`)."""
+    p.add_argument("--plot", metavar="FILE", help="draw Fig. 2 (x, z and F1, F2) to FILE")
+    p.add_argument("--out", metavar="DIR", help="save the trajectory in DIR")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite DIR's trajectory and the --plot FILE")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadhybrid",
@@ -481,6 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     drop.add_argument("--dt", type=_positive("--dt"), default=1e-3, help="step [s]")
     drop.add_argument("--precision", choices=("float32", "float64"), default="float64",
                       help="(default float64)")
+    _run_outputs(drop)
     drop.set_defaults(func=_cmd_drop)
     for name, helptext in (("takeoff", "closed-loop take-off LL -> TL -> FF (Sec. VII)"),
                            ("landing", "closed-loop landing FF -> TL -> LL (or FF -> LL)")):
@@ -509,10 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="initial hover height of the centre of mass [m]")
         m.add_argument("--precision", choices=("float32", "float64"), default="float64",
                        help="(default float64)")
-        m.add_argument("--plot", metavar="FILE", help="draw Fig. 2 (x, z and F1, F2) to FILE")
-        m.add_argument("--out", metavar="DIR", help="save the trajectory in DIR")
-        m.add_argument("--force", action="store_true",
-                       help="overwrite DIR's trajectory and the --plot FILE")
+        _run_outputs(m)
         m.set_defaults(func=_cmd_maneuver, maneuver=name)
 
     sw = sub.add_parser("sweep", help="run a Monte-Carlo sweep from a TOML config")

@@ -86,7 +86,10 @@ def atomic_bytes(path: str, data: bytes, exclusive: bool = False) -> bool:
 
 
 def phase_switches(traj):
-    """[(t, from_phase, to_phase)] of a single run's controller (needs a `phase` field)."""
+    """[(t, from_phase, to_phase)] of a single run's controller; [] for a controller without
+    a `phase` field (open loop)."""
+    if not hasattr(traj.cstate, "phase"):
+        return []
     ph = np.asarray(traj.cstate.phase)
     t = np.asarray(traj.t)
     return [(float(t[i]), int(ph[i - 1]), int(ph[i])) for i in range(1, len(ph))
@@ -100,7 +103,10 @@ def save_trajectory(path: str, traj, x_ref, u_ref, options: dict) -> None:
 
     os.makedirs(path, exist_ok=True)
     x = np.asarray(traj.x_com)
-    cols = [np.asarray(traj.t), np.asarray(traj.mode), np.asarray(traj.cstate.phase),
+    t = np.asarray(traj.t)
+    # The controller's phase; -1 for an open-loop run (no phase: `simulate drop`).
+    phase = np.asarray(getattr(traj.cstate, "phase", np.full(t.shape, -1)))
+    cols = [t, np.asarray(traj.mode), phase,
             *x.T, *np.asarray(traj.u).T, np.asarray(x_ref)[:, 0], np.asarray(x_ref)[:, 2],
             np.asarray(x_ref)[:, 4], *np.asarray(u_ref).T]
     data = np.column_stack(cols)

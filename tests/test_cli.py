@@ -96,6 +96,39 @@ def test_simulate_takeoff_writes_figure_and_trajectory_and_refuses_overwrite(tmp
     assert (out / "trajectory.csv").read_bytes() == before
 
 
+def test_simulate_drop_writes_its_trajectory_and_figure(tmp_path):
+    # The open-loop drop's --out/--plot: z in the CSV follows the closed form of
+    # test_integrate (FF under constant thrust and drag, then landed); no state reference
+    # (nan), the input's reference is the applied thrust, no controller phase (-1).
+    import csv
+    import json
+    import math
+
+    from test_integrate import drop_closed_form
+
+    out, fig = tmp_path / "drop", tmp_path / "drop.png"
+    r = run("simulate", "drop", "--t-final", "1.0", "--out", str(out), "--plot", str(fig))
+    assert r.returncode == 0, r.stderr
+    assert fig.stat().st_size > 10_000
+    rows = list(csv.DictReader(open(out / "trajectory.csv")))
+    assert len(rows) == 1001
+    t_c, z, _, _ = drop_closed_form(2.0, 0.5)
+    for row in rows[::50]:
+        t = float(row["t"])
+        if t < t_c:  # %.10g in the CSV: 1e-9 m at z ~ 2 m; RK4's error ~1e-13
+            assert abs(float(row["z"]) - z(t)) < 1e-8, t
+    assert all(math.isnan(float(row[c])) for row in rows for c in ("x_ref", "z_ref"))
+    half = 0.4 * 1.0 * 9.81 / 2  # the default --thrust 0.4 m g, split equally (m = 1 kg)
+    assert all(abs(float(row[c]) - half) < 1e-9 for row in rows  # %.10g of 1.962
+               for c in ("F1_ref", "F2_ref", "F1", "F2"))
+    assert {row["phase"] for row in rows} == {"-1"}
+    meta = json.load(open(out / "run.json"))
+    assert [(tr["from"], tr["to"]) for tr in meta["transitions"]] == [("FF", "LL")]
+    assert abs(meta["transitions"][0]["t"] - t_c) < 1e-9
+    r2 = run("simulate", "drop", "--out", str(out))
+    assert r2.returncode == 2 and "--force" in r2.stderr
+
+
 def test_simulate_landing_bad_height():
     r = run("simulate", "landing", "--height", "1.0")
     assert r.returncode == 2 and "--height 1.0 must be above the landed height" in r.stderr
