@@ -122,6 +122,22 @@ def rows(name, bench):
     return [r for r in load(name) if r.get("bench") == bench]
 
 
+def written_line(names) -> str:
+    """When each benchmark's JSON lines were written (its file's time, UTC), by day: a
+    section rerun on its own (`--only`) shows here."""
+    import time
+
+    days = {}
+    for name in names:
+        path = os.path.join(RESULTS, f"{name}.jsonl")
+        if os.path.exists(path):
+            t = time.gmtime(os.path.getmtime(path))
+            days.setdefault(time.strftime("%Y-%m-%d", t), []).append(
+                f"{name} {time.strftime('%H:%M', t)}")
+    return ("- each benchmark's JSON lines written (UTC, at its end): "
+            + "; ".join(f"{d}: {', '.join(v)}" for d, v in sorted(days.items())))
+
+
 def fmt(x, digits=3):
     if x is None:
         return "—"
@@ -326,7 +342,7 @@ def render(profile):
     if len(cpus) > 1:
         out += ["- the sections' JSON lines come from different (or unrecorded) CPUs: "
                 + "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in cpus.items())]
-    out += [""]
+    out += [written_line(SCRIPTS), ""]
 
     def other_cpu(name):
         """A line for a table whose JSON lines come from another CPU than the Machine

@@ -50,14 +50,14 @@ def _cols(table):
 
 
 def _counts(column) -> list[tuple[str, int]]:
-    """(value, runs) of a string column, each value once, in the order of its first run (the
-    order `collections.Counter` would meet them in)."""
+    """(value, runs) of a string column, each value once (a null as None), in the order of
+    its first run: what `collections.Counter` over the column's values would hold."""
     import pyarrow as pa
     import pyarrow.compute as pc
 
     if isinstance(column, pa.ChunkedArray):
         column = column.combine_chunks()
-    enc = pc.dictionary_encode(pc.fill_null(column, ""))
+    enc = pc.dictionary_encode(column, null_encoding="encode")
     n = np.bincount(enc.indices.to_numpy(), minlength=len(enc.dictionary))
     return [(v, int(c)) for v, c in zip(enc.dictionary.to_pylist(), n) if c]
 

@@ -227,3 +227,20 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
     # The compile target is strict: exactly 20 s is not under 20 s.
     data["throughput_2dev"] = [tp("float32", 1024, 3.8e6, 20.0)]
     assert verdicts()[9] == "missed by 1× (the slowest; 2 of 3 under 20 s)"
+
+
+def test_the_report_says_when_each_benchmark_wrote_its_lines(tmp_path, monkeypatch):
+    # A section rerun on its own (`--only`) shows by its file's time: two files stamped
+    # 2026-12-17 18:35 and 21:05 UTC (1797532500 and 1797541500 s since the epoch, worked from
+    # 2026-12-17 00:00 UTC = 1797465600 s), one on the next day, one benchmark never run.
+    import make_report
+
+    monkeypatch.setattr(make_report, "RESULTS", str(tmp_path))
+    for name, t in (("a", 1797465600 + 18 * 3600 + 35 * 60),
+                    ("b", 1797465600 + 21 * 3600 + 5 * 60), ("c", 1797465600 + 86400 + 60)):
+        p = tmp_path / f"{name}.jsonl"
+        p.write_text("{}\n")
+        os.utime(p, (t, t))
+    assert make_report.written_line(["b", "a", "missing", "c"]) == (
+        "- each benchmark's JSON lines written (UTC, at its end): 2026-12-17: b 21:05, a 18:35; "
+        "2026-12-18: c 00:01")

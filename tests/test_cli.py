@@ -45,6 +45,8 @@ def test_simulate_drop_prints_transitions():
     (("simulate", "drop", "--thrust", "4"), "--thrust 4.0: each rotor's force, 19.62 N, must "
                                             "be in [F_min, F_max] = [0, 9.81] N"),
     (("simulate", "drop", "--thrust", "-1"), "--thrust -1.0: each rotor's force"),
+    (("simulate", "drop", "--thrust", "4", "--out", "d", "--plot", "f.png"),
+     "--thrust 4.0: each rotor's force"),
     (("simulate", "takeoff", "--plot", "fig.xyz"), "--plot 'fig.xyz': matplotlib cannot write "
                                                    "'xyz' figures"),
     (("sweep", "sweeps/quickstart.toml", "--out", "never", "--num-processes", "0"),
@@ -104,7 +106,7 @@ def test_simulate_drop_writes_its_trajectory_and_figure(tmp_path):
     import json
     import math
 
-    from test_integrate import drop_closed_form
+    from test_integrate import THRUST, drop_closed_form
 
     out, fig = tmp_path / "drop", tmp_path / "drop.png"
     r = run("simulate", "drop", "--t-final", "1.0", "--out", str(out), "--plot", str(fig))
@@ -118,15 +120,17 @@ def test_simulate_drop_writes_its_trajectory_and_figure(tmp_path):
         if t < t_c:  # %.10g in the CSV: 1e-9 m at z ~ 2 m; RK4's error ~1e-13
             assert abs(float(row["z"]) - z(t)) < 1e-8, t
     assert all(math.isnan(float(row[c])) for row in rows for c in ("x_ref", "z_ref"))
-    half = 0.4 * 1.0 * 9.81 / 2  # the default --thrust 0.4 m g, split equally (m = 1 kg)
-    assert all(abs(float(row[c]) - half) < 1e-9 for row in rows  # %.10g of 1.962
+    # The default --thrust 0.4 m g, split equally: test_integrate's THRUST / 2 (1.962 N).
+    assert all(abs(float(row[c]) - THRUST / 2) < 1e-9 for row in rows  # %.10g of 1.962
                for c in ("F1_ref", "F2_ref", "F1", "F2"))
     assert {row["phase"] for row in rows} == {"-1"}
     meta = json.load(open(out / "run.json"))
     assert [(tr["from"], tr["to"]) for tr in meta["transitions"]] == [("FF", "LL")]
     assert abs(meta["transitions"][0]["t"] - t_c) < 1e-9
+    before = (out / "trajectory.csv").read_bytes()
     r2 = run("simulate", "drop", "--out", str(out))
     assert r2.returncode == 2 and "--force" in r2.stderr
+    assert (out / "trajectory.csv").read_bytes() == before
 
 
 def test_simulate_landing_bad_height():

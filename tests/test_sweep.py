@@ -706,22 +706,47 @@ def test_the_dataset_is_read_in_run_order_whole_or_by_column(tmp_path):
 
 
 def test_the_report_counts_strings_as_a_counter_over_the_runs_does():
-    # `_counts` (Arrow, no Python object per run) against collections.Counter over the rows:
-    # the same counts, ties in the order of the first run, across chunks, a null read as "".
+    # `_counts` (Arrow, no Python object per run) and the summary's mode sequences and
+    # spurious kinds against collections.Counter over the rows, as the report counted them
+    # before: the same counts, ties in the order of the first run, across chunks, a null
+    # counted as itself.
     import collections
 
     import pyarrow as pa
 
-    from quadhybrid.report import _counts
+    from quadhybrid.report import _counts, build_summary
 
     rows = ["b", "a", "", "a;c", "b", None, "c", "a", "b;a", "c", "", "a;c"]
     col = pa.chunked_array([rows[:5], rows[5:9], rows[9:]], pa.string())
-    want = collections.Counter("" if v is None else v for v in rows)
+    want = collections.Counter(rows)
     got = _counts(col)
-    # By hand: b at rows 0 and 4, a at 1 and 7, "" at 2, 5 (the null) and 10, ...
-    assert got == list(want.items()) == [("b", 2), ("a", 2), ("", 3), ("a;c", 2), ("c", 2),
-                                         ("b;a", 1)]
-    assert collections.Counter(dict(got)).most_common(3) == [("", 3), ("b", 2), ("a", 2)]
+    # By hand: b at rows 0 and 4, a at 1 and 7, "" at 2 and 10, a;c at 3 and 11, ...
+    assert got == list(want.items()) == [("b", 2), ("a", 2), ("", 2), ("a;c", 2), (None, 1),
+                                         ("c", 2), ("b;a", 1)]
+    assert collections.Counter(dict(got)).most_common(3) == [("b", 2), ("a", 2), ("", 2)]
+    assert _counts(pa.chunked_array([], pa.string())) == []
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    n = len(rows)
+    seqs = ["LL>TL>FF", "LL>TL>FF>TL>FF", "LL", "LL>TL>FF>TL>FF", "LL"] * 3
+    cols = {"run": np.arange(n), "cell": np.arange(n) % 2, "status": np.zeros(n, np.int32),
+            "violation": np.zeros(n, bool), "spurious": np.ones(n, np.int32),
+            "err_x": np.linspace(0, 0.1, n), "err_z": np.zeros(n), "err_theta": np.zeros(n),
+            "tl_law_in_ff_steps": np.zeros(n, np.int32),
+            "lam_x": np.ones(n), "lam_h": np.ones(n), "noise_uniform": np.arange(n) % 2 * 0.8}
+    table = pa.table({**cols, "mode_sequence": pa.array(seqs[:n], pa.string()),
+                      "spurious_kinds": pa.array(rows, pa.string())})
+    table = pa.concat_tables([table.slice(0, 5), table.slice(5)])  # two chunks
+    summary = build_summary(cfg, table)
+    kinds = collections.Counter()  # the report's previous per-row loop
+    for v in rows:
+        for k in (v.split(";") if v else []):
+            kinds[k] += 1
+    # By hand: a in rows 1, 3, 7, 8, 11; c in 3, 6, 9, 11; b in 0, 4, 8.
+    assert list(summary["spurious_kinds"].items()) == kinds.most_common() == [
+        ("a", 5), ("c", 4), ("b", 3)]
+    assert list(summary["mode_sequences"].items()) == collections.Counter(
+        seqs[:n]).most_common(10) == [(seqs[1], 5), ("LL", 4), (seqs[0], 3)]
 
 
 def test_the_report_of_its_columns_is_the_report_of_the_whole_dataset(reference_sweep):
@@ -751,6 +776,7 @@ def test_a_stored_run_is_read_from_its_chunk_alone(reference_sweep, tmp_path):
     row, i = runner.read_run(str(out), cfg, k), data["run"].index(k)
     assert set(row) == set(data)
     for c, v in data.items():
+        assert type(row[c]) is type(v[i]), c
         assert row[c] == v[i] or (row[c] != row[c] and v[i] != v[i]), c  # NaN == NaN here
     half = tmp_path / "half"
     shutil.copytree(out, half)
