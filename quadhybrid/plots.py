@@ -58,11 +58,12 @@ def plot_fig2(traj, x_ref, u_ref, path: str, title: str = "") -> None:
     u = np.asarray(traj.u)
     ur = np.asarray(u_ref)
     fig, (a, b) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True)
+    has_ref = np.isfinite(xr).any()  # an open-loop run (drop) has no state reference
     a.plot(t, x[:, 0], "C0", label="x")
-    if np.isfinite(xr).any():  # an open-loop run (drop) has no state reference
+    if has_ref:
         a.plot(t, xr[:, 0], "C0--", lw=1, label="x*")
     a.plot(t, x[:, 2], "C1", label="z")
-    if np.isfinite(xr).any():
+    if has_ref:
         a.plot(t, xr[:, 2], "C1--", lw=1, label="z*")
     a.set_ylabel("position [m]")
     a.set_title(f"(a) centre of mass {title}")
