@@ -235,7 +235,7 @@ def targets(get=None):
         return (eng["runs_per_s"] / other["runs_per_s"], ag[0] if ag else None,
                 eng.get("devices", 1), eng.get("runs"), other.get("runs"))
 
-    def peer_row(target, name, runner, at_least, label):
+    def peer_row(target, name, runner, goal, label):
         ratio, ok, dev, n_eng, n_peer = peer(name, runner)
         if ratio is None:
             return (target, "—", "not measured")
@@ -246,7 +246,7 @@ def targets(get=None):
         if not ok:
             return (target, measured, f"not settled: {runner}'s metrics differ from the "
                     "engine's beyond the tolerance (the notes say why)")
-        return (target, measured, _verdict(ratio, at_least))
+        return (target, measured, _verdict(ratio, goal))
 
     out.append(peer_row("≥ 1000× the per-run scipy loop (runs/s)", "peers_f64", "scipy",
                         1000, "float64"))
@@ -559,10 +559,6 @@ def render(profile):
         # (whole chunks of 4096) at the rate throughput.py measured for the same program
         # (float32, 4096 runs a chunk, 2 devices, 2000 steps a run).
         rate = throughput_rate(rows)
-
-        def from_throughput(r):
-            return predict_from_throughput(r, rate)
-
         out += ["", "### The 1,000,000-run sweep (`make_report.py --million`)", "",
                 "Two predictions: fitted on the two smaller CLI points (fixed cost + computed "
                 "runs / marginal rate, the padded last chunk counted), and from the throughput "
@@ -574,7 +570,7 @@ def render(profile):
                 "|---|---|---|---|---|---|---|---|"]
         rss = {r["runs"]: r["peak_rss_mib"] for r in rows("scaling_1m", "scaling_runs")}
         for r in big:
-            pt, rt = from_throughput(r)
+            pt, rt = predict_from_throughput(r, rate)
             out.append(f"| {r['runs']:,} | {r['wall_s']} | {r['predicted_s']} | {r['ratio']} | "
                        f"{fmt(pt, 4)} | {fmt(rt)} | {rss.get(r['runs'], '—')} | "
                        f"{'yes' if r['fitted'] else 'no'} |")
