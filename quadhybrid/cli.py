@@ -554,7 +554,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--num-processes", type=int, default=1, help="processes sharing --out")
     sw.add_argument("--coordinator", help="host:port of jax.distributed (several hosts)")
     sw.add_argument("--force", action="store_true",
-                    help="discard results of a different config in --out")
+                    help="discard a different config's sweep in --out (its manifest, config, "
+                    "parts, report and figures; other files stay)")
     sw.set_defaults(func=_cmd_sweep)
 
     cl = sub.add_parser("claims", help="check the paper's claims statistically and write "

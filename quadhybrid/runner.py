@@ -77,19 +77,29 @@ def _inside(path: str, d: str) -> bool:
 
 
 def _discard(out_dir: str) -> None:
-    """Delete the sweep in `out_dir`: renamed aside first (one rename, so the name never
-    shows a half-deleted sweep, and a process that finds it gone starts afresh), then
-    removed."""
-    path = os.path.realpath(out_dir)
-    if _inside(os.path.realpath(os.getcwd()), path):
-        raise ConfigError(f"--out {out_dir!r}: --force would delete the current directory; "
-                          "run from outside it")
-    aside = f"{path}.tmp-discard-{os.getpid()}-{os.urandom(4).hex()}"
+    """Delete the sweep in `out_dir` and nothing else of the directory's: its manifest first
+    (from then on the directory holds no sweep, so a process killed midway leaves one that a
+    later sweep refuses without --force, never one it resumes), then its results
+    (`_discard_results`) and config.toml. Files of the user's beside them stay; a symlinked
+    directory stays a symlink."""
+    _not_from_inside(out_dir)
+    _remove(os.path.join(out_dir, "manifest.json"))
+    _discard_results(out_dir)
+    _remove(os.path.join(out_dir, "config.toml"))
+
+
+def _not_from_inside(out_dir: str) -> None:
+    parts = os.path.realpath(os.path.join(out_dir, "parts"))
+    if _inside(os.path.realpath(os.getcwd()), parts):
+        raise ConfigError(f"--out {out_dir!r}: --force would delete the current directory "
+                          f"({parts}); run from outside it")
+
+
+def _remove(path: str) -> None:
     try:
-        os.rename(path, aside)
+        os.remove(path)
     except FileNotFoundError:
-        return  # already gone
-    shutil.rmtree(aside)
+        pass
 
 
 def _discard_results(out_dir: str) -> None:
@@ -99,6 +109,7 @@ def _discard_results(out_dir: str) -> None:
 
     from .report import OUTPUTS
 
+    _not_from_inside(out_dir)
     for pattern in ("parts", *OUTPUTS):
         for p in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
             shutil.rmtree(p) if os.path.isdir(p) else os.remove(p)
@@ -111,8 +122,9 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
     once: the manifest is the first thing that appears in it, and appears whole (written
     aside, then linked in only if absent), so one process creates the sweep and the others
     find its manifest and join. `force` (one process only: `run_sweep` refuses it with
-    several) discards another config's sweep, or on a directory with no manifest the files
-    a sweep would write (`_discard_results`), keeping the rest.
+    several) discards another config's sweep (`_discard`), or on a directory with no
+    manifest the files a sweep would write (`_discard_results`): either way, only a sweep's
+    own files, keeping the rest.
     """
     if not out_dir:
         raise ConfigError("--out '': must name a directory")

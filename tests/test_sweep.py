@@ -641,25 +641,34 @@ def test_force_on_a_directory_without_manifest_drops_old_results(tmp_path):
     assert _manifest_digest(out) == cfg.digest()
 
 
-def test_force_discards_another_configs_sweep_whole(tmp_path, monkeypatch):
-    # --force on another config's sweep: its parts go with it (renamed aside, then removed,
-    # so nothing half-deleted is left under the name), and the new sweep starts empty; a
-    # directory that holds the current one is refused instead of deleted.
+def test_force_discards_another_configs_sweep_and_nothing_else(tmp_path, monkeypatch):
+    # --force on another config's sweep: its manifest, parts, report and config go (the
+    # manifest first, so a kill midway leaves a directory that holds no sweep, which a later
+    # sweep refuses without --force), and the new sweep starts empty; the user's own files in
+    # the directory stay, a symlinked directory stays a symlink, and a working directory
+    # inside the parts is refused instead of deleted.
     from quadhybrid import runner
 
     a = parse_config(SMALL.format(chunk=16))
     b = parse_config(SMALL.format(chunk=16).replace("seed = 3", "seed = 4"))
-    out = tmp_path / "out"
+    real, out = tmp_path / "real", tmp_path / "out"
+    real.mkdir()
+    out.symlink_to(real)
     runner.prepare_output(str(out), a)
     (out / "parts" / "part-000000.parquet").write_bytes(b"a's")
+    (out / "report.md").write_text("a's")
+    (out / "notes.txt").write_text("mine")
     monkeypatch.chdir(out / "parts")
     with pytest.raises(ConfigError, match="would delete the current directory"):
         runner.prepare_output(str(out), b, force=True)
     assert _manifest_digest(out) == a.digest()
-    monkeypatch.chdir(tmp_path)
+    monkeypatch.chdir(out)  # the sweep's directory itself is not deleted: allowed
     runner.prepare_output(str(out), b, force=True)
     assert _manifest_digest(out) == b.digest() and os.listdir(out / "parts") == []
-    assert sorted(os.listdir(tmp_path)) == ["out"]
+    assert sorted(os.listdir(out)) == ["config.toml", "manifest.json", "notes.txt", "parts"]
+    assert (out / "notes.txt").read_text() == "mine" and out.is_symlink()
+    assert (out / "config.toml").read_text() == b.source
+    assert sorted(os.listdir(tmp_path)) == ["out", "real"]
 
 
 def test_a_part_of_another_config_is_never_read_as_this_ones(tmp_path):
