@@ -285,9 +285,10 @@ FULL = {"label": "full", "runs": lambda cfg: None, "bisect_runs": 300, "bisect_i
 def evaluate_dataset(cfg, table) -> ClaimResult:
     """The claim's verdict on a sweep's records (a pyarrow Table or dict of columns), in run
     order; with a sequential rule, only the runs up to the decision count."""
-    rows = {c: np.asarray(table[c].to_numpy(zero_copy_only=False)) if hasattr(table, "column")
-            else np.asarray(table[c]) for c in (table.column_names if hasattr(table, "column")
-                                                else table)}
+    from .runner import table_columns
+
+    rows = (table_columns(table) if hasattr(table, "column")
+            else {c: np.asarray(v) for c, v in table.items()})
     rule = claim_rule(cfg)
     ok = property_holds(rule["property"], rows, cfg)
     n = len(ok)

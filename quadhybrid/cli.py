@@ -316,19 +316,32 @@ def _cmd_sweep(args) -> int:
                                      stop=stop)
     print(f"{ran} chunk(s) run, {n_chunks - ran} already done or left to other processes "
           f"({n_chunks} in all) in {args.out}")
+    have, n_chunks = runner.chunks_present(args.out, cfg)
+    # A sequential claim sweep (one process) that returns before its last chunk has decided.
+    stopped = have < n_chunks and stop is not None
+    if have < n_chunks and not stopped:  # a verdict or a report of part of it would mislead
+        print("other chunks are still missing: run `quadhybrid report DIR` once all are done")
+        return 0
     if rule is not None:
         res = claims.evaluate_dataset(cfg, runner.read_dataset(args.out))
         report.write_claim_json(args.out, res)
         print(claims.format_result(res))
-        if not runner.all_parts_present(args.out, cfg):
-            return 0
-    if runner.all_parts_present(args.out, cfg):
-        summary = report.write_report(
-            cfg, args.out, runner.read_dataset(args.out, columns=report.columns(cfg)))
-        print(report.summary_table(summary))
-        print(f"report: {args.out}/report.md, data: {args.out}/parts/*.parquet")
-    else:
-        print("other chunks are still missing: run `quadhybrid report DIR` once all are done")
+    return _write_report(cfg, args.out, (have, n_chunks) if stopped else None)
+
+
+def _write_report(cfg, out_dir: str, stopped=None) -> int:
+    """The report of a whole sweep, or (stopped = (chunks present, chunks)) of a sequential
+    claim sweep that stopped when it decided, which it says."""
+    from . import report, runner
+
+    if stopped is not None:
+        print(f"note: a sequential claim sweep that stopped after {stopped[0]} of {stopped[1]} "
+              "chunks (its verdict: claim.json); the report covers the runs it ran",
+              file=sys.stderr)
+    summary = report.write_report(
+        cfg, out_dir, runner.read_dataset(out_dir, columns=report.columns(cfg)))
+    print(report.summary_table(summary))
+    print(f"report: {out_dir}/report.md, data: {out_dir}/parts/*.parquet")
     return 0
 
 
@@ -385,7 +398,7 @@ def _cmd_report(args) -> int:
     _setup_jax("float64")
     import os
 
-    from . import claims, report, runner
+    from . import claims, runner
 
     cfg = runner.load_output_config(args.dir)
     have, n_chunks = runner.chunks_present(args.dir, cfg)
@@ -395,14 +408,7 @@ def _cmd_report(args) -> int:
         raise UsageError(f"{args.dir!r} holds {have} of the sweep's {n_chunks} chunks: a report "
                          "of part of a sweep would read as the whole; finish the sweep first "
                          "(rerun it on the directory, or let every process finish)")
-    if stopped:
-        print(f"note: a sequential claim sweep that stopped after {have} of {n_chunks} chunks "
-              "(its verdict: claim.json); the report covers the runs it ran", file=sys.stderr)
-    summary = report.write_report(
-        cfg, args.dir, runner.read_dataset(args.dir, columns=report.columns(cfg)))
-    print(report.summary_table(summary))
-    print(f"report: {args.dir}/report.md")
-    return 0
+    return _write_report(cfg, args.dir, (have, n_chunks) if stopped else None)
 
 
 def _cmd_replay(args) -> int:

@@ -345,8 +345,9 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
               stop=None):
     """Run (or resume) the sweep into out_dir. Returns (chunks run now, chunks total).
 
-    stop(rows) -> bool, optional: called with each chunk's records, in chunk order, after the
-    chunk is written; True ends the sweep there (a claim's sequential rule)."""
+    stop(rows) -> bool, optional: called with each of this process's chunks' records, in chunk
+    order, after the chunk is written, or read back for a chunk written before (a resume);
+    True ends the sweep there (a claim's sequential rule)."""
     import jax
 
     from .sweep import sweep_chunk_fn
@@ -365,28 +366,44 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     total = cfg.total_runs
     n_chunks = math.ceil(total / cfg.chunk)
     mine = [c for c in range(n_chunks) if c % num_processes == process_id]
-    todo = [c for c in mine if not os.path.exists(part_path(out_dir, c))]
+    todo = {c for c in mine if not os.path.exists(part_path(out_dir, c))}
     _check_parts(out_dir, [part_path(out_dir, c) for c in mine if c not in todo], cfg.digest())
     done_runs = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine if c not in todo)
     my_total = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine)
     if not todo:
         return 0, n_chunks
-    fn, _ = sweep_chunk_fn(cfg, n_dev)
+    fn = None  # compiled at the first chunk to run (a resumed sequential sweep may need none)
     progress = None if quiet else _Progress(my_total, done_runs)
+    ran = 0
     try:
-        for c in todo:
-            idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
-            out = fn(idx)
-            rows = chunk_rows(cfg, idx, out)
-            _write_part(part_path(out_dir, c), rows, cfg.digest())
-            if progress is not None:
-                progress.update(len(idx))
+        for c in mine:  # in chunk order: a resumed sequential sweep decides on the done ones too
+            if c in todo:
+                if fn is None:
+                    fn, _ = sweep_chunk_fn(cfg, n_dev)
+                idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
+                rows = chunk_rows(cfg, idx, fn(idx))
+                _write_part(part_path(out_dir, c), rows, cfg.digest())
+                ran += 1
+                if progress is not None:
+                    progress.update(len(idx))
+            elif stop is None:
+                continue
+            else:
+                import pyarrow.parquet as pq
+
+                rows = table_columns(pq.read_table(part_path(out_dir, c)))
             if stop is not None and stop(rows):
-                return todo.index(c) + 1, n_chunks
+                return ran, n_chunks
     finally:
         if progress is not None:
             progress.close()
-    return len(todo), n_chunks
+    return ran, n_chunks
+
+
+def table_columns(table) -> dict:
+    """A pyarrow Table's columns as numpy arrays (strings as object arrays), by name: the
+    form of `chunk_rows`' records."""
+    return {c: np.asarray(table[c].to_numpy(zero_copy_only=False)) for c in table.column_names}
 
 
 def chunks_present(out_dir: str, cfg: SweepConfig) -> tuple[int, int]:

@@ -536,10 +536,12 @@ def test_kill_and_resume_equals_uninterrupted(reference_sweep, tmp_path, cache_e
     p.send_signal(signal.SIGKILL)
     p.wait()
     n_done = len([f for f in os.listdir(parts) if f.endswith(".parquet")])
-    assert 1 <= n_done <= 3
+    # Killed within 50 ms of its first part, the sweep cannot have run its other two chunks
+    # (a chunk of 16 runs takes seconds): the resume has at least one to run.
+    assert 1 <= n_done < 3
     r = cli("sweep", str(cfg), "--out", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
-    assert f"{3 - n_done} chunk(s) run" in r.stdout or n_done == 3
+    assert f"{3 - n_done} chunk(s) run" in r.stdout
     assert_same(dataset(out), ref)
     # Nothing half-written is left behind.
     assert not [f for f in os.listdir(parts) if f.startswith(".tmp")]
@@ -953,11 +955,41 @@ def test_sequential_claim_sweep_stops_when_the_bound_is_reached(reference_sweep,
     assert (res["verdict"], res["runs"], res["violations"]) == ("holds", 16, 0)
     assert res["bound"] == pytest.approx(1 - 0.05 ** (1 / 16))
     assert len(os.listdir(out / "parts")) == 1
-    # Its report covers the 16 runs it ran (a stopped sequential sweep is whole as it is).
+    # Its report covers the 16 runs it ran (a stopped sequential sweep is whole as it is),
+    # written by the sweep and again by `report`.
+    assert "stopped after 1 of 3 chunks" in r.stderr
+    assert json.loads((out / "summary.json").read_text())["runs"] == 16
+    (out / "summary.json").unlink()
     r = cli("report", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
     assert "stopped after 1 of 3 chunks" in r.stderr
     assert json.loads((out / "summary.json").read_text())["runs"] == 16
+    # Rerun on the directory, it counts the chunk already written: decided, it runs none.
+    before = (out / "claim.json").read_bytes()
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert "0 chunk(s) run" in r.stdout and len(os.listdir(out / "parts")) == 1
+    assert (out / "claim.json").read_bytes() == before
+
+
+def test_a_claim_sweep_split_over_processes_gives_its_verdict_only_when_whole(
+        reference_sweep, tmp_path, cache_env):
+    # Non-sequential: process 0 of 2 runs chunks 0 and 2 of 3; a verdict on those alone would
+    # read as the claim's, so it writes none (and no report) until the last chunk is there.
+    text = SMALL.format(chunk=16) + "[claim]\nproperty = 'sec6_supervisor'\n"
+    cfg, out = write(tmp_path, text), tmp_path / "out"
+    r = cli("sweep", str(cfg), "--out", str(out), "--num-processes", "2", "--process-id", "0",
+            env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert "other chunks are still missing" in r.stdout
+    assert sorted(os.listdir(out / "parts")) == ["part-000000.parquet", "part-000002.parquet"]
+    assert not (out / "claim.json").exists() and not (out / "summary.json").exists()
+    r = cli("sweep", str(cfg), "--out", str(out), "--num-processes", "2", "--process-id", "1",
+            env=cache_env)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "claim.json").read_text())
+    assert (res["runs"], res["violations"], res["verdict"]) == (48, 0, "inconclusive")
+    assert json.loads((out / "summary.json").read_text())["runs"] == 48
 
 
 def test_sequential_claim_sweep_stops_at_a_counterexample(reference_sweep, tmp_path,
@@ -972,6 +1004,11 @@ def test_sequential_claim_sweep_stops_at_a_counterexample(reference_sweep, tmp_p
     assert res["verdict"] == "fails" and res["stopped"] == "counterexample"
     assert res["counterexample"]["run"] == 0 and "counterexample: run 0" in r.stdout
     assert len(os.listdir(out / "parts")) == 1
+    # A rerun reads that chunk back and stops at the same counterexample, running none.
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert "0 chunk(s) run" in r.stdout and len(os.listdir(out / "parts")) == 1
+    assert json.loads((out / "claim.json").read_text()) == res
 
 
 def test_claims_command_refuses_bad_input(tmp_path, cache_env):
