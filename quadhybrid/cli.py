@@ -595,11 +595,11 @@ def main(argv=None) -> int:
     # Before anything touches JAX (reading a config builds arrays, which starts the backend).
     from .devices import configure
 
-    configure()  # one CPU device per core, no FMA contraction (bit-identical for any count)
     try:
+        configure()  # one CPU device per core, no FMA contraction (bit-identical for any count)
         _compile_cache()
         return args.func(args)
-    except (UsageError, ValueError, FileNotFoundError) as err:
+    except (UsageError, ValueError, OSError) as err:  # OSError: a file or directory's (named)
         print(f"error: {err}", file=sys.stderr)
         return 2
 

@@ -31,6 +31,19 @@ __all__ = ["configure", "NO_FMA_FLAG"]
 NO_FMA_FLAG = "--xla_cpu_max_isa=AVX"
 
 
+def _env_count(name: str, default: int) -> int:
+    text = os.environ.get(name)
+    if text is None:
+        return default
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"{name}={text!r}: must be a whole number >= 1 (CPU devices)")
+    return n
+
+
 def configure(n_devices: int | None = None) -> None:
     """Set the CPU device count (n_devices, else QUADHYBRID_CPU_DEVICES, else the core count)
     and the no-FMA flag, unless XLA_FLAGS sets them or JAX's backend is already running (then
@@ -42,7 +55,7 @@ def configure(n_devices: int | None = None) -> None:
             and "xla_cpu_max_isa" not in flags and os.environ.get("QUADHYBRID_FMA") != "1"):
         os.environ["XLA_FLAGS"] = (flags + " " + NO_FMA_FLAG).strip()
     if "xla_force_host_platform_device_count" not in flags:
-        n = n_devices or int(os.environ.get("QUADHYBRID_CPU_DEVICES", os.cpu_count() or 1))
+        n = n_devices or _env_count("QUADHYBRID_CPU_DEVICES", os.cpu_count() or 1)
         try:
             jax.config.update("jax_num_cpu_devices", max(1, n))
         except RuntimeError:  # the backend is already up (an embedding program): keep it
