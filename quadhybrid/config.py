@@ -332,9 +332,9 @@ def _check_hover_height(height, axes, vehicle: dict, nominal: dict) -> None:
     """A landing starts in FF with both feet above the highest ground it may meet: the
     lowest start (initial.height plus init_z's lowest value) above β̄, or the β axis's upper
     end if higher, plus the lower foot's depth ℓ sin(γ + |θ0|) at the largest initial tilt."""
-    from .params import PAPER_NOMINAL, PAPER_VEHICLE
+    from .params import PAPER_NOMINAL, vehicle_fields
 
-    v = PAPER_VEHICLE | vehicle
+    v = vehicle_fields(**vehicle)
     rng = {a.name: _axis_range(a) for a in axes}
     beta_hi = max((PAPER_NOMINAL | nominal)["beta_bar"], rng["beta"][1])
     tilt = max(abs(t) for t in rng["init_theta"])
@@ -431,7 +431,11 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
         if v < 0:
             raise _err(f"gains.{k}", v, "must be >= 0")
     init = _table("initial", raw.get("initial", {}))
-    _known("initial", init, {"height", "theta"} if maneuver == "takeoff" else {"height"})
+    if maneuver == "takeoff" and "height" in init:
+        raise _err("initial.height", init["height"], "is the landing's hover height: a take-off "
+                   "starts on the ground (its height follows the contact; initial.theta tilts "
+                   "it)")
+    _known("initial", init, {"theta"} if maneuver == "takeoff" else {"height"})
     height = float(_number("initial.height", init.get("height", 1.5), positive=True))
     theta0 = float(_number("initial.theta", init.get("theta", 0.0), nonneg=True))
     if theta0 >= 1.2:
@@ -495,6 +499,10 @@ def _parse_claim(tab: dict) -> tuple:
     if not isinstance(seq, bool):
         raise _err("claim.sequential", seq, "must be true or false")
     out = [("property", prop), ("p_max", p_max), ("confidence", conf), ("sequential", seq)]
+    orphans = sorted(k for k in tab if k.startswith("restrict_") and k != "restrict_axis")
+    if orphans and "restrict_axis" not in tab:
+        raise ConfigError(f"claim.{orphans[0]}: needs claim.restrict_axis (the axis whose "
+                          "restriction it describes)")
     if "restrict_axis" in tab:
         ax = tab["restrict_axis"]
         if ax not in AXES:

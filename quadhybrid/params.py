@@ -113,21 +113,37 @@ PAPER_ENV = dict(lam_x=1.0, lam_z=1.0, lam_h=10.0, beta=1.0)
 PAPER_NOMINAL = dict(lam_x0=0.5, lam_z0=0.5, lam_h0=8.0, beta_bar=1.02)
 
 
+def vehicle_fields(**overrides) -> dict:
+    """PAPER_VEHICLE with `overrides` (Vehicle fields: floats or arrays), its derived fields
+    following them: ℓ = ℓ_g / cos γ unless `ell` is given, F_max = m g unless `f_max` is (each
+    recomputed only when what it derives from is overridden, so the paper's values stay)."""
+    v = PAPER_VEHICLE | overrides
+    if "ell" not in overrides and {"l_g", "gamma"} & set(overrides):
+        g = v["gamma"]
+        v["ell"] = v["l_g"] / (math.cos(g) if isinstance(g, (int, float)) else jnp.cos(g))
+    if "f_max" not in overrides and {"m", "g"} & set(overrides):
+        v["f_max"] = v["m"] * v["g"]  # per rotor: thrust-to-weight ratio 2
+    return v
+
+
 def paper_params(dtype=jnp.float64, **overrides) -> Params:
     """The parameter set of the paper's Sec. VII, with the project's documented choices.
 
     The paper gives ℓ_g = 0.3 m but not ℓ: we read ℓ = ℓ_g / cos γ (MODEL_NOTES). It gives no
     rotor bounds: F_min = 0, F_max = m g per rotor (thrust-to-weight ratio 2). It gives no β̄: we
-    take β̄ = β + 0.02 m. `overrides` replace single fields by name (see `Params.replace`).
+    take β̄ = β + 0.02 m. `overrides` replace fields by name (see `Params.replace`); ℓ and F_max
+    follow an overridden ℓ_g, γ, m or g unless they are overridden too (`vehicle_fields`).
     """
     _check_dtype(dtype)
 
     def arrays(d):
         return {k: jnp.asarray(v, dtype) for k, v in d.items()}
 
-    params = Params(vehicle=Vehicle(**arrays(PAPER_VEHICLE)), env=Environment(**arrays(PAPER_ENV)),
-                    nominal=Nominal(**arrays(PAPER_NOMINAL)))
-    return params.replace(**overrides) if overrides else params
+    own = {k: v for k, v in overrides.items() if k in Vehicle._fields}
+    rest = {k: v for k, v in overrides.items() if k not in Vehicle._fields}
+    params = Params(vehicle=Vehicle(**arrays(vehicle_fields(**own))),
+                    env=Environment(**arrays(PAPER_ENV)), nominal=Nominal(**arrays(PAPER_NOMINAL)))
+    return params.replace(**rest) if rest else params
 
 
 # (field, predicate, what it must be); predicates take numpy arrays, possibly batched.

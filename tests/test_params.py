@@ -31,6 +31,20 @@ def test_dtypes_and_replace():
         qh.paper_params(jnp.int32)
 
 
+def test_overridden_vehicle_keeps_its_derived_fields():
+    # ℓ = ℓ_g / cos γ and F_max = m g (the project's choices, MODEL_NOTES) follow an override
+    # of what they derive from, unless overridden themselves; the paper's values otherwise.
+    v = qh.paper_params(l_g=0.4, gamma=0.2, m=2.0).vehicle
+    assert float(v.ell) == pytest.approx(0.4 / math.cos(0.2), rel=1e-15)
+    assert float(v.f_max) == pytest.approx(2.0 * 9.81, rel=1e-15)
+    v = qh.paper_params(gamma=0.2, ell=0.35, m=2.0, f_max=15.0).vehicle
+    assert (float(v.ell), float(v.f_max)) == (0.35, 15.0)
+    assert float(qh.paper_params(g=10.0).vehicle.f_max) == 10.0
+    for dtype in (jnp.float32, jnp.float64):  # and no override recomputes nothing (same bits)
+        a, b = qh.paper_params(dtype).vehicle, qh.paper_params(dtype, J=0.5).vehicle
+        assert (a.ell.tobytes(), a.f_max.tobytes()) == (b.ell.tobytes(), b.f_max.tobytes())
+
+
 @pytest.mark.parametrize("field,value,message", [
     ("m", -1.0, r"vehicle\.m = -1\.0: must be > 0"),
     ("J", 0.0, r"vehicle\.J = 0\.0: must be > 0"),

@@ -110,6 +110,12 @@ BAD = [
     (BASE + "[uncertainty]\ninit_theta = 0.1\n",
      "uncertainty.init_theta: must be 0 for a take-off starting landed"),
     (BASE + "[initial]\ntheta = 1.3\n", "initial.theta = 1.3: must be < 1.2 rad"),
+    (BASE + "[initial]\nheight = 2.0\n", "initial.height = 2.0: is the landing's hover height"),
+    # ℓ follows an overridden ℓ_g: β̄ + ℓ_g tan γ = 1.02 + 0.6 tan 10° = 1.1258 m
+    ('[sweep]\nmaneuver = "landing"\nruns = 10\n[vehicle]\nl_g = 0.6\n[initial]\n'
+     'height = 1.1\n', "initial.height = 1.1: must be above the landed height 1.126 m"),
+    (BASE + "[claim]\nproperty = 'sec6_supervisor'\nrestrict_kind = 'bogus'\n",
+     "claim.restrict_kind: needs claim.restrict_axis"),
     (BASE + "[claim]\nproperty = 'prop9'\n", "claim.property = 'prop9': must be one of"),
     (BASE + "[claim]\nproperty = 'sec6_supervisor'\np_max = 1.5\n",
      "claim.p_max = 1.5: must be < 1"),
