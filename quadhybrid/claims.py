@@ -269,9 +269,8 @@ def replay_snippet(cfg, record: dict) -> str:
             lines.append(f"[{sec}]")
             lines += [f"{a} = {b!r}" for a, b in items]
     lines += ["[design]", f"sigma1 = {cfg.sigma1!r}"] + [f"{a} = {b!r}" for a, b in cfg.design]
-    lines += ["[initial]", f"height = {cfg.height!r}"]
-    if cfg.maneuver == "takeoff":
-        lines.append(f"theta = {cfg.theta0!r}")
+    lines += ["[initial]", f"theta = {cfg.theta0!r}" if cfg.maneuver == "takeoff"
+              else f"height = {cfg.height!r}"]
     lines.append("[uncertainty]")
     lines += [f"{a} = {float(record[a])!r}" for a in AXES]
     return "\n".join(lines) + "\n"

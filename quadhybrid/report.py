@@ -144,7 +144,8 @@ def _markdown(cfg, summary, figures) -> str:
            f"`{summary['digest'][:16]}`.", "",
            f"ε-tube: |x̃| ≤ {cfg.tube[0]} m, |z̃| ≤ {cfg.tube[1]} m, |θ̃| ≤ {cfg.tube[2]} rad "
            f"(t ≥ {cfg.tube_t_start} s). Probabilities with exact Clopper–Pearson 95 % "
-           "intervals; with 0 failures the upper end is the rule-of-three bound.", "",
+           "intervals (two-sided: with 0 failures in n the upper end is 1 − 0.025^(1/n), "
+           "≈ 3.7/n).", "",
            "| rate | probability [95 % CI] (k/n) |", "| --- | --- |",
            f"| tube violation | {_fmt_rate(o['violation'])} |",
            f"| spurious transition | {_fmt_rate(o['spurious'])} |",
@@ -362,7 +363,8 @@ def write_claims_report(out_dir: str, results, bisections, profile) -> str:
             atomic_bytes(os.path.join(out_dir, name),
                           replay_snippet(cfg, r.counterexample).encode())
             c = r.counterexample
-            cx = (f"run {c['run']} ({c.get('mode_sequence')}, status {c.get('status')}); "
+            seq = c.get("mode_sequence") or "no transition"
+            cx = (f"run {c['run']} ({seq}, status {c.get('status')}); "
                   f"[replay config]({name})")
         lines.append(f"| {r.name} | {PROPERTIES[r.property].statement} | "
                      f"{_restriction_text(cfg)} | {r.runs} | {r.violations} | {r.bound:.2g} "

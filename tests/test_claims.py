@@ -239,3 +239,31 @@ def test_landing_negative_control_initial_error_outside_the_set_hits_the_wrong_f
               settings=SEARCH)
     rows, ok = evaluate(cfg, ex)
     assert (rows["status"][~ok] != 0).all()
+
+
+# --- The counterexample's replay config and its line in claims.md ----------------------------
+
+@pytest.mark.parametrize("name", ["takeoff_transitions", "prop2_ff_tracking"])
+def test_a_counterexample_replays_from_its_config_and_reads_in_the_report(name, tmp_path):
+    # The snippet is a loadable config (a take-off's [initial] holds its tilt only, a
+    # landing's its height) with every axis fixed at the run's values and the run inside it;
+    # in claims.md a run with no transition says so (its sequence is the empty string).
+    from quadhybrid import report
+    from quadhybrid.config import parse_config
+
+    cfg = load(name)
+    values = {a.name: float(np.mean(bounds(a))) for a in cfg.axes}  # a run inside the set
+    rec = values | {"run": 7, "status": 0, "mode_sequence": ""}
+    again = parse_config(claims.replay_snippet(cfg, rec))
+    assert again.runs == 8 and again.maneuver == cfg.maneuver and again.seed == cfg.seed
+    assert {a.name: (a.kind, a.values) for a in again.axes} == {  # repr: exact round trip
+        a: ("fixed", (v,)) for a, v in values.items()}
+    assert (again.height, again.theta0) == (cfg.height, cfg.theta0)
+    res = claims.ClaimResult(name=name, property=claims.claim_rule(cfg)["property"], runs=8,
+                             violations=1, bound=0.5, verdict="fails",
+                             stopped="counterexample", counterexample=rec)
+    path = report.write_claims_report(str(tmp_path), [(cfg, res)], [], claims.QUICK)
+    text = open(path).read()
+    assert f"run 7 (no transition, status 0); [replay config](counterexample_{name}.toml)" in text
+    assert (tmp_path / f"counterexample_{name}.toml").read_text() == claims.replay_snippet(cfg,
+                                                                                          rec)
