@@ -508,8 +508,10 @@ def build_parser() -> argparse.ArgumentParser:
                       help="initial pitch [rad] (default 0)")
     drop.add_argument("--vx", type=_finite("--vx"), default=0.5,
                       help="initial horizontal velocity [m/s] (default 0.5)")
-    drop.add_argument("--t-final", type=_positive("--t-final"), default=2.0, help="[s]")
-    drop.add_argument("--dt", type=_positive("--dt"), default=1e-3, help="step [s]")
+    drop.add_argument("--t-final", type=_positive("--t-final"), default=2.0,
+                      help="[s] (default 2)")
+    drop.add_argument("--dt", type=_positive("--dt"), default=1e-3,
+                      help="step [s] (default 0.001)")
     drop.add_argument("--precision", choices=("float32", "float64"), default="float64",
                       help="(default float64)")
     _run_outputs(drop)
@@ -522,23 +524,26 @@ def build_parser() -> argparse.ArgumentParser:
         m.add_argument("--lam-h", type=_finite_nonneg("--lam-h"), help="true λH [N s/m] (10)")
         m.add_argument("--beta", type=_finite("--beta"), help="true ground height β [m] (1)")
         m.add_argument("--noise-uniform", type=_finite_nonneg("--noise-uniform"), default=0.0,
-                       help="σ1 of the bounded uniform F_Z noise [N]")
+                       help="σ1 of the bounded uniform F_Z noise [N] (default 0)")
         m.add_argument("--noise-gaussian", type=_finite_nonneg("--noise-gaussian"),
-                       default=0.0, help="standard deviation of Gaussian F_Z noise [N]")
+                       default=0.0,
+                       help="standard deviation of Gaussian F_Z noise [N] (default 0)")
         m.add_argument("--noise-bias", type=_finite("--noise-bias"), default=0.0,
-                       help="constant F_Z sensor bias [N]")
+                       help="constant F_Z sensor bias [N] (default 0)")
         m.add_argument("--sigma2", type=_positive("--sigma2"), default=1.0,
                        help="supervisor threshold σ2 [N] (1)")
         m.add_argument("--seed", type=_seed, default=0, help="PRNG seed of the noise (0)")
-        m.add_argument("--t-final", type=_positive("--t-final"),
-                       default=2.0 if name == "takeoff" else 3.0, help="[s]")
-        m.add_argument("--dt", type=_positive("--dt"), default=1e-3, help="step [s]")
+        t_final = 2.0 if name == "takeoff" else 3.0
+        m.add_argument("--t-final", type=_positive("--t-final"), default=t_final,
+                       help=f"[s] (default {t_final:g})")
+        m.add_argument("--dt", type=_positive("--dt"), default=1e-3,
+                       help="step [s] (default 0.001)")
         m.add_argument("--hold", type=_positive_int("--hold"), default=1,
                        help="controller sample period in steps (zero-order hold if > 1; "
                             "default 1)")
         if name == "landing":
             m.add_argument("--height", type=_positive("--height"), default=1.5,
-                           help="initial hover height of the centre of mass [m]")
+                           help="initial hover height of the centre of mass [m] (default 1.5)")
         m.add_argument("--precision", choices=("float32", "float64"), default="float64",
                        help="(default float64)")
         _run_outputs(m)

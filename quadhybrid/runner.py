@@ -245,15 +245,21 @@ def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:
 #: Parquet schema metadata key of a part's config digest: a part is only ever read as a chunk
 #: of the config that wrote it.
 _DIGEST_KEY = b"quadhybrid_digest"
+#: ... and of the number of devices its chunk was split over (a resume may use another count;
+#: the manifest lists the devices of the process that created the directory).
+_DEVICES_KEY = b"quadhybrid_devices"
 
 
-def _write_part(path: str, rows: dict, digest: str) -> None:
+def _write_part(path: str, rows: dict, digest: str, n_devices: int | None = None) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     table = pa.table({k: (pa.array(list(v), pa.string()) if v.dtype == object else v)
                       for k, v in rows.items()})
-    table = table.replace_schema_metadata({_DIGEST_KEY: digest.encode()})
+    meta = {_DIGEST_KEY: digest.encode()}
+    if n_devices is not None:
+        meta[_DEVICES_KEY] = str(n_devices).encode()
+    table = table.replace_schema_metadata(meta)
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     atomic_bytes(path, sink.getvalue().to_pybytes())
@@ -382,7 +388,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
                     fn, _ = sweep_chunk_fn(cfg, n_dev)
                 idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
                 rows = chunk_rows(cfg, idx, fn(idx))
-                _write_part(part_path(out_dir, c), rows, cfg.digest())
+                _write_part(part_path(out_dir, c), rows, cfg.digest(), n_dev)
                 ran += 1
                 if progress is not None:
                     progress.update(len(idx))

@@ -26,6 +26,7 @@ from hypothesis.extra.numpy import arrays
 
 from quadhybrid import claims
 from quadhybrid.config import AXES, load_config
+from quadhybrid.integrate import Status
 from quadhybrid.runner import chunk_rows
 from quadhybrid.stats import runs_for_bound, upper_bound
 from quadhybrid.sweep import make_chunk_fn
@@ -33,13 +34,18 @@ from quadhybrid.sweep import make_chunk_fn
 CLAIMS_DIR = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "claims"
 B = 32  # runs per hypothesis example: one call of one compiled program
 # Batched examples are expensive (B closed-loop runs each): a handful per property under the
-# deterministic CI profile; HYPOTHESIS_PROFILE=explore searches longer.
-FEW = settings(max_examples=4, suppress_health_check=list(HealthCheck))
+# deterministic CI profile (20 examples a test elsewhere); HYPOTHESIS_PROFILE=explore (500)
+# scales them by the same factor, 25, so it searches longer here too.
+def _examples(n_ci: int) -> int:
+    return max(1, n_ci * settings.default.max_examples // 20)
+
+
+FEW = settings(max_examples=_examples(4), suppress_health_check=list(HealthCheck))
 # Negative controls need a violating batch to exist, not the smallest one: no shrinking.
-SEARCH = settings(max_examples=12, suppress_health_check=list(HealthCheck),
+SEARCH = settings(max_examples=_examples(12), suppress_health_check=list(HealthCheck),
                   phases=[Phase.explicit, Phase.generate])
 # The known failure (an xfail with its counterexample in the reason) is not shrunk again.
-KNOWN = settings(max_examples=4, suppress_health_check=list(HealthCheck),
+KNOWN = settings(max_examples=_examples(4), suppress_health_check=list(HealthCheck),
                  phases=[Phase.explicit, Phase.generate])
 
 
@@ -156,15 +162,17 @@ def test_takeoff_claim_holds_on_its_restriction_set(name):
     check_holds(cfg, batches(cfg))
 
 
-def test_sec6_negative_control_noise_above_sigma2_finds_tl_law_in_ff():
-    # Uniform noise of amplitude 4.5-6 N > σ2 = 1 N: the supervisor misses the lift-off
-    # (F̂_Z < −σ2 while in FF). (Below ≈ 3.8 N it still holds here: see the bisection in
-    # docs/claims.md; the guarantee needs |n| <= σ1 < σ2, the failure needs much more.)
+def test_sec6_negative_control_noise_above_sigma2_latches_the_ff_law_at_once():
+    # Uniform noise of amplitude 4.5-6 N > σ2 = 1 N: on noise alone the supervisor reads
+    # F̂_Z >= −σ2 within the first steps and latches the FF law, so the controller switches
+    # once (θ-only → FF), skipping the (α, θ) phase the claim's two switches require. (Below
+    # ≈ 3.8 N it still holds here: see the bisection in docs/claims.md; the guarantee needs
+    # |n| <= σ1 < σ2, the failure needs much more.)
     cfg = load("sec6_supervisor")
     ex = find(batches(cfg, noise_uniform=(4.5, 6.0)), violated(cfg), settings=SEARCH)
     rows, ok = evaluate(cfg, ex)
-    assert (rows["tl_law_in_ff_steps"][~ok] > 0).any() or \
-        (rows["controller_switches"][~ok] != 2).any()
+    assert (rows["controller_switches"][~ok] == 1).all()
+    assert (rows["t_latch"][~ok] < 0.1).all()  # the (α, θ) phase alone lasts ≈ 0.4 s
 
 
 @pytest.mark.slow
@@ -215,9 +223,15 @@ def test_prop2_ff_tracking_holds_with_the_papers_gains():
 
 @pytest.mark.slow
 def test_prop2_negative_control_attitude_error_beyond_r_theta():
-    # θ̃0 up to 1 rad, far outside any R_θ: the vehicle drops or leaves the tube.
+    # θ̃0 up to 1 rad, far outside any R_θ. The vehicle does not drop (it stays in FF, no
+    # transition, finished): the attitude error throws it sideways, and x leaves its tube or
+    # has not converged to tube_x / 5 by the end (the property's x-convergence bound).
     cfg = load("prop2_ff_tracking")
-    find(batches(cfg, init_theta=(0.8, 1.0)), violated(cfg), settings=SEARCH)
+    ex = find(batches(cfg, init_theta=(0.8, 1.0)), violated(cfg), settings=SEARCH)
+    rows, ok = evaluate(cfg, ex)
+    assert (rows["n_transitions"][~ok] == 0).all() and (rows["status"][~ok] == 0).all()
+    assert ((rows["err_x"][~ok] > cfg.tube[0])
+            | (rows["final_err_x"][~ok] > cfg.tube[0] / 5)).all()
 
 
 # --- Landing ---------------------------------------------------------------------------------
@@ -238,7 +252,7 @@ def test_landing_negative_control_initial_error_outside_the_set_hits_the_wrong_f
     ex = find(batches(cfg, init_theta=(-0.5, -0.3), init_z=(-0.42, -0.38)), violated(cfg),
               settings=SEARCH)
     rows, ok = evaluate(cfg, ex)
-    assert (rows["status"][~ok] != 0).all()
+    assert (rows["status"][~ok] == Status.MIRROR_CONTACT).all()
 
 
 # --- The counterexample's replay config and its line in claims.md ----------------------------

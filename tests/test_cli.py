@@ -27,9 +27,13 @@ def test_simulate_drop_prints_transitions():
     r = run("simulate", "drop", "--t-final", "1.0")
     assert r.returncode == 0, r.stderr
     assert "FF -> LL" in r.stdout
-    # Touchdown of the default drop: the closed form of test_integrate gives 0.626389 s.
+    # Touchdown of the default drop (2 m, 0.4 m g): the closed form of test_integrate; the
+    # CLI prints it to 1e-6 s.
+    from test_integrate import drop_closed_form
+
     line = next(s for s in r.stdout.splitlines() if "FF -> LL" in s)
-    assert abs(float(line.split("=")[1].split("s")[0]) - 0.626389) < 1e-5
+    t_c = drop_closed_form(2.0, 0.5)[0]
+    assert abs(float(line.split("=")[1].split("s")[0]) - t_c) < 1e-6
     assert "status: finished" in r.stdout
 
 
@@ -124,7 +128,7 @@ def test_simulate_drop_writes_its_trajectory_and_figure(tmp_path):
     import json
     import math
 
-    from test_integrate import THRUST, drop_closed_form
+    from test_integrate import THRUST, Z_LANDED, drop_closed_form
 
     out, fig = tmp_path / "drop", tmp_path / "drop.png"
     r = run("simulate", "drop", "--t-final", "1.0", "--out", str(out), "--plot", str(fig))
@@ -137,6 +141,8 @@ def test_simulate_drop_writes_its_trajectory_and_figure(tmp_path):
         t = float(row["t"])
         if t < t_c:  # %.10g in the CSV: 1e-9 m at z ~ 2 m; RK4's error ~1e-13
             assert abs(float(row["z"]) - z(t)) < 1e-8, t
+        else:  # landed: z held at β + ℓ sin γ by the reset (the CSV's %.10g again)
+            assert abs(float(row["z"]) - Z_LANDED) < 1e-8, t
     assert all(math.isnan(float(row[c])) for row in rows for c in ("x_ref", "z_ref"))
     # The default --thrust 0.4 m g, split equally: test_integrate's THRUST / 2 (1.962 N).
     assert all(abs(float(row[c]) - THRUST / 2) < 1e-9 for row in rows  # %.10g of 1.962

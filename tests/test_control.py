@@ -25,7 +25,9 @@ NOMINAL = P.replace(lam_x=0.5, lam_z=0.5, lam_h=8.0)  # plant equal to the contr
 DT, T_TO, T_LAND = 1e-3, 2.0, 3.0
 XI_LANDED = jnp.asarray([0.0, 0.0, float(model.contact_height(0.0, P)), 0, 0, 0])
 XI_HOVER = jnp.asarray([0.0, 0.0, 1.5, 0, 0, 0])
-# The documented take-off ε-tube (README): with the paper's true λ's against the nominal ones.
+# The take-off's ε-tube: the project's specification (the sweeps' default [tube], README), not
+# the paper's, which gives no numbers. Here it bounds the paper's own take-off (true λ's
+# against the nominal ones) as a regression check: a change that leaves it fails.
 TUBE = {"x": 0.15, "z": 0.05, "theta": 0.15}
 
 
@@ -338,11 +340,17 @@ def test_nominal_landing_ends_landed_at_rest():
     tl = transitions(tr)
     assert tl in ([(qh.FF, qh.LL)], [(qh.FF, qh.TL), (qh.TL, qh.LL)])  # no bounce
     assert int(tr.mode[-1]) == qh.LL
+    # Landed, the reset set z, ż, θ, θ̇ exactly, and α̇ decays as exp(−λH t / m) = exp(−10 t)
+    # (eq. 7): after the ≈ 1.85 s landed, a touchdown α̇ below 0.1 m/s is below 1e-9 m/s.
     np.testing.assert_allclose(np.asarray(tr.xi[-1, 1:]), [0, float(XI_LANDED[2]), 0, 0, 0],
                                atol=1e-9)
     assert float(np.max(np.abs(tr.x_com[:, 4]))) < 0.1   # no overturn, barely tilts
-    # Touchdown near the time the C⁴ descent (ramp 0.5 s to 0.5 m/s) needs for 0.447 m.
-    assert 1.0 < float(tr.transitions.t[0]) < 1.3
+    # Touchdown when z* reaches the landed height: the C⁴ ramp to v̄z = 0.5 m/s over 0.5 s
+    # covers 0.125 m (the symmetric smoothstep averages 1/2), the rest of the 1.5 − z_landed
+    # at 0.5 m/s. The z-tube's 0.05 m at 0.5 m/s is 0.1 s either side.
+    drop = 1.5 - float(XI_LANDED[2])
+    t_expected = 0.5 + (drop - 0.125) / 0.5
+    assert abs(float(tr.transitions.t[0]) - t_expected) < 0.1, t_expected
 
 
 def test_landing_approach_exact_on_nominal_plant():

@@ -147,6 +147,12 @@ def _fz_zero_u(theta, extra_diff=0.0):
     (qh.FF, qh.TL, [0, 0, 1.05, -1, 0.1, 0], [6.0, 6.0], False),
     # diagonal: never
     (qh.TL, qh.TL, [0, 0, 1.1, 0, 0.2, 0], [5.2, 5.2], False),
+    # On the boundary F_Z = 0 (exactly: at θ = 0, F1 = F2 = m g / 2): the lift-off guards are
+    # closed (F_Z >= 0), the contact guards open (F_Z < 0).
+    (qh.LL, qh.FF, [0, 0, 1.0529, 0, 0, 0], _fz_zero_u(0.0), True),
+    (qh.TL, qh.FF, [0, 0, 1.0529, 0, 0.0, 0], _fz_zero_u(0.0), True),
+    (qh.FF, qh.LL, [0, 0, 1.05, -1, 0.0, 0], _fz_zero_u(0.0), False),
+    (qh.FF, qh.TL, [0, 0, 1.0, -1, 0.0, 0], _fz_zero_u(0.0), False),
 ])
 def test_guard_truth_table(q_from, q_to, xi, u, expected):
     xi, u = jnp.asarray(xi, jnp.float64), jnp.asarray(u, jnp.float64)

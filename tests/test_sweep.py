@@ -411,6 +411,8 @@ def test_same_results_for_another_chunk_size_on_four_devices(reference_sweep, tm
     assert r.returncode == 0, r.stderr
     assert len(json.loads((out / "manifest.json").read_text())["versions"]["devices"]) == 4
     assert len(os.listdir(out / "parts")) == 1
+    meta = pq.read_schema(out / "parts" / "part-000000.parquet").metadata
+    assert meta[b"quadhybrid_devices"] == b"4"  # the part records the count that computed it
     assert_same(dataset(out), ref)
 
 
@@ -470,8 +472,11 @@ def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, t
     assert len(d["run"]) == 16
     assert all(2.0 <= v <= 3.0 for v in d["lam_x"]) and max(ref["lam_x"]) <= 1.5
     assert sorted(set(d["noise_uniform"])) == [0.0, pytest.approx(0.3)]
-    # A different plant: the tube errors differ from the reference's runs of the same index.
-    assert d["err_x"] != ref["err_x"][:16]
+    # A different plant: runs 0-7 (cell 0, no noise in either sweep, the same λH, which has
+    # the same spec and key) differ from the reference's runs of the same index in λx alone,
+    # and every one of their tube errors in x differs.
+    assert d["lam_h"][:8] == ref["lam_h"][:8] and d["noise_uniform"][:8] == [0.0] * 8
+    assert all(a != b for a, b in zip(d["err_x"][:8], ref["err_x"][:8]))
 
 
 LANDING_F64 = """
@@ -900,9 +905,9 @@ def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
     # The inversion is exact on the nominal plant: the tube errors of x, z and θ are the
     # integrator's, whatever β is. At dt = 1 ms they are < 1e-9
     # (test_control.test_inversions_exact_on_nominal_plant); RK4's O(dt⁴) error is 16× that
-    # at this dt = 2 ms: 1e-8 (a wrong inversion or drag model errs by mm or more).
+    # at this dt = 2 ms: 1.6e-8 (a wrong inversion or drag model errs by mm or more).
     for col in ("err_x", "err_z", "err_theta"):
-        assert np.nanmax(np.asarray(d[col], float)) < 1e-8, col
+        assert np.nanmax(np.asarray(d[col], float)) < 1.6e-8, col
 
 
 @pytest.mark.parametrize("path", sorted(

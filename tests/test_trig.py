@@ -32,6 +32,34 @@ def test_polynomial_derivative_is_the_exact_identity_and_switch_works():
     assert float(trig.sin(0.3)) == float(jnp.sin(0.3))  # the default is the library's
 
 
+def _primitives(fn, *args):
+    """The primitives of fn's jaxpr, nested ones too (a fresh lambda: JAX's trace cache would
+    return the first choice's trace of the same function)."""
+    from jax.extend.core import jaxprs_in_params
+
+    names, todo = set(), [jax.make_jaxpr(lambda *a: fn(*a))(*args).jaxpr]
+    while todo:
+        for e in todo.pop().eqns:
+            names.add(e.primitive.name)
+            todo += [getattr(j, "jaxpr", j) for j in jaxprs_in_params(e.params)]
+    return names
+
+
+def test_the_switch_chooses_what_is_traced():
+    # What each choice traces: the library's primitives, or none of them (the polynomials
+    # are arithmetic only). The values alone could not tell the two apart (they agree to an
+    # ulp), so the jaxpr does.
+    x = jnp.asarray(0.3)
+    with trig.library(True):
+        assert {"sin", "cos", "exp", "atan2"} <= (
+            _primitives(trig.sin, x) | _primitives(trig.cos, x) | _primitives(trig.exp, x)
+            | _primitives(trig.atan2, x, x))
+    with trig.library(False):
+        for fn, args in ((trig.sin, (x,)), (trig.cos, (x,)), (trig.tan, (x,)),
+                         (trig.exp, (x,)), (trig.atan2, (x, x))):
+            assert not _primitives(fn, *args) & {"sin", "cos", "tan", "exp", "atan2"}, fn
+
+
 def _ulp_error(got, ref, dtype):
     """|got − ref| in units of dtype's spacing at ref (ref in float64, the better value)."""
     return np.abs(np.asarray(got, np.float64) - ref) / np.spacing(np.abs(ref).astype(dtype))
