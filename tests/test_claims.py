@@ -139,6 +139,8 @@ def test_acceptance_rule_matches_the_rule_of_three_and_scipy():
     for k, n in ((1, 300), (7, 50), (0, 10)):
         ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
         two_sided_hi = ref.high
+        # scipy's interval end, a brentq root (xtol 2e-12), against ours, the beta quantile
+        # (betaincinv): 1e-9 relative is ~500× brentq's tolerance at these ends (>= 0.003).
         assert upper_bound(k, n, 0.975) == pytest.approx(two_sided_hi, rel=1e-9)
     assert claims.verdict(0, 3000, 1e-3, 0.95)[0] == "holds"
     assert claims.verdict(0, 300, 1e-3, 0.95)[0] == "inconclusive"

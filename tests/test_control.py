@@ -403,6 +403,8 @@ def test_ff_inversion_jets_equal_nested_jvp():
         return jnp.arctan2(v.m * xdd + n.lam_x0 * xd, v.m * v.g + v.m * zdd + n.lam_z0 * zd)
 
     th = M.derivatives(theta, t, 2)
+    # float64: the closed-form inversion against nested jvp's of atan2 (hundreds of roundings
+    # of O(1)-O(10) terms, 1e-15 each): 1e-10 leaves a margin of ~1e4.
     np.testing.assert_allclose([ref.xi[4], ref.xi[5], ref.theta_dd], th, rtol=1e-10)
     # And the inputs reproduce eq. (2) with the nominal drag: the plant's FF flow at (ξ*, u*)
     # gives the reference's accelerations.

@@ -93,6 +93,7 @@ def test_f_theta_matches_eq11_and_ll_flow():
     c = math.cos(0.3 + float(V.gamma))
     want = (fs * (float(V.l_g) - float(V.ell) * math.sin(0.3) * math.sin(0.3 + float(V.gamma)))
             + fd * float(V.r)) / (float(V.m) * float(V.ell) ** 2 * c**2)
+    # float64, a dozen roundings of O(1) terms (1.1e-16 each): 1e-12 is a margin of ~1e4 ulp.
     assert float(model.virtual_forces(th, u, V)[1]) == pytest.approx(want, rel=1e-12)
     d = qh.flow(qh.LL, jnp.asarray([0.0, 2.0, 1.05, 0, 0, 0]), u, P64)
     np.testing.assert_allclose(d, [2.0, -10.0 * 2.0 / 1.0, 0, 0, 0, 0])

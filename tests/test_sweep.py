@@ -259,6 +259,9 @@ def test_valid_config_parses_grid_and_distributions():
 def test_clopper_pearson_matches_scipy_binomtest(k, n):
     ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")
     lo, hi = clopper_pearson(k, n)
+    # The beta quantiles (scipy.special.betaincinv) against binomtest's exact method, which
+    # finds the same ends as brentq roots (xtol 2e-12, though Brent's last step lands far
+    # closer on these smooth CDFs: 1.4e-14 at most over these cases, so 1e-12 has room).
     assert lo == pytest.approx(ci.low, abs=1e-12) and hi == pytest.approx(ci.high, abs=1e-12)
 
 
