@@ -293,16 +293,16 @@ def evaluate_dataset(cfg, table) -> ClaimResult:
     n = len(ok)
     k = int((~ok).sum())
     stopped = "runs done"
-    if rule["sequential"]:
+    if rule["sequential"]:  # where `decided` stops, at a chunk's end (the last may be short)
         bad = np.flatnonzero(~ok)
         need = runs_for_bound(rule["p_max"], rule["confidence"])
-        if len(bad):
-            stopped = "counterexample"
-            # The decision is taken at the end of the chunk holding the first violation.
-            n = min(n, (bad[0] // cfg.chunk + 1) * cfg.chunk)
-            k = int((~ok[:n]).sum())
-        elif n >= need:
-            stopped = "bound reached"
+        at_bad = min((bad[0] // cfg.chunk + 1) * cfg.chunk, n) if len(bad) else math.inf
+        at_need = min(-(-need // cfg.chunk) * cfg.chunk, n) if n >= need else math.inf
+        if at_bad <= at_need:  # a counterexample decides first, even at the same chunk's end
+            stopped, n = "counterexample", at_bad
+        elif at_need < math.inf:  # (a directory swept past its decision reads as stopped)
+            stopped, n = "bound reached", at_need
+        k = int((~ok[:n]).sum())
     first = None
     if k:
         j = int(np.flatnonzero(~ok)[0])
@@ -321,7 +321,8 @@ def format_result(r: ClaimResult) -> str:
         s += (f"\n  counterexample: run {c['run']}: " + ", ".join(
             f"{a}={c[a]:.4g}" for a in ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform",
                                           "init_x", "init_z", "init_theta", "init_theta_dot")
-            if a in c) + f"; sequence {c.get('mode_sequence')}, status {c.get('status')}")
+            if a in c) + f"; sequence {c.get('mode_sequence') or 'no transition'}, status "
+            f"{c.get('status')}")
     return s
 
 

@@ -294,7 +294,7 @@ def _cmd_sweep(args) -> int:
 
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
-    from . import claims, report, runner
+    from . import claims, runner
 
     rule = claims.claim_rule(cfg) if cfg.claim else None
     stop = None
@@ -314,32 +314,37 @@ def _cmd_sweep(args) -> int:
                                      process_id=args.process_id,
                                      num_processes=args.num_processes, n_devices=args.devices,
                                      stop=stop)
-    print(f"{ran} chunk(s) run, {n_chunks - ran} already done or left to other processes "
-          f"({n_chunks} in all) in {args.out}")
     have, n_chunks = runner.chunks_present(args.out, cfg)
     # A sequential claim sweep (one process) that returns before its last chunk has decided.
     stopped = have < n_chunks and stop is not None
+    if stopped:
+        print(f"{ran} chunk(s) run in {args.out}: the sequential rule decided after {have} of "
+              f"{n_chunks} chunks, the rest are not needed")
+    else:
+        print(f"{ran} chunk(s) run, {n_chunks - ran} already done or left to other processes "
+              f"({n_chunks} in all) in {args.out}")
     if have < n_chunks and not stopped:  # a verdict or a report of part of it would mislead
         print("other chunks are still missing: run `quadhybrid report DIR` once all are done")
         return 0
-    if rule is not None:
-        res = claims.evaluate_dataset(cfg, runner.read_dataset(args.out))
-        report.write_claim_json(args.out, res)
-        print(claims.format_result(res))
     return _write_report(cfg, args.out, (have, n_chunks) if stopped else None)
 
 
 def _write_report(cfg, out_dir: str, stopped=None) -> int:
     """The report of a whole sweep, or (stopped = (chunks present, chunks)) of a sequential
-    claim sweep that stopped when it decided, which it says."""
-    from . import report, runner
+    claim sweep that stopped when it decided, which it says; a claim sweep's verdict
+    (claim.json) first."""
+    from . import claims, report, runner
 
+    if cfg.claim:
+        res = claims.evaluate_dataset(cfg, runner.read_dataset(out_dir))
+        report.write_claim_json(out_dir, res)
+        print(claims.format_result(res))
     if stopped is not None:
         print(f"note: a sequential claim sweep that stopped after {stopped[0]} of {stopped[1]} "
               "chunks (its verdict: claim.json); the report covers the runs it ran",
               file=sys.stderr)
     summary = report.write_report(
-        cfg, out_dir, runner.read_dataset(out_dir, columns=report.columns(cfg)))
+        cfg, out_dir, runner.read_dataset(out_dir, columns=report.columns(cfg)), stopped)
     print(report.summary_table(summary))
     print(f"report: {out_dir}/report.md, data: {out_dir}/parts/*.parquet")
     return 0
@@ -396,14 +401,14 @@ def _cmd_claims(args) -> int:
 
 def _cmd_report(args) -> int:
     _setup_jax("float64")
-    import os
-
     from . import claims, runner
 
     cfg = runner.load_output_config(args.dir)
     have, n_chunks = runner.chunks_present(args.dir, cfg)
-    stopped = (have < n_chunks and bool(cfg.claim) and os.path.exists(
-        os.path.join(args.dir, "claim.json")) and claims.claim_rule(cfg)["sequential"])
+    # Part of a sequential claim sweep is whole if its rule decided on the chunks there.
+    stopped = (have < n_chunks and bool(cfg.claim) and claims.claim_rule(cfg)["sequential"]
+               and claims.evaluate_dataset(cfg, runner.read_dataset(args.dir)).stopped
+               != "runs done")
     if have < n_chunks and not stopped:
         raise UsageError(f"{args.dir!r} holds {have} of the sweep's {n_chunks} chunks: a report "
                          "of part of a sweep would read as the whole; finish the sweep first "

@@ -128,6 +128,7 @@ class SweepConfig:
         d = dataclasses.asdict(self)
         d.pop("source")
         d["results_version"] = RESULTS_VERSION
+        d["vehicle"] = _effective_vehicle(self.vehicle)
         return d
 
     def digest(self) -> str:
@@ -270,6 +271,19 @@ def _axis(name, value) -> Axis:
 #: before such a change is refused ("a different config") instead of resumed with its old
 #: chunks pooled with new ones. 2: the take-off's (α, θ) anchor (session 11).
 RESULTS_VERSION = 2
+
+def _effective_vehicle(vehicle: tuple) -> tuple:
+    """The [vehicle] overrides with the derived ℓ and F_max they change (`vehicle_fields`),
+    so the digest names the vehicle simulated: a config that overrides m, g, ℓ_g or γ alone
+    (which left ℓ and F_max at the paper's until they followed) gets a digest of its own,
+    while the digest of every other config stays as it was."""
+    from .params import PAPER_VEHICLE, vehicle_fields
+
+    given = dict(vehicle)
+    v = vehicle_fields(**given)
+    derived = {k: v[k] for k in ("ell", "f_max") if k not in given and v[k] != PAPER_VEHICLE[k]}
+    return tuple(sorted((given | derived).items()))
+
 
 #: The largest seed. Sweeps run with JAX's 64-bit mode, where key(seed) takes 64 bits; without
 #: it JAX keeps 32 (key(2**32) is key(0)), so a seed is held to 32 bits everywhere.

@@ -25,6 +25,11 @@ def check_output_dir(path: str, force: bool = False, result: str = "trajectory.c
                          "overwrite it")
     if os.path.exists(path) and not os.path.isdir(path):
         raise ValueError(f"--out {path!r} exists and is not a directory")
+    up = os.path.dirname(os.path.abspath(path))  # the directories it would be made in
+    while not os.path.exists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise ValueError(f"--out {path!r}: {up!r} is not a directory, so it cannot be made")
 
 
 _NO_LINKS = (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS)

@@ -81,7 +81,8 @@ class Params(NamedTuple):
         return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), self)
 
     def replace(self, **fields) -> "Params":
-        """A copy with some leaves changed, addressed by field name (`lam_h=12.0`, `m=1.2`)."""
+        """A copy with some leaves changed, addressed by field name (`lam_h=12.0`, `m=1.2`).
+        Each field alone: unlike `paper_params(m=1.2)`, ℓ and F_max are not derived again."""
         parts = {"vehicle": self.vehicle, "env": self.env, "nominal": self.nominal}
         dtype = self.dtype
         for name, value in fields.items():
@@ -117,13 +118,23 @@ def vehicle_fields(**overrides) -> dict:
     """PAPER_VEHICLE with `overrides` (Vehicle fields: floats or arrays), its derived fields
     following them: ℓ = ℓ_g / cos γ unless `ell` is given, F_max = m g unless `f_max` is (each
     recomputed only when what it derives from is overridden, so the paper's values stay)."""
-    v = PAPER_VEHICLE | overrides
+    v = PAPER_VEHICLE | {k: _wide(a) for k, a in overrides.items()}
     if "ell" not in overrides and {"l_g", "gamma"} & set(overrides):
         g = v["gamma"]
-        v["ell"] = v["l_g"] / (math.cos(g) if isinstance(g, (int, float)) else jnp.cos(g))
+        cos = math.cos if isinstance(g, float) else np.cos if isinstance(g, np.ndarray) else jnp.cos
+        v["ell"] = v["l_g"] / cos(g)
     if "f_max" not in overrides and {"m", "g"} & set(overrides):
         v["f_max"] = v["m"] * v["g"]  # per rotor: thrust-to-weight ratio 2
     return v
+
+
+def _wide(a):
+    """A concrete override in float64 (a Python float for a scalar), so that ℓ and F_max are
+    derived in float64 whatever the override's own dtype; a traced one as it is."""
+    if isinstance(a, jax.core.Tracer):
+        return a
+    a = np.asarray(a, np.float64)
+    return float(a) if a.ndim == 0 else a
 
 
 def paper_params(dtype=jnp.float64, **overrides) -> Params:

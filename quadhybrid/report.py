@@ -142,6 +142,11 @@ def _markdown(cfg, summary, figures) -> str:
            f"{summary['runs']} runs, {summary['cells']} cell(s) × {cfg.runs}, seed {cfg.seed}, "
            f"{cfg.precision}, dt = {cfg.dt} s, t_final = {cfg.t_final} s. Config digest "
            f"`{summary['digest'][:16]}`.", "",
+           *([] if not summary.get("stopped_after_chunks") else [
+               "**A sequential claim sweep that stopped when its rule decided**, after "
+               f"{summary['stopped_after_chunks'][0]} of its {summary['stopped_after_chunks'][1]} "
+               "chunks (the verdict: claim.json): these are the runs it ran, not the config's "
+               f"{cfg.total_runs}.", ""]),
            f"ε-tube: |x̃| ≤ {cfg.tube[0]} m, |z̃| ≤ {cfg.tube[1]} m, |θ̃| ≤ {cfg.tube[2]} rad "
            f"(t ≥ {cfg.tube_t_start} s). Probabilities with exact Clopper–Pearson 95 % "
            "intervals (two-sided: with 0 failures in n the upper end is 1 − 0.025^(1/n), "
@@ -282,9 +287,13 @@ def strict_json(obj, default=float) -> bytes:
             + "\n").encode()
 
 
-def write_report(cfg: SweepConfig, out_dir: str, table) -> dict:
-    """Write summary.json, report.md and the figures; return the summary."""
+def write_report(cfg: SweepConfig, out_dir: str, table, stopped=None) -> dict:
+    """Write summary.json, report.md and the figures; return the summary. stopped: (chunks
+    present, chunks) of a sequential claim sweep that stopped when it decided (the summary's
+    "stopped_after_chunks", and a line of report.md), else None."""
     summary = build_summary(cfg, table)
+    if stopped is not None:
+        summary["stopped_after_chunks"] = list(stopped)
     figures = _figures(cfg, table, out_dir)
     figures += _worst_run_plots(cfg, out_dir, summary["worst_runs_by_tube_error"])
     atomic_bytes(os.path.join(out_dir, "summary.json"), strict_json(summary))

@@ -77,15 +77,15 @@ def _inside(path: str, d: str) -> bool:
 
 
 def _discard(out_dir: str) -> None:
-    """Delete the sweep in `out_dir` and nothing else of the directory's: its manifest first
-    (from then on the directory holds no sweep, so a process killed midway leaves one that a
-    later sweep refuses without --force, never one it resumes), then its results
-    (`_discard_results`) and config.toml. Files of the user's beside them stay; a symlinked
-    directory stays a symlink."""
+    """Delete the sweep in `out_dir` and nothing else of the directory's: its manifest and
+    config first (from then on the directory holds no sweep, so a process killed midway
+    leaves one that a later sweep refuses without --force and `report` and `replay` refuse,
+    never one that is resumed or read), then its results (`_discard_results`). Files of the
+    user's beside them stay; a symlinked directory stays a symlink."""
     _not_from_inside(out_dir)
     _remove(os.path.join(out_dir, "manifest.json"))
+    _remove(os.path.join(out_dir, "config.toml"))  # so report/replay find no sweep either
     _discard_results(out_dir)
-    _remove(os.path.join(out_dir, "config.toml"))
 
 
 def _not_from_inside(out_dir: str) -> None:
@@ -112,7 +112,15 @@ def _discard_results(out_dir: str) -> None:
     _not_from_inside(out_dir)
     for pattern in ("parts", *OUTPUTS):
         for p in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
-            shutil.rmtree(p) if os.path.isdir(p) else os.remove(p)
+            if os.path.islink(p) and os.path.isdir(p):  # parts/ linked to another disk:
+                for f in os.listdir(p):  # emptied, the link kept
+                    q = os.path.join(p, f)
+                    shutil.rmtree(q) if os.path.isdir(q) and not os.path.islink(q) else \
+                        os.remove(q)
+            elif os.path.isdir(p) and not os.path.islink(p):
+                shutil.rmtree(p)
+            else:
+                os.remove(p)
 
 
 def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
@@ -353,7 +361,8 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
 
     stop(rows) -> bool, optional: called with each of this process's chunks' records, in chunk
     order, after the chunk is written, or read back for a chunk written before (a resume);
-    True ends the sweep there (a claim's sequential rule)."""
+    True ends the sweep there (a claim's sequential rule). With every chunk already written
+    nothing is run or read, and stop is not called."""
     import jax
 
     from .sweep import sweep_chunk_fn

@@ -309,7 +309,8 @@ def _exported_call(prog, args, n_devices: int, static_key: str):
     same whether a process traced it or read it back (test_sweep.test_a_second_run_reads_...).
     XLA compiles the exported module as `prog`'s own: the take-off and landing sweeps of
     test_sweep gave the same Parquet bytes through `prog` itself, on one and two devices,
-    when this path came in."""
+    when this path came in (parts now also record their device count in their metadata, so
+    across device counts it is their columns that are the same)."""
     name = f"chunk{n_devices}"
     exp, stored = program_cache.exported(prog, args, name, static_key)
     call = _call_exported(exp, n_devices)

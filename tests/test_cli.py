@@ -75,6 +75,7 @@ def test_bad_input_is_a_clear_error_exit_2(args, needle, tmp_path):
 @pytest.mark.parametrize("value", ["abc", "0"])
 def test_a_bad_device_count_in_the_environment_is_a_clear_error(value, tmp_path):
     env = dict(os.environ, QUADHYBRID_CPU_DEVICES=value)
+    env.pop("XLA_FLAGS", None)  # a device count there would take precedence
     r = subprocess.run([sys.executable, "-m", "quadhybrid.cli", "simulate", "drop"], cwd=REPO,
                        env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and r.stdout == ""
@@ -82,11 +83,13 @@ def test_a_bad_device_count_in_the_environment_is_a_clear_error(value, tmp_path)
 
 
 def test_an_output_path_that_cannot_be_a_directory_is_a_clear_error(tmp_path):
-    # --out under a regular file: the OS's error, naming the path, exit 2 (not a traceback).
+    # --out under a regular file: refused before the run (nothing printed as a result),
+    # naming the file, exit 2 (not a traceback).
     (tmp_path / "file").write_text("mine")
-    r = run("simulate", "drop", "--t-final", "0.1", "--out", str(tmp_path / "file" / "d"))
-    assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert f"Not a directory: {str(tmp_path / 'file' / 'd')!r}" in r.stderr
+    d = tmp_path / "file" / "d" / "e"
+    r = run("simulate", "drop", "--t-final", "0.1", "--out", str(d))
+    assert r.returncode == 2 and "Traceback" not in r.stderr and r.stdout == ""
+    assert f"--out {str(d)!r}: {str(tmp_path / 'file')!r} is not a directory" in r.stderr
     assert sorted(os.listdir(tmp_path)) == ["file"] and (tmp_path / "file").read_text() == "mine"
 
 

@@ -40,9 +40,11 @@ def test_overridden_vehicle_keeps_its_derived_fields():
     v = qh.paper_params(gamma=0.2, ell=0.35, m=2.0, f_max=15.0).vehicle
     assert (float(v.ell), float(v.f_max)) == (0.35, 15.0)
     assert float(qh.paper_params(g=10.0).vehicle.f_max) == 10.0
-    for dtype in (jnp.float32, jnp.float64):  # and no override recomputes nothing (same bits)
-        a, b = qh.paper_params(dtype).vehicle, qh.paper_params(dtype, J=0.5).vehicle
-        assert (a.ell.tobytes(), a.f_max.tobytes()) == (b.ell.tobytes(), b.f_max.tobytes())
+    # Derived in float64, then rounded once to the dtype, whatever the override's own dtype.
+    v = qh.paper_params(jnp.float32, gamma=0.2).vehicle
+    assert v.ell.dtype == jnp.float32 and v.ell == np.float32(0.3 / math.cos(0.2))
+    g32 = np.float32(0.2)
+    assert float(qh.paper_params(gamma=g32).vehicle.ell) == 0.3 / math.cos(float(g32))
 
 
 @pytest.mark.parametrize("field,value,message", [

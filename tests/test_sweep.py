@@ -546,12 +546,12 @@ def test_kill_and_resume_equals_uninterrupted(reference_sweep, tmp_path, cache_e
     while time.time() < deadline:
         if parts.exists() and any(f.endswith(".parquet") for f in os.listdir(parts)):
             break
-        time.sleep(0.05)
+        time.sleep(0.002)
     p.send_signal(signal.SIGKILL)
     p.wait()
     n_done = len([f for f in os.listdir(parts) if f.endswith(".parquet")])
-    # Killed within 50 ms of its first part, the sweep cannot have run its other two chunks
-    # (a chunk of 16 runs takes seconds): the resume has at least one to run.
+    # Killed within a few ms of its first part, the sweep cannot have run its other two
+    # chunks (each 1000 steps of 16 runs, some 0.1-1 s): the resume has one or two to run.
     assert 1 <= n_done < 3
     r = cli("sweep", str(cfg), "--out", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
@@ -685,6 +685,39 @@ def test_force_discards_another_configs_sweep_and_nothing_else(tmp_path, monkeyp
     assert (out / "notes.txt").read_text() == "mine" and out.is_symlink()
     assert (out / "config.toml").read_text() == b.source
     assert sorted(os.listdir(tmp_path)) == ["out", "real"]
+
+
+def test_force_killed_midway_leaves_no_sweep_to_resume_or_read(tmp_path, monkeypatch):
+    # A --force that dies after removing the manifest and config but before the parts: the
+    # old parts are then never taken as the new sweep's (refused without --force, and by
+    # report/replay, which find no sweep), and a second --force clears them. A parts/ that
+    # links to another disk is emptied, the link kept.
+    from quadhybrid import runner
+
+    a = parse_config(SMALL.format(chunk=16))
+    b = parse_config(SMALL.format(chunk=16).replace("seed = 3", "seed = 4"))
+    out, disk = tmp_path / "out", tmp_path / "disk"
+    runner.prepare_output(str(out), a)
+    (out / "parts").rmdir()
+    disk.mkdir()
+    (out / "parts").symlink_to(disk)
+    (disk / "part-000000.parquet").write_bytes(b"a's")
+
+    def killed(d):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "_discard_results", killed)
+    with pytest.raises(KeyboardInterrupt):
+        runner.prepare_output(str(out), b, force=True)
+    assert sorted(os.listdir(out)) == ["parts"] and os.listdir(disk) == ["part-000000.parquet"]
+    with pytest.raises(ConfigError, match="holds no sweep"):
+        runner.prepare_output(str(out), b)
+    with pytest.raises(ConfigError, match="not a sweep output directory"):
+        runner.load_output_config(str(out))
+    monkeypatch.undo()
+    runner.prepare_output(str(out), b, force=True)
+    assert (out / "parts").is_symlink() and os.listdir(disk) == []
+    assert _manifest_digest(out) == b.digest()
 
 
 def test_a_part_of_another_config_is_never_read_as_this_ones(tmp_path):
@@ -970,16 +1003,22 @@ def test_sequential_claim_sweep_stops_when_the_bound_is_reached(reference_sweep,
     assert res["bound"] == pytest.approx(1 - 0.05 ** (1 / 16))
     assert len(os.listdir(out / "parts")) == 1
     # Its report covers the 16 runs it ran (a stopped sequential sweep is whole as it is),
-    # written by the sweep and again by `report`.
+    # and says so; written by the sweep and again by `report` (with the verdict).
     assert "stopped after 1 of 3 chunks" in r.stderr
-    assert json.loads((out / "summary.json").read_text())["runs"] == 16
+    assert "decided after 1 of 3 chunks" in r.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["runs"] == 16 and summary["stopped_after_chunks"] == [1, 3]
+    assert "stopped when its rule decided**, after 1 of its 3 chunks" in (
+        out / "report.md").read_text()
+    before = (out / "claim.json").read_bytes()
     (out / "summary.json").unlink()
+    (out / "claim.json").unlink()
     r = cli("report", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
     assert "stopped after 1 of 3 chunks" in r.stderr
-    assert json.loads((out / "summary.json").read_text())["runs"] == 16
+    assert json.loads((out / "summary.json").read_text()) == summary
+    assert (out / "claim.json").read_bytes() == before
     # Rerun on the directory, it counts the chunk already written: decided, it runs none.
-    before = (out / "claim.json").read_bytes()
     r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
     assert "0 chunk(s) run" in r.stdout and len(os.listdir(out / "parts")) == 1
@@ -1004,6 +1043,45 @@ def test_a_claim_sweep_split_over_processes_gives_its_verdict_only_when_whole(
     res = json.loads((out / "claim.json").read_text())
     assert (res["runs"], res["violations"], res["verdict"]) == (48, 0, "inconclusive")
     assert json.loads((out / "summary.json").read_text())["runs"] == 48
+    # `report` on the whole directory gives the verdict too (a last process that died
+    # after its last part would have left none).
+    before = (out / "claim.json").read_bytes()
+    (out / "claim.json").unlink()
+    r = cli("report", str(out), env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert (out / "claim.json").read_bytes() == before
+
+
+def test_a_sequential_verdict_counts_the_runs_up_to_its_decision():
+    # claims.evaluate_dataset replays the rule over chunk ends (16 runs): p_max = 0.5 needs 5
+    # runs without a violation (0.5^5 = 0.031 < 0.05), so the rule decides "bound reached"
+    # at the first chunk's end, 16 runs, whatever follows (a directory swept past it); with
+    # a violation in run 3 it decides "counterexample" there, at run 16 too; in a short last
+    # chunk, at the sweep's end.
+    from quadhybrid import claims
+
+    text = SMALL.format(chunk=16) + ("[claim]\nproperty = 'sec6_supervisor'\np_max = 0.5\n"
+                                     "sequential = true\n")
+    cfg = parse_config(text)
+
+    def rows(bad, n=48):
+        sw = np.full(n, 2)
+        sw[list(bad)] = 1
+        return {"run": np.arange(n), "tl_law_in_ff_steps": np.zeros(n, int),
+                "controller_switches": sw}
+
+    def result(bad, n=48, c=cfg):
+        r = claims.evaluate_dataset(c, rows(bad, n))
+        return r.stopped, r.runs, r.violations, None if r.counterexample is None else \
+            r.counterexample["run"]
+
+    assert result([30]) == ("bound reached", 16, 0, None)
+    assert result([3, 30]) == ("counterexample", 16, 1, 3)
+    assert result([]) == ("bound reached", 16, 0, None)
+    many = cfg.with_overrides(chunk=4)  # need 5: decided at 8 runs, the second chunk's end
+    assert result([9], c=many) == ("bound reached", 8, 0, None)
+    assert result([4], c=many) == ("counterexample", 8, 1, 4)
+    assert result([2], n=3, c=many) == ("counterexample", 3, 1, 2)
 
 
 def test_sequential_claim_sweep_stops_at_a_counterexample(reference_sweep, tmp_path,
