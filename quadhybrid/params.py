@@ -106,25 +106,24 @@ def _check_dtype(dtype) -> None:
         )
 
 
-_M, _G, _L_G, _GAMMA = 1.0, 9.81, 0.3, math.radians(10.0)
-#: The paper's vehicle (Sec. VII) with the project's choices (`paper_params`), Python floats.
-PAPER_VEHICLE = dict(m=_M, J=0.5, l_g=_L_G, gamma=_GAMMA, r=0.5, ell=_L_G / math.cos(_GAMMA),
-                     g=_G, f_min=0.0, f_max=_M * _G, level_tol=1e-3)
+#: The paper's vehicle (Sec. VII), Python floats, less the two fields the project derives.
+_PAPER_GIVEN = dict(m=1.0, J=0.5, l_g=0.3, gamma=math.radians(10.0), r=0.5, g=9.81, f_min=0.0,
+                    level_tol=1e-3)
 PAPER_ENV = dict(lam_x=1.0, lam_z=1.0, lam_h=10.0, beta=1.0)
 PAPER_NOMINAL = dict(lam_x0=0.5, lam_z0=0.5, lam_h0=8.0, beta_bar=1.02)
 
 
 def vehicle_fields(**overrides) -> dict:
-    """PAPER_VEHICLE with `overrides` (Vehicle fields: floats or arrays), its derived fields
-    following them: ℓ = ℓ_g / cos γ unless `ell` is given, F_max = m g unless `f_max` is (each
-    recomputed only when what it derives from is overridden, so the paper's values stay)."""
-    v = PAPER_VEHICLE | {k: _wide(a) for k, a in overrides.items()}
-    if "ell" not in overrides and {"l_g", "gamma"} & set(overrides):
+    """The paper's vehicle with `overrides` (Vehicle fields: floats or arrays), and the two
+    fields the project derives (MODEL_NOTES), unless given: ℓ = ℓ_g / cos γ (the paper gives
+    ℓ_g only) and F_max = m g per rotor (it gives no bound: thrust-to-weight ratio 2)."""
+    v = _PAPER_GIVEN | {k: _wide(a) for k, a in overrides.items()}
+    if "ell" not in overrides:
         g = v["gamma"]
         cos = math.cos if isinstance(g, float) else np.cos if isinstance(g, np.ndarray) else jnp.cos
         v["ell"] = v["l_g"] / cos(g)
-    if "f_max" not in overrides and {"m", "g"} & set(overrides):
-        v["f_max"] = v["m"] * v["g"]  # per rotor: thrust-to-weight ratio 2
+    if "f_max" not in overrides:
+        v["f_max"] = v["m"] * v["g"]
     return v
 
 
@@ -135,6 +134,10 @@ def _wide(a):
         return a
     a = np.asarray(a, np.float64)
     return float(a) if a.ndim == 0 else a
+
+
+#: The paper's vehicle (Sec. VII) with the project's choices (`paper_params`), Python floats.
+PAPER_VEHICLE = vehicle_fields()
 
 
 def paper_params(dtype=jnp.float64, **overrides) -> Params:

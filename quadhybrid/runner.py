@@ -110,17 +110,16 @@ def _discard_results(out_dir: str) -> None:
     from .report import OUTPUTS
 
     _not_from_inside(out_dir)
+    def rm(p):  # a directory with what it holds; a file or a link itself
+        shutil.rmtree(p) if os.path.isdir(p) and not os.path.islink(p) else os.remove(p)
+
     for pattern in ("parts", *OUTPUTS):
         for p in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
             if os.path.islink(p) and os.path.isdir(p):  # parts/ linked to another disk:
                 for f in os.listdir(p):  # emptied, the link kept
-                    q = os.path.join(p, f)
-                    shutil.rmtree(q) if os.path.isdir(q) and not os.path.islink(q) else \
-                        os.remove(q)
-            elif os.path.isdir(p) and not os.path.islink(p):
-                shutil.rmtree(p)
+                    rm(os.path.join(p, f))
             else:
-                os.remove(p)
+                rm(p)
 
 
 def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
