@@ -293,16 +293,22 @@ def evaluate_dataset(cfg, table) -> ClaimResult:
     n = len(ok)
     k = int((~ok).sum())
     stopped = "runs done"
-    if rule["sequential"]:  # where `decided` stops, at a chunk's end (the last may be short)
-        bad = np.flatnonzero(~ok)
-        need = runs_for_bound(rule["p_max"], rule["confidence"])
-        at_bad = min((bad[0] // cfg.chunk + 1) * cfg.chunk, n) if len(bad) else math.inf
-        at_need = min(-(-need // cfg.chunk) * cfg.chunk, n) if n >= need else math.inf
-        if at_bad <= at_need:  # a counterexample decides first, even at the same chunk's end
-            stopped, n = "counterexample", at_bad
-        elif at_need < math.inf:  # (a directory swept past its decision reads as stopped)
-            stopped, n = "bound reached", at_need
-        k = int((~ok[:n]).sum())
+    if rule["sequential"]:
+        # `decided` replayed at each chunk's end (the last may be short), as the sweep's stop
+        # applies it, over the runs 0, 1, ... present without a gap (a directory swept past
+        # its decision reads as stopped there).
+        run = np.asarray(rows["run"])
+        gap = np.flatnonzero(run != np.arange(n))
+        whole = int(gap[0]) if len(gap) else n
+        bad = np.cumsum(~ok)
+        for e in range(cfg.chunk, cfg.total_runs + cfg.chunk, cfg.chunk):
+            e = min(e, cfg.total_runs)
+            if e > whole:
+                break
+            d = decided(e, int(bad[e - 1]), rule)
+            if d is not None:
+                stopped, n, k = d, e, int(bad[e - 1])
+                break
     first = None
     if k:
         j = int(np.flatnonzero(~ok)[0])

@@ -329,14 +329,14 @@ def _cmd_sweep(args) -> int:
     return _write_report(cfg, args.out, (have, n_chunks) if stopped else None)
 
 
-def _write_report(cfg, out_dir: str, stopped=None) -> int:
+def _write_report(cfg, out_dir: str, stopped=None, res=None) -> int:
     """The report of a whole sweep, or (stopped = (chunks present, chunks)) of a sequential
     claim sweep that stopped when it decided, which it says; a claim sweep's verdict
-    (claim.json) first."""
+    (claim.json, `res` if the caller evaluated it already) first."""
     from . import claims, report, runner
 
     if cfg.claim:
-        res = claims.evaluate_dataset(cfg, runner.read_dataset(out_dir))
+        res = res or claims.evaluate_dataset(cfg, runner.read_dataset(out_dir))
         report.write_claim_json(out_dir, res)
         print(claims.format_result(res))
     if stopped is not None:
@@ -406,14 +406,15 @@ def _cmd_report(args) -> int:
     cfg = runner.load_output_config(args.dir)
     have, n_chunks = runner.chunks_present(args.dir, cfg)
     # Part of a sequential claim sweep is whole if its rule decided on the chunks there.
-    stopped = (have < n_chunks and bool(cfg.claim) and claims.claim_rule(cfg)["sequential"]
-               and claims.evaluate_dataset(cfg, runner.read_dataset(args.dir)).stopped
-               != "runs done")
+    res = None
+    if 0 < have < n_chunks and cfg.claim and claims.claim_rule(cfg)["sequential"]:
+        res = claims.evaluate_dataset(cfg, runner.read_dataset(args.dir))
+    stopped = res is not None and res.stopped != "runs done"
     if have < n_chunks and not stopped:
         raise UsageError(f"{args.dir!r} holds {have} of the sweep's {n_chunks} chunks: a report "
                          "of part of a sweep would read as the whole; finish the sweep first "
                          "(rerun it on the directory, or let every process finish)")
-    return _write_report(cfg, args.dir, (have, n_chunks) if stopped else None)
+    return _write_report(cfg, args.dir, (have, n_chunks) if stopped else None, res)
 
 
 def _cmd_replay(args) -> int:

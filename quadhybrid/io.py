@@ -23,12 +23,14 @@ def check_output_dir(path: str, force: bool = False, result: str = "trajectory.c
     if os.path.exists(target) and not force:
         raise ValueError(f"--out {path!r} already holds {result}: pass --force to "
                          "overwrite it")
+    if not path:
+        raise ValueError("--out '': must name a directory")
     if os.path.exists(path) and not os.path.isdir(path):
         raise ValueError(f"--out {path!r} exists and is not a directory")
-    up = os.path.dirname(os.path.abspath(path))  # the directories it would be made in
-    while not os.path.exists(up):
+    up = os.path.abspath(path)  # it, or the nearest existing directory it would be made in
+    while not os.path.exists(up) and os.path.dirname(up) != up:
         up = os.path.dirname(up)
-    if not os.path.isdir(up):
+    if os.path.exists(up) and not os.path.isdir(up):
         raise ValueError(f"--out {path!r}: {up!r} is not a directory, so it cannot be made")
 
 

@@ -124,7 +124,7 @@ def vehicle_fields(**overrides) -> dict:
         v["ell"] = v["l_g"] / cos(g)
     if "f_max" not in overrides:
         v["f_max"] = v["m"] * v["g"]
-    return v
+    return {k: v[k] for k in Vehicle._fields}  # in Vehicle's order
 
 
 def _wide(a):

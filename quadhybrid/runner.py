@@ -116,8 +116,10 @@ def _discard_results(out_dir: str) -> None:
     for pattern in ("parts", *OUTPUTS):
         for p in glob.glob(os.path.join(glob.escape(out_dir), pattern)):
             if os.path.islink(p) and os.path.isdir(p):  # parts/ linked to another disk:
-                for f in os.listdir(p):  # emptied, the link kept
-                    rm(os.path.join(p, f))
+                for f in os.listdir(p):  # its parts removed (and no other file), the link kept
+                    if f.startswith(".tmp-") or (f.startswith("part-")
+                                                 and f.endswith(".parquet")):
+                        rm(os.path.join(p, f))
             else:
                 rm(p)
 

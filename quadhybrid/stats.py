@@ -48,5 +48,13 @@ def upper_bound(k: int, n: int, confidence: float = 0.95) -> float:
 
 def runs_for_bound(p_max: float, confidence: float = 0.95) -> int:
     """Smallest n such that 0 failures in n runs bound p below p_max at `confidence`
-    (2995 for p_max = 1e-3 at 95 %)."""
-    return math.ceil(math.log(1 - confidence) / math.log1p(-p_max))
+    (2995 for p_max = 1e-3 at 95 %): `upper_bound(0, n, confidence) < p_max`, the test the
+    sequential rule applies (`claims.decided`), from its closed form's estimate, mended where
+    the two round differently (at p_max = 0.5, confidence 0.75 the bound at n = 2 is 0.5
+    exactly)."""
+    n = max(1, math.ceil(math.log(1 - confidence) / math.log1p(-p_max)))
+    while upper_bound(0, n, confidence) >= p_max:
+        n += 1
+    while n > 1 and upper_bound(0, n - 1, confidence) < p_max:
+        n -= 1
+    return n

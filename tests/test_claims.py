@@ -135,6 +135,10 @@ def test_acceptance_rule_matches_the_rule_of_three_and_scipy():
     assert runs_for_bound(1e-3, 0.95) == 2995
     assert upper_bound(0, 2995) < 1e-3 < upper_bound(0, 2994)
     assert abs(upper_bound(0, 3000) * 3000 - 3.0) < 0.01
+    # The bound's own strict test decides where the closed form rounds to equality: at
+    # confidence 0.75, 0 in 2 gives 1 − 0.25^(1/2) = 0.5 exactly, not < 0.5 (0 in 3: 0.37);
+    # at 0.5, 0 in 1 gives 0.5 exactly (0 in 2: 0.29).
+    assert runs_for_bound(0.5, 0.75) == 3 and runs_for_bound(0.5, 0.5) == 2
     # With failures: scipy's exact one-sided interval.
     for k, n in ((1, 300), (7, 50), (0, 10)):
         ref = binomtest(k, n).proportion_ci(confidence_level=0.95, method="exact")

@@ -90,6 +90,8 @@ def test_an_output_path_that_cannot_be_a_directory_is_a_clear_error(tmp_path):
     r = run("simulate", "drop", "--t-final", "0.1", "--out", str(d))
     assert r.returncode == 2 and "Traceback" not in r.stderr and r.stdout == ""
     assert f"--out {str(d)!r}: {str(tmp_path / 'file')!r} is not a directory" in r.stderr
+    r = run("simulate", "drop", "--t-final", "0.1", "--out", str(tmp_path / "file") + "/")
+    assert r.returncode == 2 and r.stdout == "" and "is not a directory" in r.stderr
     assert sorted(os.listdir(tmp_path)) == ["file"] and (tmp_path / "file").read_text() == "mine"
 
 

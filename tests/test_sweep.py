@@ -691,7 +691,7 @@ def test_force_killed_midway_leaves_no_sweep_to_resume_or_read(tmp_path, monkeyp
     # A --force that dies after removing the manifest and config but before the parts: the
     # old parts are then never taken as the new sweep's (refused without --force, and by
     # report/replay, which find no sweep), and a second --force clears them. A parts/ that
-    # links to another disk is emptied, the link kept.
+    # links to another disk loses its parts (no other file there), the link kept.
     from quadhybrid import runner
 
     a = parse_config(SMALL.format(chunk=16))
@@ -702,6 +702,7 @@ def test_force_killed_midway_leaves_no_sweep_to_resume_or_read(tmp_path, monkeyp
     disk.mkdir()
     (out / "parts").symlink_to(disk)
     (disk / "part-000000.parquet").write_bytes(b"a's")
+    (disk / "other.txt").write_text("not a sweep's")
 
     def killed(d):
         raise KeyboardInterrupt
@@ -709,14 +710,15 @@ def test_force_killed_midway_leaves_no_sweep_to_resume_or_read(tmp_path, monkeyp
     monkeypatch.setattr(runner, "_discard_results", killed)
     with pytest.raises(KeyboardInterrupt):
         runner.prepare_output(str(out), b, force=True)
-    assert sorted(os.listdir(out)) == ["parts"] and os.listdir(disk) == ["part-000000.parquet"]
+    assert sorted(os.listdir(out)) == ["parts"]
+    assert sorted(os.listdir(disk)) == ["other.txt", "part-000000.parquet"]
     with pytest.raises(ConfigError, match="holds no sweep"):
         runner.prepare_output(str(out), b)
     with pytest.raises(ConfigError, match="not a sweep output directory"):
         runner.load_output_config(str(out))
     monkeypatch.undo()
     runner.prepare_output(str(out), b, force=True)
-    assert (out / "parts").is_symlink() and os.listdir(disk) == []
+    assert (out / "parts").is_symlink() and os.listdir(disk) == ["other.txt"]
     assert _manifest_digest(out) == b.digest()
 
 
@@ -1056,22 +1058,24 @@ def test_a_sequential_verdict_counts_the_runs_up_to_its_decision():
     # claims.evaluate_dataset replays the rule over chunk ends (16 runs): p_max = 0.5 needs 5
     # runs without a violation (0.5^5 = 0.031 < 0.05), so the rule decides "bound reached"
     # at the first chunk's end, 16 runs, whatever follows (a directory swept past it); with
-    # a violation in run 3 it decides "counterexample" there, at run 16 too; in a short last
-    # chunk, at the sweep's end.
+    # a violation in run 3 it decides "counterexample" there, at run 16 too. The sweep's 48
+    # runs in chunks of 5 end in a short chunk (45-47): with p_max = 0.01 (need 299) only a
+    # violation decides, at the sweep's end if it is run 46; with none, or with a gap in the
+    # runs (a chunk missing) before any decision, the rule has not decided.
     from quadhybrid import claims
 
     text = SMALL.format(chunk=16) + ("[claim]\nproperty = 'sec6_supervisor'\np_max = 0.5\n"
                                      "sequential = true\n")
     cfg = parse_config(text)
 
-    def rows(bad, n=48):
-        sw = np.full(n, 2)
-        sw[list(bad)] = 1
-        return {"run": np.arange(n), "tl_law_in_ff_steps": np.zeros(n, int),
+    def rows(bad, runs=range(48)):
+        runs = np.asarray(list(runs))
+        sw = np.where(np.isin(runs, list(bad)), 1, 2)
+        return {"run": runs, "tl_law_in_ff_steps": np.zeros(len(runs), int),
                 "controller_switches": sw}
 
-    def result(bad, n=48, c=cfg):
-        r = claims.evaluate_dataset(c, rows(bad, n))
+    def result(bad, runs=range(48), c=cfg):
+        r = claims.evaluate_dataset(c, rows(bad, runs))
         return r.stopped, r.runs, r.violations, None if r.counterexample is None else \
             r.counterexample["run"]
 
@@ -1081,7 +1085,11 @@ def test_a_sequential_verdict_counts_the_runs_up_to_its_decision():
     many = cfg.with_overrides(chunk=4)  # need 5: decided at 8 runs, the second chunk's end
     assert result([9], c=many) == ("bound reached", 8, 0, None)
     assert result([4], c=many) == ("counterexample", 8, 1, 4)
-    assert result([2], n=3, c=many) == ("counterexample", 3, 1, 2)
+    gapped = [*range(4), *range(8, 12)]  # chunk 1 (runs 4-7) missing: no decision at 8
+    assert result([], runs=gapped, c=many) == ("runs done", 8, 0, None)
+    rare = parse_config(text.replace("p_max = 0.5", "p_max = 0.01")).with_overrides(chunk=5)
+    assert result([46], c=rare) == ("counterexample", 48, 1, 46)
+    assert result([], c=rare) == ("runs done", 48, 0, None)
 
 
 def test_sequential_claim_sweep_stops_at_a_counterexample(reference_sweep, tmp_path,
