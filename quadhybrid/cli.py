@@ -135,7 +135,8 @@ def _cmd_drop(args) -> int:
                          f"be in [F_min, F_max] = [{float(v.f_min):g}, {float(v.f_max):g}] N "
                          "(the engine clips it there)")
     xi0 = jnp.asarray([0.0, args.vx, args.height, 0.0, args.theta, 0.0], dtype)
-    floor = float(qh.model.contact_height(args.theta, params))
+    # the lower foot touches first: P2 at θ >= 0, its mirror P1 at θ < 0
+    floor = float(qh.model.contact_height(abs(args.theta), params))
     if args.height <= floor:
         raise UsageError(f"--height {args.height!r} must be above the touchdown height "
                          f"{floor:.4f} m for theta {args.theta!r}")

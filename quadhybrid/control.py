@@ -33,8 +33,9 @@ from jax import lax
 
 from . import trig
 from ._pytree import pytree_dataclass
-from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion, polynomial_jet,
-                        ramp_jet, robustness_margins, smoothstep, tl_alpha_acc, tl_inversion,
+from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion,
+                        ff_numerator_denominator, force_z_bounds, polynomial_jet, ramp_jet,
+                        robustness_margins, smoothstep, tl_alpha_acc, tl_inversion,
                         tl_theta_only_inversion)
 from .model import FF, TL, contact_coordinates, contact_height, rotor_forces, tl_state, to_com
 from .params import Params
@@ -155,7 +156,7 @@ def _ff_anchor(t, x_com, az, t_fade, params):
     """
     v, n = params.vehicle, params.nominal
     x, xd, z, zd, th, thd = x_com
-    D = v.m * v.g + v.m * az + n.lam_z0 * zd
+    D = ff_numerator_denominator(xd, jnp.zeros_like(xd), zd, az, params)[1]
     N = trig.tan(th) * D
     ax = (N - n.lam_x0 * xd) / v.m
     Dd = n.lam_z0 * az
@@ -165,10 +166,11 @@ def _ff_anchor(t, x_com, az, t_fade, params):
     return jnp.stack([t, x, xd, z, zd, ax, az * one, jx, t_fade * one])
 
 
-def _com_of_tl_ref(ref: TLRef, params: Params):
-    """The centre-of-mass state of a TL reference (eq. 1; z on the true ground, for plots)."""
-    return to_com(TL, tl_state(ref.alpha[0], ref.alpha[1], ref.theta[0], ref.theta[1], params),
-                  params)
+def _com_of_tl_ref(ref: TLRef, params: Params, beta=None):
+    """The centre-of-mass state of a TL reference (eq. 1); z on the ground at beta [m], by
+    default the true one (for plots)."""
+    return to_com(TL, tl_state(ref.alpha[0], ref.alpha[1], ref.theta[0], ref.theta[1], params,
+                               beta), params)
 
 
 def _where_some(pred_b, fn, otherwise):
@@ -556,19 +558,21 @@ def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n
     mB["stay_on_ground"] = jnp.full_like(tB, jnp.inf)  # the approach is meant to leave
     tilted = refA.theta[:, 0] > eps[1]
     mA["stay_tilted"] = jnp.where(tilted, mA["stay_tilted"], jnp.inf)
-    # Entry into G(TL, FF): the first time the whole ε-ball has F_Z >= 0 (min over the ball);
-    # the approach (and its limits) ends there. reach < 0: it never enters within t_ramp.
-    fz_min = -jax.vmap(lambda th, uu, zz: robustness_margins(TL, th, uu, zz, eps, params)[
-        "stay_on_ground"])(refB.theta[:, 0], refB.u, zB)
+    # Entry into G(TL, FF): the first time the whole ε-ball has F_Z >= 0 (its min over the
+    # ball); the approach (and its limits) ends there. reach: that min F_Z there (>= 0), or,
+    # if the ball never lies in G(TL, FF) within t_ramp, its largest min F_Z (< 0).
+    fz_min = jax.vmap(lambda th, uu: force_z_bounds(th, uu, eps, params)[0])(
+        refB.theta[:, 0], refB.u)
     entered = fz_min >= 0
-    reach = jnp.max(fz_min)
     k_end = jnp.where(jnp.any(entered), jnp.argmax(entered), n - 1)
+    reach = jnp.where(jnp.any(entered), fz_min[k_end], jnp.max(fz_min))
     after = jnp.arange(n) > k_end
     mB = {k: jnp.where(after, jnp.inf, m) for k, m in mB.items()}
     endB = jax.tree_util.tree_map(lambda a: a[k_end], refB)
     t_end = tB[k_end]
-    # FF part: anchored at the approach's end (COM state of the reference there).
-    com = _com_of_tl_ref(endB, params)
+    # FF part: anchored at the approach's end (COM state of the reference there, on β̄ like
+    # the TL part's heights).
+    com = _com_of_tl_ref(endB, params, params.nominal.beta_bar)
     ff_anchor = _ff_anchor(t_end, com, _f(d.az_ff, t_end), _f(d.t_fade, t_end), params)
     tC = t_end + grid
     refC = jax.vmap(lambda s: _ff_anchored(ff_anchor, s, params))(tC)

@@ -63,7 +63,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import model
-from .model import (FF, LL, TL, contact_height, flow_ff, foot_heights, force_z, theta_max,
+from .model import (FF, LL, TL, flow_ff, foot_heights, force_z, ll_state, theta_max,
                     tl_accelerations, tl_state, to_com, torque_contact)
 from .model import flow_fused as flow
 from .model import reset_fused as reset
@@ -247,7 +247,7 @@ def _project(mode, xi, params):
     """Put (z, ż) back on the contact constraint in TL and LL (removes RK4 drift)."""
     th, thd = xi[4], xi[5]
     tl = tl_state(xi[0], xi[1], th, thd, params)
-    ll = xi.at[2].set(contact_height(jnp.zeros_like(th), params)).at[3:].set(0.0)
+    ll = ll_state(xi[0], xi[1], params)
     return jnp.where(mode == TL, tl, jnp.where(mode == LL, ll, xi))
 
 

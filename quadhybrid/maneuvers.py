@@ -34,7 +34,7 @@ __all__ = [
     "ramp_jet", "smoothstep", "polynomial_jet", "derivatives",
     "FFRef", "ff_inversion", "TLRef", "tl_inversion", "tl_theta_only_inversion",
     "tl_alpha_acc", "f_diff_for_f_theta",
-    "robustness_margins",
+    "robustness_margins", "force_z_bounds", "ff_numerator_denominator",
 ]
 
 # 9th-order smoothstep S(s), s in [0, 1]: S(0) = 0, S(1) = 1, derivatives 1-4 vanish at both
@@ -101,13 +101,22 @@ def derivatives(f, t, order: int):
 
 class FFRef(NamedTuple):
     """FF reference at one time: state ξ* = (x, ẋ, z, ż, θ, θ̇)* (6,), θ̈*, u* = (F1*, F2*),
-    and cos θ*, tan θ* (which eq. 17 uses; from the inversion's N, D without trigonometry)."""
+    and cos θ*, tan θ* (from the inversion's N, D without trigonometry: eq. 17 uses tan θ*,
+    Sec. V-C's u* = (F1* + F2*) cos θ* uses cos θ*)."""
 
     xi: jax.Array
     theta_dd: jax.Array
     u: jax.Array
     cos_theta: jax.Array
     tan_theta: jax.Array
+
+
+def ff_numerator_denominator(xd, xdd, zd, zdd, params: Params):
+    """N = m ẍ* + λx0 ẋ*, D = m g + m z̈* + λz0 ż* [N] of Sec. IV-B's θ* = atan2(N, D)."""
+    v, n = params.vehicle, params.nominal
+    N = v.m * xdd + n.lam_x0 * xd                     # Sec. IV-B numerator
+    D = v.m * v.g + v.m * zdd + n.lam_z0 * zd         # Sec. IV-B denominator (λz0: typo fixed)
+    return N, D
 
 
 def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
@@ -119,8 +128,7 @@ def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
     v, n = params.vehicle, params.nominal
     x, xd, xdd, x3, x4 = x_jet
     z, zd, zdd, z3, z4 = z_jet
-    N = v.m * xdd + n.lam_x0 * xd                     # Sec. IV-B numerator
-    D = v.m * v.g + v.m * zdd + n.lam_z0 * zd         # Sec. IV-B denominator (λz0: typo fixed)
+    N, D = ff_numerator_denominator(xd, xdd, zd, zdd, params)
     Nd, Ndd = v.m * x3 + n.lam_x0 * xdd, v.m * x4 + n.lam_x0 * x3
     Dd, Ddd = v.m * z3 + n.lam_z0 * zdd, v.m * z4 + n.lam_z0 * z3
     th = trig.atan2(N, D)                            # Sec. IV-B, θ*
@@ -193,6 +201,36 @@ def f_diff_for_f_theta(theta, f_sum, f_theta, params: Params):
 
 # --- ε-robustness check (Sec. IV) ----------------------------------------------------------
 
+def _ball_points(theta, u, eps, v):
+    """The points of the ε-ball |δθ| <= eps_θ, |δF1|, |δF2| <= eps_F around (θ, u) where the
+    guard functions take their extremes: (θ (24,), u (24, 2)).
+
+    F_Z and F_τ are affine in (F1, F2), so over the forces their extremes are at the box's
+    four corners. In θ, F_Z's cos θ peaks at θ = 0 and F_τ's −cos(θ + γ) at θ = −γ, and the
+    lower foot's depth ℓ sin(γ + |θ|) at |θ| = π/2 − γ; elsewhere they are monotone, so their
+    extremes over the ball's θ interval are at its two ends or at those points, where the
+    interval holds them (each clipped into it). Every θ is paired with every corner."""
+    eps_th, eps_f = eps[1], eps[2]
+    lo, hi = theta - eps_th, theta + eps_th
+    one = jnp.ones_like(theta)
+    inner = jnp.stack([0 * one, -v.gamma * one, (jnp.pi / 2 - v.gamma) * one,
+                       (v.gamma - jnp.pi / 2) * one])
+    thetas = jnp.concatenate([jnp.stack([lo, hi]), jnp.clip(inner, lo, hi)])
+    signs = jnp.asarray(np.array(np.meshgrid([-1, 1], [-1, 1])).reshape(2, -1).T,
+                        dtype=jnp.result_type(theta))
+    th_c = jnp.repeat(thetas, signs.shape[0])
+    u_c = u[None, :] + eps_f * jnp.tile(signs, (thetas.shape[0], 1))
+    return th_c, u_c
+
+
+def force_z_bounds(theta, u, eps, params: Params):
+    """(min, max) of F_Z [N] over the ε-ball around (θ, u) (`_ball_points`); eps as in
+    `robustness_margins`."""
+    th_c, u_c = _ball_points(theta, u, eps, params.vehicle)
+    fz = jax.vmap(force_z, in_axes=(0, 0, None))(th_c, u_c, params)
+    return jnp.min(fz), jnp.max(fz)
+
+
 def robustness_margins(mode, theta, u, z, eps, params: Params):
     """Margins of the ε-ball around a reference point against the guards that must not fire.
 
@@ -203,24 +241,21 @@ def robustness_margins(mode, theta, u, z, eps, params: Params):
       TL-single:  −F_Z (no lift-off), and θ or F_τ (no TL -> LL: the complement of
                   G(TL, LL) = {θ <= 0 ∧ F_τ < 0} is θ > 0 ∨ F_τ >= 0, where Sec. IV-A prints
                   F_τ < 0);
-      FF-single:  height above the contact height for β̄, or F_Z (either keeps FF);
+      FF-single:  height of the lower foot above β̄, or F_Z (either keeps FF);
       all:        F_max − F_i and F_i − F_min (actuator limits).
 
     eps = (eps_z [m], eps_theta [rad], eps_f [N]).
-    Returns a dict name -> margin (scalar; vmap over time for a profile). F_Z and F_τ are affine
-    in (F1, F2) and monotone in θ over small balls, so the worst case is at a corner; the corners
-    are enumerated.
+    Returns a dict name -> margin (scalar; vmap over time for a profile), each the worst over
+    the points where the guard functions take their extremes on the ball (`_ball_points`).
     """
     v, nom = params.vehicle, params.nominal
     eps_z, eps_th, eps_f = eps
-    corners = jnp.asarray(np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T,
-                          dtype=jnp.result_type(theta))
-    th_c = theta + eps_th * corners[:, 0]
-    u_c = u[None, :] + eps_f * corners[:, 1:]
+    th_c, u_c = _ball_points(theta, u, eps, v)
     fz = jax.vmap(force_z, in_axes=(0, 0, None))(th_c, u_c, params)
     ft = jax.vmap(torque_contact, in_axes=(0, 0, None))(th_c, u_c, params)
     beta_hi = nom.beta_bar
-    clearance = (z - eps_z) - contact_height(th_c, params, beta_hi)
+    # the lower foot: P2 at θ >= 0, its mirror P1 at θ < 0 (at the depth ℓ sin(γ + |θ|))
+    clearance = (z - eps_z) - contact_height(jnp.abs(th_c), params, beta_hi)
     out = {
         "f_min": jnp.min(u) - eps_f - v.f_min,
         "f_max": v.f_max - (jnp.max(u) + eps_f),

@@ -22,7 +22,7 @@ __all__ = [
     "force_z", "torque_contact", "h_alpha", "h_theta", "g_matrix", "l_matrix",
     "virtual_forces", "rotor_forces", "f_theta_tl",
     "flow", "flow_ff", "flow_tl", "flow_ll", "flow_fused", "guard", "reset", "reset_fused",
-    "to_com", "contact_coordinates", "tl_state",
+    "to_com", "contact_coordinates", "tl_state", "ll_state",
     "contact_height", "foot_heights", "theta_max",
 ]
 
@@ -298,11 +298,14 @@ def _r_identity(xi, u, params):
     return xi
 
 
+def ll_state(alpha, alpha_dot, params: Params):
+    """The LL state (α, α̇, z, 0, 0, 0) (6,), z on the landed height β + ℓ sin γ [m]."""
+    zero = jnp.zeros_like(alpha)
+    return jnp.stack([alpha, alpha_dot, contact_height(zero, params), zero, zero, zero])
+
+
 def _r_to_ll(xi, u, params):
-    # R(*, LL) = (α, α̇, z, 0, 0, 0), with z on the landed height β + ℓ sin γ.
-    zero = jnp.zeros_like(xi[0])
-    z = contact_height(zero, params)
-    return jnp.stack([xi[0], xi[1], z, zero, zero, zero])
+    return ll_state(xi[0], xi[1], params)  # R(*, LL) (Sec. II-B.6)
 
 
 def _r_ff_ll(xi, u, params):

@@ -41,6 +41,10 @@ def test_simulate_drop_prints_transitions():
     (("simulate", "drop", "--dt", "-1"), "--dt must be finite and > 0"),
     (("simulate", "drop", "--thrust", "nan"), "--thrust must be finite"),
     (("simulate", "drop", "--height", "0.5"), "--height 0.5 must be above"),
+    # tilted the other way, P1 is the lower foot: β + ℓ sin(γ + 0.3) = 1.1392 m (P2's
+    # β + ℓ sin(γ − 0.3) = 0.9619 m would let it start below the ground)
+    (("simulate", "drop", "--theta", "-0.3", "--height", "1.1"),
+     "--height 1.1 must be above the touchdown height 1.1392 m for theta -0.3"),
     (("simulate", "fly"), "invalid choice"),
     (("simulate", "takeoff", "--hold", "0"), "--hold must be >= 1, got '0'"),
     (("simulate", "takeoff", "--seed", "-1"), "--seed must be in [0, 4294967295]"),

@@ -435,15 +435,65 @@ def test_robustness_check_accepts_default_designs_and_flags_bad_ones():
     # F_Z* = −λz0 v̄z too close to 0 at touchdown for the ε-ball (2 ε_F = 0.2 N > 0.05 N).
     slow = C.landing_robustness(C.Landing(design=C.LandingDesign(v_descent=0.1)), P)
     assert not bool(slow.ok) and float(slow.reach) < 0
-    # Closed form: at the end of the default approach (θ* = 0, z̈* = 0, ż* = −v̄z) the
-    # inversion gives F1* + F2* = m g − λz0 v̄z, and the worst corner of the ε-ball
-    # (δF1 = δF2 = +ε_F, |δθ| = ε_θ) has F_Z = (m g − λz0 v̄z + 2 ε_F) cos ε_θ − m g, so the
-    # reach −max F_Z is 9.81 − 9.76 cos 0.05 = 0.0622 N. 1e-12 N: float64 rounding of
-    # O(10) N terms.
-    v, d = P.vehicle, C.LandingDesign()
-    mg = float(v.m) * float(v.g)
-    want = mg - (mg - float(P.nominal.lam_z0) * d.v_descent + 2 * 0.1) * math.cos(0.05)
-    assert float(C.landing_robustness(C.Landing(), P).reach) == pytest.approx(want, abs=1e-12)
+    # Closed form: at the end of an approach (θ* = 0, z̈* = 0, ż* = −v̄z) the inversion gives
+    # F1* + F2* = m g − λz0 v̄z, and the worst point of the ε-ball is θ = 0, where cos θ peaks
+    # (not a corner |δθ| = ε_θ), with δF1 = δF2 = +ε_F: F_Z = −λz0 v̄z + 2 ε_F, so the reach
+    # −max F_Z is λz0 v̄z − 2 ε_F: 0.05 N at v̄z = 0.5, and −0.01 N at v̄z = 0.38, which the
+    # corners alone (9.81 − 9.82 cos 0.05 = +0.0023 N) would accept. 1e-12 N: float64 rounding
+    # of O(10) N terms.
+    lam_z0 = float(P.nominal.lam_z0)
+    for v_descent in (C.LandingDesign().v_descent, 0.38):
+        got = C.landing_robustness(C.Landing(design=C.LandingDesign(v_descent=v_descent)), P)
+        want = lam_z0 * v_descent - 2 * 0.1
+        assert float(got.reach) == pytest.approx(want, abs=1e-12)
+        assert bool(got.ok) == (want > 0)
+
+
+def test_robustness_ball_reaches_the_lower_foot_on_either_side():
+    # An FF reference hovering at θ* = −0.1 rad, 1 mm above where the ε-ball's lowest foot
+    # would touch the highest ground: P1, the lower foot at θ < 0, at the depth
+    # ℓ sin(γ + |θ* − ε_θ|) (P2's, ℓ sin(γ + θ), is shallower there). Its height margin is
+    # +1 mm, and with F_Z < 0 (hover thrust less 1 N) the airborne margin is that height.
+    v, eps = P.vehicle, (0.02, 0.05, 0.1)
+    th = -0.1
+    z = (float(P.nominal.beta_bar) + float(v.ell) * math.sin(float(v.gamma) + 0.15)
+         + eps[0] + 1e-3)
+    u = jnp.full(2, (float(v.m) * float(v.g) - 1.0) / 2)
+    got = M.robustness_margins(qh.FF, jnp.asarray(th), u, jnp.asarray(z), eps, P)
+    assert float(got["stay_airborne"]) == pytest.approx(1e-3, abs=1e-12)  # float64 rounding
+
+
+def test_ball_extremes_match_a_dense_grid_over_the_ball():
+    # A second method for the ε-ball's worst cases: a 201 x 21 x 21 grid over (δθ, δF1, δF2),
+    # at reference points whose θ interval holds 0 (F_Z's peak), −γ (F_τ's) or neither, and
+    # near overturn (the lower foot's deepest point, |θ| = π/2 − γ). The exact extremes are
+    # never beaten by the grid (1e-12: float64 rounding of O(10) terms) and the grid comes
+    # within its resolution of them: a θ step of 5e-4 rad misses a smooth peak by at most
+    # (F1 + F2) (2.5e-4)²/2 < 1e-6 N, ℓ (2.5e-4)²/2 < 1e-8 m (tolerance 1e-5). A corner-only
+    # worst case misses F_Z's peak at θ = 0 by (F1 + F2)(1 − cos ε_θ) ≈ 0.012 N.
+    v, eps = P.vehicle, (0.02, 0.05, 0.1)
+    rng = np.random.default_rng(0)
+    theta_max = math.pi / 2 - float(v.gamma)
+    thetas = np.array([0.0, 0.03, -0.04, 0.3, -float(v.gamma) + 0.02, -0.5, theta_max - 0.02,
+                       -theta_max + 0.01])
+    u = rng.uniform(0.5, 4.5, (thetas.size, 2))  # F_Z < 0 everywhere on the ball (u sum < m g)
+    z = 1.5
+    d = np.linspace(-1, 1, 201)[:, None, None] * eps[1]
+    df = np.linspace(-1, 1, 21) * eps[2]
+    m, g, ell, gam = (float(v.m), float(v.g), float(v.ell), float(v.gamma))
+    for th, (f1, f2) in zip(thetas, u):
+        t = th + d
+        s_ = (f1 + df[None, :, None]) + (f2 + df[None, None, :])
+        fz = s_ * np.cos(t) - m * g
+        clear = (z - eps[0]) - float(P.nominal.beta_bar) - ell * np.sin(gam + np.abs(t))
+        lo, hi = M.force_z_bounds(jnp.asarray(th), jnp.asarray([f1, f2]), eps, P)
+        got = M.robustness_margins(qh.FF, jnp.asarray(th), jnp.asarray([f1, f2]),
+                                   jnp.asarray(z), eps, P)["stay_airborne"]
+        assert float(hi) >= fz.max() - 1e-12 and float(hi) - fz.max() < 1e-5, th
+        assert float(lo) <= fz.min() + 1e-12 and fz.min() - float(lo) < 1e-5, th
+        # F_Z < 0 on the whole ball, so staying airborne is the lower foot's clearance alone
+        assert fz.max() < 0
+        assert float(got) <= clear.min() + 1e-12 and clear.min() - float(got) < 1e-5, th
 
 
 def test_sampled_data_controller_holds_input():
