@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import platform
 import statistics
 import time
@@ -17,6 +18,9 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# A benchmark times its compiles: never a read from a persistent cache (JAX_COMPILATION_CACHE_DIR
+# in the environment would turn one on). The CLI's subprocesses (scaling.py) keep theirs.
+jax.config.update("jax_enable_compilation_cache", False)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -95,10 +99,13 @@ def engine_metrics(out):
             "status": np.asarray(out["status"])}
 
 
-def timed(fn, repeats=3):
-    """Median, min, max wall time [s] of fn() over `repeats` calls (fn blocks itself)."""
+def timed(fn, repeats=3, warmup=0):
+    """Median, min, max wall time [s] of fn() over `repeats` calls (fn blocks itself), after
+    `warmup` untimed calls (a compiled program's first call also pays for its buffers)."""
     ts = []
     res = None
+    for _ in range(warmup):
+        fn()
     for _ in range(repeats):
         t0 = time.perf_counter()
         res = fn()
@@ -126,7 +133,7 @@ def machine():
     return {"device_kind": dev.device_kind, "platform": dev.platform,
             "devices": len(jax.devices()), "jax": jax.__version__,
             "cpu": platform.machine(), "cpu_model": cpu_model(),
-            "python": platform.python_version()}
+            "cpu_count": os.cpu_count(), "python": platform.python_version()}
 
 
 def emit(obj):

@@ -1,10 +1,13 @@
 """Accuracy versus cost: what the default dt and the event-localisation settings buy.
 
     python benchmarks/accuracy.py [--dts 0.004 0.002 0.001 0.0005] [--runs 2] [--batch 256]
+                                  [--event-iters 1 2 4 8 12]
 
 (a) Event localisation: the open-loop level drop with linear drag has a closed-form
     touchdown time (brentq on the exact z(t), 1e-15); the engine's touchdown time error as dt
-    varies, float64 and float32.
+    varies, float64 and float32; and at the default dt (1 ms), as the event localisation's
+    safeguarded Illinois iterations before its final Newton step (SimConfig.event_iters,
+    default 12) vary.
 (b) The closed loop: the noise-free nominal take-off (the sweep's program, all metrics)
     against a tight scipy reference (benchmarks/peer_numpy.run_scipy: RK45 at rtol 1e-10
     between samples, guards as events, their rounding tolerances those of the engine's
@@ -45,6 +48,8 @@ def main():
     ap.add_argument("--precision", nargs="+", default=["float64", "float32"],
                     choices=["float32", "float64"],
                     help="engine precisions (the scipy reference is float64)")
+    ap.add_argument("--event-iters", type=int, nargs="*", default=[1, 2, 4, 8, 12],
+                    help="event_iters settings for the drop's touchdown at dt = 1 ms")
     ap.add_argument("--skip-closed-loop", action="store_true",
                     help="only the open-loop drop (a)")
     args = ap.parse_args()
@@ -67,6 +72,14 @@ def main():
             t_c = float(tr.transitions.t[0])
             c.emit({"bench": "accuracy_event", "precision": precision, "dt": dt,
                     "t_touchdown": t_c, "t_reference": t_ref, "abs_error_s": abs(t_c - t_ref)})
+        for iters in args.event_iters:
+            tr = qh.simulate(p, qh.FF, jnp.asarray([0, 0.3, z0, 0, 0, 0], dtype),
+                             qh.constant_input(thrust / 2, thrust / 2, dtype), 1.0, 0.001,
+                             event_iters=iters)
+            t_c = float(tr.transitions.t[0])
+            c.emit({"bench": "accuracy_event_iters", "precision": precision, "dt": 0.001,
+                    "event_iters": iters, "t_touchdown": t_c, "t_reference": t_ref,
+                    "abs_error_s": abs(t_c - t_ref)})
     if args.skip_closed_loop:
         return
     import peer_numpy

@@ -30,15 +30,16 @@ PROFILES = {
         "throughput_unroll": ["--batches", "1024", "--precision", "float32", "--unroll", "1",
                               "2", "--repeats", "2", "--no-floor"],
         "peers_f64": ["--precision", "float64", "--batch", "1024", "--scipy-runs", "2",
-                      "--diffrax-batch", "64", "--repeats", "2"],
+                      "--diffrax-batch", "1024", "--repeats", "2"],
         "peers_f32": ["--precision", "float32", "--batch", "1024", "--skip", "scipy",
-                      "--diffrax-batch", "64", "--repeats", "2"],
+                      "--diffrax-batch", "1024", "--repeats", "2"],
         # the engine on both cores (the CLI's default) against numpy on one, in one process
         "peers2_f64": ["--precision", "float64", "--batch", "2048", "--skip", "scipy",
                        "diffrax", "--devices", "2", "--repeats", "3"],
         "peers2_f32": ["--precision", "float32", "--batch", "2048", "--skip", "scipy",
                        "diffrax", "--devices", "2", "--repeats", "3"],
-        "accuracy": ["--dts", "0.004", "0.002", "0.001", "--runs", "1", "--batch", "256"],
+        "accuracy": ["--dts", "0.004", "0.002", "0.001", "--runs", "1", "--batch", "256",
+                     "--event-iters", "1", "2", "4", "8", "12"],
         "scaling": ["--runs", "1000", "4000", "16000", "--devices", "1", "2", "4",
                     "--device-runs", "4096"],
         "profile_f32": ["--precision", "float32", "--batch", "2048"],
@@ -55,9 +56,9 @@ PROFILES = {
         "throughput_unroll": ["--batches", "4096", "--precision", "float32", "--unroll", "1",
                               "2", "4", "--repeats", "3", "--no-floor"],
         "peers_f64": ["--precision", "float64", "--batch", "4096", "--scipy-runs", "4",
-                      "--diffrax-batch", "256", "--repeats", "3"],
+                      "--diffrax-batch", "4096", "--repeats", "3"],
         "peers_f32": ["--precision", "float32", "--batch", "4096", "--skip", "scipy",
-                      "--diffrax-batch", "256", "--repeats", "3"],
+                      "--diffrax-batch", "4096", "--repeats", "3"],
         "peers2_f64": ["--precision", "float64", "--batch", "4096", "--skip", "scipy",
                        "diffrax", "--devices", "2", "--repeats", "3"],
         "peers2_f32": ["--precision", "float32", "--batch", "4096", "--skip", "scipy",
@@ -76,20 +77,26 @@ SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py
            "accuracy": "accuracy.py", "scaling": "scaling.py",
            "scaling_1m": "scaling.py", "profile_f32": "profile_step.py",
            "profile_f64": "profile_step.py", "compile_1dev": "profile_compile.py",
-           "compile_2dev": "profile_compile.py"}
+           "compile_2dev": "profile_compile.py", "throughput_2dev_large": "throughput.py"}
 # The issue's 1,000,000-run sweep (about half an hour on 2 cores): --million adds it to a
 # profile; its prediction is fitted on the two smaller points only.
 MILLION = {"scaling_1m": ["--runs", "4096", "16384", "1000000", "--devices"]}
+# The quick profile's large batches on both cores (about 20 min here; the full profile's
+# throughput_2dev holds them): --large adds them.
+LARGE = {"throughput_2dev_large": ["--batches", "16384", "65536", "--repeats", "2",
+                                   "--devices", "2", "--no-floor"]}
+THROUGHPUT_2DEV = ("throughput_2dev", "throughput_2dev_large")
 
 
-def run_all(profile, million=False, only=None):
+def run_all(profile, million=False, only=None, large=False):
     """Run the profile's benchmarks (only those named in `only`, if given), each writing
     results/<name>.jsonl; a failed one stops the run and leaves the others' files as they
     were."""
     os.makedirs(RESULTS, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=os.path.dirname(HERE) + os.pathsep
                + os.environ.get("PYTHONPATH", ""))
-    todo = {**PROFILES[profile], **(MILLION if million else {})}
+    todo = {**PROFILES[profile], **(MILLION if million else {}),
+            **(LARGE if large and profile == "quick" else {})}
     for name in only or ():
         if name not in todo:
             raise SystemExit(f"make_report.py: --only {name!r} is not a benchmark of the "
@@ -144,6 +151,14 @@ def fmt(x, digits=3):
     if isinstance(x, float):
         return f"{x:.{digits}g}"
     return str(x)
+
+
+def _run_spread(r):
+    """A row's timed call for a table: 'median (min–max)' [s], or the one time it has."""
+    if r.get("run_s_median") is None:
+        return fmt(r.get("run_s"))
+    span = _span([r["run_s_min"], r["run_s_max"]])
+    return f"{fmt(r['run_s_median'])} ({'min = max to 3 digits' if '–' not in span else span})"
 
 
 def _shape_cell(text):
@@ -248,12 +263,18 @@ def targets(get=None):
                     "engine's beyond the tolerance (the notes say why)")
         return (target, measured, _verdict(ratio, goal))
 
-    out.append(peer_row("≥ 1000× the per-run scipy loop (runs/s)", "peers_f64", "scipy",
-                        1000, "float64"))
+    row = peer_row("≥ 1000× the per-run scipy loop (runs/s)", "peers_f64", "scipy", 1000,
+                   "float64")
+    mach = [r.get("engine_over_scipy_machinery") for r in get("peers_f64", "ratios")]
+    if mach and mach[0] and row[1] != "—":
+        row = (row[0], f"{row[1]}; {_times(mach[0])} against solve_ivp's own work alone, a "
+               "bound for any user code around it", row[2])
+    out.append(row)
     for prec, tgt, both, single in (("float32", 10, "peers2_f32", "peers_f32"),
                                     ("float64", 5, "peers2_f64", "peers_f64")):
-        row = peer_row(f"≥ {tgt}× numpy vectorised ({prec}, both cores in use)", both,
-                       "numpy", tgt, prec)
+        row = peer_row(f"≥ {tgt}× numpy vectorised ({prec}, both cores in use: the engine on "
+                       "two devices, numpy single-threaded on one core)", both, "numpy", tgt,
+                       prec)
         one = peer(single, "numpy")[0]
         if one is not None and row[1] != "—":
             row = (row[0], f"{row[1]}; {_times(one)} with the engine on one device", row[2])
@@ -273,7 +294,7 @@ def targets(get=None):
                     "(one device)", _verdict(med, 3, at_least=False)))
     else:
         out.append(("engine ≤ 3× the bare-FF floor per run-step", "—", "not measured"))
-    t2 = get("throughput_2dev", "throughput")
+    t2 = [r for name in THROUGHPUT_2DEV for r in get(name, "throughput")]
     for prec, tgt in (("float32", 30e6), ("float64", 10e6)):
         rs = [r["run_steps_per_s"] for r in t2 if r["precision"] == prec]
         out.append((f"≥ {tgt / 1e6:.0f} M run-steps/s, {prec} (2 devices)",
@@ -323,15 +344,21 @@ def render(profile):
     out = ["# Benchmark report", "",
            "Regenerated by `python benchmarks/make_report.py"
            f"{' --quick' if profile == 'quick' else ''}"
-           f"{' --million' if rows('scaling_1m', 'scaling_prediction') else ''}`"
-           f" (profile: {profile}). Times are medians over repeats (min–max in the JSON lines "
-           "in benchmarks/results/), compile timed apart; ratios come from one process run "
-           "on the same inputs.", ""]
+           f"{' --million' if rows('scaling_1m', 'scaling_prediction') else ''}"
+           f"{' --large' if profile == 'quick' and rows(*LARGE, 'throughput') else ''}`"
+           f" (profile: {profile}); a section rerun alone (`--only NAME`) replaces its own "
+           "rows, and the Machine section gives the time each section's rows were written. "
+           "Times are medians over repeats, with their min–max where the table has room (all "
+           "of them in the JSON lines, benchmarks/results/, which are not committed); compile "
+           "is timed apart; the ratios of a table come from one process run on the same "
+           "inputs.", ""]
     mach = (load("throughput_1dev") or [{}])[0]
     out += ["## Machine", "", f"- device: {mach.get('device_kind')} ({mach.get('platform')}), "
             f"JAX {mach.get('jax')}, Python {mach.get('python')}, CPU {mach.get('cpu')}"
             f"{', ' + mach['cpu_model'] if mach.get('cpu_model') else ''}",
-            f"- {os.cpu_count()} cores; the CLI runs one XLA CPU device per core by default."]
+            f"- {mach.get('cpu_count') or os.cpu_count()} cores"
+            f"{'' if mach.get('cpu_count') else ' (counted when rendering: not recorded)'}; "
+            "the CLI runs one XLA CPU device per core by default."]
     # Sections run on another CPU (results kept from another session's machine) say so.
     unrecorded = "CPU not recorded"
     cpu_of = {name: m[0].get("cpu_model", unrecorded) for name in SCRIPTS
@@ -354,14 +381,16 @@ def render(profile):
                 "one process run on it.", ""]
     # Throughput.
     t1 = rows("throughput_1dev", "throughput")
-    t2 = rows("throughput_2dev", "throughput")
+    t2 = sorted((r for name in THROUGHPUT_2DEV for r in rows(name, "throughput")),
+                key=lambda r: (r["precision"] != "float32", r["batch"]))
     out += ["## Throughput of the sweep engine (nominal take-off sweep, noisy closed loop, "
             "all metrics)", "",
-            "| precision | batch | devices | compile [s] | run-steps/s | runs/s | floor "
-            "run-steps/s | engine / floor |", "|---|---|---|---|---|---|---|---|"]
+            "| precision | batch | devices | compile [s] | run [s]: median (min–max) | "
+            "run-steps/s | runs/s | floor run-steps/s | engine / floor |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for r in t1 + t2:
         out.append(f"| {r['precision']} | {r['batch']} | {r['devices']} | {r['compile_s']} | "
-                   f"{r['run_steps_per_s']:,} | {r['runs_per_s']} | "
+                   f"{_run_spread(r)} | {r['run_steps_per_s']:,} | {r['runs_per_s']} | "
                    f"{fmt(r.get('floor_run_steps_per_s'))} | {fmt(r.get('engine_over_floor'))} |")
     tu = rows("throughput_unroll", "throughput")
     if tu:
@@ -474,20 +503,29 @@ def render(profile):
         where = "" if n_dev == 1 else (f", the engine on {n_dev} devices (the peers on one "
                                        "core)")
         out += [f"### {pr[0]['precision']}{where}", "", *other_cpu(name),
-                "| runner | runs | runs/s | run-steps/s | "
+                "| runner | runs | run [s]: median (min–max) | runs/s | run-steps/s | "
                 "agrees with the engine (sequences, max Δ tube error) | engine speed-up |",
-                "|---|---|---|---|---|---|"]
+                "|---|---|---|---|---|---|---|"]
         for r in pr:
             a = ag.get(r["runner"])
             agree = "—" if a is None else (
                 f"{'yes' if a['ok'] else 'NO'}: {a['same_sequence']:.0%} same sequences, "
                 f"max Δ {max(a['max_derr'].values()):.1e} (tol {a['tolerance']:g})")
             sp = ratio.get(f"engine_over_{r['runner']}")
-            out.append(f"| {r['runner']} | {r['runs']} | {r['runs_per_s']} | "
-                       f"{fmt(r.get('run_steps_per_s'))} | {agree} | "
-                       f"{f'{sp:.1f}' if sp < 100 else fmt(sp)}× |"
-                       if sp else f"| {r['runner']} | {r['runs']} | {r['runs_per_s']} | "
-                       f"{fmt(r.get('run_steps_per_s'))} | {agree} | — |")
+            cells = (f"| {r['runner']} | {r['runs']} | {_run_spread(r)} | {r['runs_per_s']} | "
+                     f"{fmt(r.get('run_steps_per_s'))} | {agree} |")
+            out.append(f"{cells} {_times(sp) if sp else '—'} |")
+        sc = [r for r in pr if r["runner"] == "scipy"]
+        if sc and sc[0].get("solve_ivp_own_s") is not None:
+            r, bound = sc[0], ratio.get("engine_over_scipy_machinery")
+            out += ["", f"scipy at rtol {r['rtol']:g} (atol rtol / 100), timed once over its "
+                    f"{r['runs']} runs: {r['nfev']:,} evaluations of the rate. Of its "
+                    f"{r['run_s']} s, {r['solve_ivp_s']} s were inside solve_ivp, "
+                    f"{r['callbacks_s']} s of them in its callbacks (the rate and the event "
+                    "surfaces: the numpy port's code at one run, which a hand-written scalar "
+                    f"loop could make cheaper). solve_ivp's own work alone, {r['solve_ivp_own_s']}"
+                    f" s, bounds any loop around it at this rtol: the engine is "
+                    f"{_times(bound)} that bound." if bound else ""]
         out.append("")
     # Accuracy.
     ev = rows("accuracy", "accuracy_event")
@@ -497,9 +535,19 @@ def render(profile):
                 "touchdown time by brentq):", "", "| precision | dt [s] | |Δ t_touchdown| [s] |",
                 "|---|---|---|"]
         out += [f"| {r['precision']} | {r['dt']} | {r['abs_error_s']:.2e} |" for r in ev]
+    ei = rows("accuracy", "accuracy_event_iters")
+    if ei:
+        out += ["", "The same touchdown at dt = 1 ms as the event localisation's safeguarded "
+                "Illinois iterations before its final Newton step vary (`SimConfig.event_iters`"
+                ", the engine's default 12):", "",
+                "| precision | event_iters | |Δ t_touchdown| [s] |", "|---|---|---|"]
+        out += [f"| {r['precision']} | {r['event_iters']} | {r['abs_error_s']:.2e} |"
+                for r in ei]
     if cl:
+        n_cl = sorted({r.get("runs") for r in cl if r.get("runs")})
         out += ["", "Closed loop (noise-free take-off) against scipy RK45 at rtol 1e-10 "
-                "between samples, same sample period:", "",
+                "between samples, same sample period"
+                f"{f', over {_span(n_cl)} run(s) each' if n_cl else ''}:", "",
                 "| precision | dt [s] | same sequence | max rel. Δ tube error (x, z, θ) | "
                 "max Δ transition time [s] | engine run-steps/s |", "|---|---|---|---|---|---|"]
         for r in cl:
@@ -522,12 +570,14 @@ def render(profile):
     if sr:
         pred = {r["runs"]: r for r in rows("scaling", "scaling_prediction")}
         out += ["", "## Scaling through the CLI (float32 take-off sweep)", "",
-                "| runs | wall [s] | predicted [s] | peak RSS [MiB] | runs/s |",
+                "| runs | wall [s] | predicted [s] (fit: a point the fit passes through) | "
+                "peak RSS [MiB] | runs/s |",
                 "|---|---|---|---|---|"]
         for r in sr:
             p = pred.get(r["runs"], {})
-            out.append(f"| {r['runs']:,} | {r['wall_s']} | {fmt(p.get('predicted_s'))} | "
-                       f"{r['peak_rss_mib']} | {r['runs_per_s']} |")
+            fitted = " (fit)" if p.get("fitted") else ""
+            out.append(f"| {r['runs']:,} | {r['wall_s']} | {fmt(p.get('predicted_s'))}{fitted}"
+                       f" | {r['peak_rss_mib']} | {r['runs_per_s']} |")
         wu = rows("scaling", "scaling_warmup")
         fit = [r for r in rows("scaling", "scaling_prediction") if r["fitted"]]
         if wu and fit:
@@ -597,6 +647,9 @@ def main():
                     help="render from the JSON lines kept in benchmarks/results/, running nothing")
     ap.add_argument("--million", action="store_true",
                     help="also run the 1,000,000-run sweep through the CLI (≈ 30 min here)")
+    ap.add_argument("--large", action="store_true",
+                    help="quick profile: also the 2-device throughput at batches 16384 and "
+                         "65536 (≈ 20 min here)")
     ap.add_argument("--only", nargs="+", metavar="NAME",
                     help="run only these benchmarks (e.g. profile_f32 throughput_1dev), then "
                          "render from their new and the others' kept results")
@@ -605,7 +658,7 @@ def main():
     if args.from_results and args.only:
         raise SystemExit("make_report.py: --from-results runs nothing; drop --only")
     if not args.from_results:
-        run_all(profile, args.million, args.only)
+        run_all(profile, args.million, args.only, args.large)
     render(profile)
 
 

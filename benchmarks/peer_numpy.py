@@ -957,6 +957,18 @@ def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None, guard_eps=Non
     runs = range(lam["lam_x"].shape[0]) if runs is None else list(runs)
     D = Design(dtype)
     err_all, tr_all, status_all, nfev = [], [], [], 0
+    # wall time inside solve_ivp, and inside its callbacks (rhs, event surfaces: this port's
+    # numpy code at one run), so that scipy's own share of the loop can be quoted apart
+    clock = {"solve_ivp": 0.0, "callbacks": 0.0}
+
+    def timed_cb(f):
+        def wrapped(*a):
+            t0 = time.perf_counter()
+            try:
+                return f(*a)
+            finally:
+                clock["callbacks"] += time.perf_counter() - t0
+        return wrapped
     with np.errstate(all="ignore"):
         for i in runs:
             P = Params(*(lam[k][i:i + 1] for k in Params.PER_RUN), dtype)
@@ -985,11 +997,13 @@ def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None, guard_eps=Non
                         break
                     mode, cs = S["mode"].copy(), S["cs"]
 
+                    @timed_cb
                     def rhs(tt, y, mode=mode, cs=cs, P=P):
                         x = y.reshape(6, 1)
                         return flow(mode, x, _u_cont(tt, mode, x, cs, D, P), P)[:, 0]
 
                     def surface(j, mode=mode, cs=cs, P=P):
+                        @timed_cb
                         def g(tt, y):
                             x = y.reshape(6, 1)
                             return float(_surfaces(mode, x, _u_cont(tt, mode, x, cs, D, P),
@@ -998,9 +1012,11 @@ def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None, guard_eps=Non
                         return g
 
                     js = _SURFACES_OF[int(mode[0])]
+                    t0 = time.perf_counter()
                     sol = solve_ivp(rhs, (t_s, t_end), S["xi"][:, 0], method="RK45", rtol=rtol,
                                     atol=atol, events=[surface(j) for j in js],
                                     first_step=t_end - t_s)
+                    clock["solve_ivp"] += time.perf_counter() - t0
                     nfev += sol.nfev
                     if sol.status != 1:
                         S["xi"] = _project(mode, sol.y[:, -1:], P)
@@ -1021,6 +1037,7 @@ def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None, guard_eps=Non
             status_all.append(int(S["status"][0]))
     out = _result(np.asarray(err_all).reshape(-1, 3), tr_all, np.asarray(status_all))
     out["nfev"] = nfev
+    out["solve_ivp_s"], out["callbacks_s"] = clock["solve_ivp"], clock["callbacks"]
     return out
 
 

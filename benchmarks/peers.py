@@ -34,7 +34,10 @@ def main():
     ap.add_argument("--diffrax-batch", type=int, default=256,
                     help="runs of the vmapped diffrax peer")
     ap.add_argument("--repeats", type=int, default=3,
-                    help="timed calls per runner (the median is quoted)")
+                    help="timed calls per runner after one untimed one (the median is quoted;"
+                         " scipy's loop is timed once)")
+    ap.add_argument("--scipy-rtol", type=float, default=1e-10,
+                    help="solve_ivp's rtol (atol = rtol / 100)")
     ap.add_argument("--devices", type=int, default=1,
                     help="host CPU devices for the engine (the peers run on one core)")
     ap.add_argument("--t-final", type=float, default=2.0,
@@ -67,7 +70,8 @@ def main():
     t0 = time.perf_counter()
     compiled = fn.lower(idx, u).compile()
     t_compile = time.perf_counter() - t0
-    med, lo, hi, out = c.timed(lambda: jax.block_until_ready(compiled(idx, u)), args.repeats)
+    med, lo, hi, out = c.timed(lambda: jax.block_until_ready(compiled(idx, u)), args.repeats,
+                               warmup=1)
     ref = c.engine_metrics(out)
     rates = {"engine": B / med}
     c.emit({"bench": "peers", "runner": "engine", "precision": args.precision, "runs": B,
@@ -91,7 +95,7 @@ def main():
     if "numpy" not in args.skip:
         med_n, lo_n, hi_n, res = c.timed(
             lambda: peer_numpy.run_numpy(inp, cfg.dt, n_steps, dtype=np_dtype),
-            max(1, args.repeats - 2))
+            args.repeats, warmup=1)
         ok = agree("numpy", res, range(B))
         rates["numpy"] = B / med_n
         c.emit({"bench": "peers", "runner": "numpy", "precision": args.precision, "runs": B,
@@ -103,12 +107,22 @@ def main():
         sub = {key: (v[:k] if hasattr(v, "shape") and v.shape[:1] == (B,) else v)
                for key, v in inp.items()}
         t0 = time.perf_counter()
-        res = peer_numpy.run_scipy(sub, cfg.dt, n_steps)
+        res = peer_numpy.run_scipy(sub, cfg.dt, n_steps, rtol=args.scipy_rtol,
+                                   atol=args.scipy_rtol / 100)
         ts = time.perf_counter() - t0
         ok = agree("scipy", res, range(k))
         rates["scipy"] = k / ts
+        # scipy's own share: the time inside solve_ivp less its callbacks (this port's numpy
+        # code at one run). A loop whose own code cost nothing would still take that long, so
+        # engine / (k / own) is a lower bound on the ratio for any user code around solve_ivp.
+        own = res["solve_ivp_s"] - res["callbacks_s"]
+        rates["scipy_machinery"] = k / own
         c.emit({"bench": "peers", "runner": "scipy", "precision": "float64", "runs": k,
-                "run_s": round(ts, 2), "runs_per_s": round(k / ts, 4), "agrees": ok})
+                "rtol": args.scipy_rtol, "run_s": round(ts, 2),
+                "runs_per_s": round(k / ts, 4), "nfev": res["nfev"],
+                "solve_ivp_s": round(res["solve_ivp_s"], 2),
+                "callbacks_s": round(res["callbacks_s"], 2),
+                "solve_ivp_own_s": round(own, 2), "agrees": ok})
     if "diffrax" not in args.skip:
         import peer_diffrax
 
@@ -122,7 +136,7 @@ def main():
         dcomp = time.perf_counter() - t0
         call = (lambda: jax.block_until_ready(dc(*dargs))) if args.precision == "float64" \
             else (lambda: jax.block_until_ready(peer_diffrax._X64Off(dc)(*dargs)))
-        med_d, lo_d, hi_d, dout = c.timed(call, args.repeats)
+        med_d, lo_d, hi_d, dout = c.timed(call, args.repeats, warmup=1)
         ok = agree("diffrax", peer_diffrax.diffrax_metrics(dout), range(Bd))
         rates["diffrax"] = Bd / med_d
         c.emit({"bench": "peers", "runner": "diffrax", "precision": args.precision, "runs": Bd,

@@ -62,7 +62,7 @@ def main():
     args = ap.parse_args()
     import _common as c
 
-    c.emit({"bench": "machine", **c.machine(), "cpu_count": os.cpu_count()})
+    c.emit({"bench": "machine", **c.machine()})
     cfg_text = c.TAKEOFF.format(runs=1000, chunk=args.chunk, seed=0, precision="float32",
                                 t_final=2.0, dt=0.001)
     with tempfile.TemporaryDirectory() as tmp:
