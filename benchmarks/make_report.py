@@ -247,7 +247,12 @@ def targets(get=None):
         eng, other = by.get("engine"), by.get(runner)
         if not eng or not other or not other.get("runs_per_s"):
             return None, None, None, None, None
-        return (eng["runs_per_s"] / other["runs_per_s"], ag[0] if ag else None,
+        # the ratios line's (from unrounded rates, as the peers table shows it), else the
+        # rows' rounded runs/s
+        given = [r[f"engine_over_{runner}"] for r in get(name, "ratios")
+                 if r.get(f"engine_over_{runner}")]
+        ratio = given[0] if given else eng["runs_per_s"] / other["runs_per_s"]
+        return (ratio, ag[0] if ag else None,
                 eng.get("devices", 1), eng.get("runs"), other.get("runs"))
 
     def peer_row(target, name, runner, goal, label):
@@ -265,10 +270,14 @@ def targets(get=None):
 
     row = peer_row("≥ 1000× the per-run scipy loop (runs/s)", "peers_f64", "scipy", 1000,
                    "float64")
-    mach = [r.get("engine_over_scipy_machinery") for r in get("peers_f64", "ratios")]
-    if mach and mach[0] and row[1] != "—":
-        row = (row[0], f"{row[1]}; {_times(mach[0])} against solve_ivp's own work alone, a "
-               "bound for any user code around it", row[2])
+    bound = [r.get("engine_over_scipy_machinery") for r in get("peers_f64", "ratios")]
+    if bound and bound[0] and row[1] != "—":
+        verdict = row[2]
+        if verdict == "met" and bound[0] < 1000:
+            verdict = ("met against this loop, not against every one: with its own code free, "
+                       f"solve_ivp's work alone would put it at {_times(bound[0])}")
+        row = (row[0], f"{row[1]}; {_times(bound[0])} against solve_ivp's own work alone, a "
+               "bound for any user code around it", verdict)
     out.append(row)
     for prec, tgt, both, single in (("float32", 10, "peers2_f32", "peers_f32"),
                                     ("float64", 5, "peers2_f64", "peers_f64")):
@@ -334,6 +343,23 @@ def targets(get=None):
     return out
 
 
+def _cores_line():
+    """The machine's core count as the sections recorded it when measured (older results did
+    not record it: then the rendering machine's, said so)."""
+    counts = {name: m[0]["cpu_count"] for name in SCRIPTS
+              if (m := [r for r in load(name) if r.get("bench") == "machine"])
+              and m[0].get("cpu_count")}
+    with_lines = [name for name in SCRIPTS if load(name)]
+    if not counts:
+        return (f"- {os.cpu_count()} cores (counted when rendering: the results did not "
+                "record it); the CLI runs one XLA CPU device per core by default.")
+    n = ", ".join(str(c) for c in sorted(set(counts.values())))
+    rest = len(with_lines) - len(counts)
+    return (f"- {n} cores (recorded by {len(counts)} of the {len(with_lines)} sections; "
+            f"{'the others predate the record' if rest else 'all of them'}); the CLI runs one "
+            "XLA CPU device per core by default.")
+
+
 def render(profile):
     import matplotlib
 
@@ -356,9 +382,7 @@ def render(profile):
     out += ["## Machine", "", f"- device: {mach.get('device_kind')} ({mach.get('platform')}), "
             f"JAX {mach.get('jax')}, Python {mach.get('python')}, CPU {mach.get('cpu')}"
             f"{', ' + mach['cpu_model'] if mach.get('cpu_model') else ''}",
-            f"- {mach.get('cpu_count') or os.cpu_count()} cores"
-            f"{'' if mach.get('cpu_count') else ' (counted when rendering: not recorded)'}; "
-            "the CLI runs one XLA CPU device per core by default."]
+            _cores_line()]
     # Sections run on another CPU (results kept from another session's machine) say so.
     unrecorded = "CPU not recorded"
     cpu_of = {name: m[0].get("cpu_model", unrecorded) for name in SCRIPTS

@@ -212,6 +212,13 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
         # 1.08 of it (within ±20 %); 1600 MiB < 2 GiB
         "met",
         "missed by 1.25× (the slowest; 2 of 4 under 20 s)"]  # 25 / 20; 18 and 19 pass
+    # The scipy loop's own-work bound (engine over solve_ivp less its callbacks) under 1000×
+    # qualifies the pass: 2990× against the loop, 240× against solve_ivp's work alone.
+    data["peers_f64"].append({"bench": "ratios", "engine_over_scipy_machinery": 240.0})
+    assert verdicts()[0] == ("met against this loop, not against every one: with its own code "
+                             "free, solve_ivp's work alone would put it at 240×")
+    data["peers_f64"][-1]["engine_over_scipy_machinery"] = 1000.0  # the bound itself passes
+    assert verdicts()[0] == "met"
     # A ratio just under its target is a miss, not rounded into a pass: 996 / 100 = 9.96.
     data["peers2_f32"][0]["runs_per_s"] = 996.0
     assert verdicts()[1] == "missed by 1×"
