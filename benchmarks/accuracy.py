@@ -102,7 +102,8 @@ def main():
             compiled, sim, t_compile = c.engine(cfg)
             idx = jnp.arange(args.batch, dtype=jnp.int32)
             u = jnp.zeros((args.batch, 0), dtype)
-            med, _, _, out = c.timed(lambda: jax.block_until_ready(compiled(idx, u)), 2)
+            med, _, _, out = c.timed(lambda: jax.block_until_ready(compiled(idx, u)), 2,
+                                     warmup=1)
             eng = c.engine_metrics(out)
             a = peer_numpy.compare(eng, ref, range(args.runs))
             err_rel = (np.abs(eng["err_max"][:args.runs] - ref["err_max"])

@@ -35,7 +35,7 @@ def main():
                     help="runs of the vmapped diffrax peer")
     ap.add_argument("--repeats", type=int, default=3,
                     help="timed calls per runner after one untimed one (the median is quoted;"
-                         " scipy's loop is timed once)")
+                         " scipy's loop is timed once, without one)")
     ap.add_argument("--scipy-rtol", type=float, default=1e-10,
                     help="solve_ivp's rtol (atol = rtol / 100)")
     ap.add_argument("--devices", type=int, default=1,
@@ -119,10 +119,10 @@ def main():
         rates["scipy_machinery"] = k / own
         c.emit({"bench": "peers", "runner": "scipy", "precision": "float64", "runs": k,
                 "rtol": args.scipy_rtol, "run_s": round(ts, 2),
-                "runs_per_s": round(k / ts, 4), "nfev": res["nfev"],
-                "solve_ivp_s": round(res["solve_ivp_s"], 2),
-                "callbacks_s": round(res["callbacks_s"], 2),
-                "solve_ivp_own_s": round(own, 2), "agrees": ok})
+                "runs_per_s": round(k / ts, 6), "nfev": res["nfev"],
+                "solve_ivp_s": round(res["solve_ivp_s"], 4),
+                "callbacks_s": round(res["callbacks_s"], 4),
+                "solve_ivp_own_s": round(own, 4), "agrees": ok})
     if "diffrax" not in args.skip:
         import peer_diffrax
 
@@ -145,7 +145,7 @@ def main():
                 "runs_per_s": round(Bd / med_d, 2),
                 "run_steps_per_s": round(Bd * n_steps / med_d), "agrees": ok})
     c.emit({"bench": "ratios", "precision": args.precision,
-            **{f"engine_over_{k}": round(rates["engine"] / v, 1)
+            **{f"engine_over_{k}": round(rates["engine"] / v, 3)
                for k, v in rates.items() if k != "engine"}})
 
 

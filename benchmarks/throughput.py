@@ -75,7 +75,7 @@ def main():
                 compiled = fn.lower(idx, u).compile()
                 t_compile = time.perf_counter() - t0
                 med, lo, hi, _ = c.timed(lambda: jax.block_until_ready(compiled(idx, u)),
-                                         args.repeats)
+                                         args.repeats, warmup=1)
                 steps = B * sim.n_steps
                 row = {"bench": "throughput", "precision": precision, "batch": B,
                        "unroll": unroll, "devices": n_dev, "steps": sim.n_steps,
@@ -96,7 +96,8 @@ def main():
                         fc = c.floor_compiled(sim.n_steps, cfg.dt, dtype, p, xi0, form)
                         # a floor call is short (tens of ms): more repeats than the engine's
                         fmed, flo, fhi, end = c.timed(
-                            lambda: jax.block_until_ready(fc(p, xi0)), max(args.repeats, 9))
+                            lambda: jax.block_until_ready(fc(p, xi0)), max(args.repeats, 9),
+                            warmup=1)
                         key = "floor" if form == "engine" else f"floor_{form}"
                         row.update({f"{key}_run_steps_per_s": round(steps / fmed),
                                     f"{key}_s_median": round(fmed, 4),

@@ -558,12 +558,13 @@ def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n
     mB["stay_on_ground"] = jnp.full_like(tB, jnp.inf)  # the approach is meant to leave
     tilted = refA.theta[:, 0] > eps[1]
     mA["stay_tilted"] = jnp.where(tilted, mA["stay_tilted"], jnp.inf)
-    # Entry into G(TL, FF): the first time the whole ε-ball has F_Z >= 0 (its min over the
-    # ball); the approach (and its limits) ends there. reach: that min F_Z there (>= 0), or,
-    # if the ball never lies in G(TL, FF) within t_ramp, its largest min F_Z (< 0).
+    # Entry into G(TL, FF): the first grid time the whole ε-ball has F_Z > 0 (its min over
+    # the ball); the approach (and its limits) ends there. reach: that min F_Z there (> 0; the
+    # margin at the first grid time inside, so it scales with the grid's step), or, if the
+    # ball never lies in G(TL, FF) within t_ramp, its largest min F_Z (<= 0).
     fz_min = jax.vmap(lambda th, uu: force_z_bounds(th, uu, eps, params)[0])(
         refB.theta[:, 0], refB.u)
-    entered = fz_min >= 0
+    entered = fz_min > 0
     k_end = jnp.where(jnp.any(entered), jnp.argmax(entered), n - 1)
     reach = jnp.where(jnp.any(entered), fz_min[k_end], jnp.max(fz_min))
     after = jnp.arange(n) > k_end

@@ -246,7 +246,10 @@ def robustness_margins(mode, theta, u, z, eps, params: Params):
 
     eps = (eps_z [m], eps_theta [rad], eps_f [N]).
     Returns a dict name -> margin (scalar; vmap over time for a profile), each the worst over
-    the points where the guard functions take their extremes on the ball (`_ball_points`).
+    the points where the guard functions take their extremes on the ball (`_ball_points`):
+    exact for −F_Z, the actuator limits and, for |θ| <= π/2 − γ (D(TL)), staying airborne
+    (where F_Z and the clearance rise and fall together); staying tilted is the conservative
+    max(min θ, min F_τ) <= min over the ball of max(θ, F_τ).
     """
     v, nom = params.vehicle, params.nominal
     eps_z, eps_th, eps_f = eps

@@ -212,12 +212,13 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
         # 1.08 of it (within ±20 %); 1600 MiB < 2 GiB
         "met",
         "missed by 1.25× (the slowest; 2 of 4 under 20 s)"]  # 25 / 20; 18 and 19 pass
-    # The scipy loop's own-work bound (engine over solve_ivp less its callbacks) under 1000×
-    # qualifies the pass: 2990× against the loop, 240× against solve_ivp's work alone.
-    data["peers_f64"].append({"bench": "ratios", "engine_over_scipy_machinery": 240.0})
+    # The scipy loop's own-work bound qualifies the pass: its 2 runs spent 1.6 s of solve_ivp's
+    # own work (inside it, less the callbacks), a rate of 1.25 runs/s, so the engine's 299 runs/s
+    # is 239.2× that bound, against 2990× the loop.
+    data["peers_f64"][1]["solve_ivp_own_s"] = 1.6
     assert verdicts()[0] == ("met against this loop, not against every one: with its own code "
-                             "free, solve_ivp's work alone would put it at 240×")
-    data["peers_f64"][-1]["engine_over_scipy_machinery"] = 1000.0  # the bound itself passes
+                             "free, solve_ivp's work alone would put it at 239×")
+    data["peers_f64"][1]["solve_ivp_own_s"] = 7.0  # 299 × 7 / 2 = 1046.5× ≥ 1000: a plain pass
     assert verdicts()[0] == "met"
     # A ratio just under its target is a miss, not rounded into a pass: 996 / 100 = 9.96.
     data["peers2_f32"][0]["runs_per_s"] = 996.0

@@ -427,7 +427,13 @@ def test_tl_inversion_reproduces_eq4_on_nominal_plant():
 # --- ε-robustness check -------------------------------------------------------------------------
 
 def test_robustness_check_accepts_default_designs_and_flags_bad_ones():
-    assert bool(C.takeoff_robustness(C.Takeoff(), P).ok)
+    takeoff = C.takeoff_robustness(C.Takeoff(), P)
+    assert bool(takeoff.ok)
+    # reach is the ball's min F_Z where it first lies in G(TL, FF): > 0, and no more than the
+    # largest F_Z within the actuator limits, which the approach keeps up to there
+    # (2 F_max − m g = 9.81 N at most; a max over the whole approach, limits broken, was 76 N).
+    v = P.vehicle
+    assert 0 < float(takeoff.reach) <= 2 * float(v.f_max) - float(v.m) * float(v.g)
     assert bool(C.landing_robustness(C.Landing(), P).ok)
     # Too small α̈* to leave TL within the approach: never enters G(TL, FF).
     weak = C.takeoff_robustness(C.Takeoff(design=C.TakeoffDesign(fz_target=-8.0, t_ramp=0.3)), P)
@@ -477,14 +483,27 @@ def test_ball_extremes_match_a_dense_grid_over_the_ball():
     thetas = np.array([0.0, 0.03, -0.04, 0.3, -float(v.gamma) + 0.02, -0.5, theta_max - 0.02,
                        -theta_max + 0.01])
     u = rng.uniform(0.5, 4.5, (thetas.size, 2))  # F_Z < 0 everywhere on the ball (u sum < m g)
+    # and one whose F_τ, least at θ = −γ inside its interval, stays above θ − ε_θ, so that
+    # staying tilted is min F_τ alone: (6 + 3 − 0.2) l_g + (6 − 3 − 0.2) r − m g ℓ = 1.05 N m
+    thetas, u = np.append(thetas, -float(v.gamma) + 0.02), np.vstack([u, [6.0, 3.0]])
+    n_tilted = 0
     z = 1.5
     d = np.linspace(-1, 1, 201)[:, None, None] * eps[1]
     df = np.linspace(-1, 1, 21) * eps[2]
     m, g, ell, gam = (float(v.m), float(v.g), float(v.ell), float(v.gamma))
+    l_g, r = float(v.l_g), float(v.r)
     for th, (f1, f2) in zip(thetas, u):
         t = th + d
         s_ = (f1 + df[None, :, None]) + (f2 + df[None, None, :])
+        dif = (f1 + df[None, :, None]) - (f2 + df[None, None, :])
         fz = s_ * np.cos(t) - m * g
+        ft = s_ * l_g + dif * r - m * g * ell * np.cos(t + gam)  # F_τ (Sec. II-B.5)
+        if ft.min() > th - eps[1]:  # then staying tilted is min F_τ alone (the max's 2nd term)
+            n_tilted += 1
+            tilted = M.robustness_margins(qh.TL, jnp.asarray(th), jnp.asarray([f1, f2]),
+                                          jnp.asarray(z), eps, P)["stay_tilted"]
+            assert (float(tilted) <= ft.min() + 1e-12
+                    and ft.min() - float(tilted) < 1e-5), th  # m g ℓ (2.5e-4)²/2 < 1e-6 N m
         clear = (z - eps[0]) - float(P.nominal.beta_bar) - ell * np.sin(gam + np.abs(t))
         lo, hi = M.force_z_bounds(jnp.asarray(th), jnp.asarray([f1, f2]), eps, P)
         got = M.robustness_margins(qh.FF, jnp.asarray(th), jnp.asarray([f1, f2]),
@@ -494,6 +513,7 @@ def test_ball_extremes_match_a_dense_grid_over_the_ball():
         # F_Z < 0 on the whole ball, so staying airborne is the lower foot's clearance alone
         assert fz.max() < 0
         assert float(got) <= clear.min() + 1e-12 and clear.min() - float(got) < 1e-5, th
+    assert n_tilted >= 1
 
 
 def test_sampled_data_controller_holds_input():
