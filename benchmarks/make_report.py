@@ -262,13 +262,14 @@ def targets(get=None):
     def peer(name, runner):
         """(engine runs/s over the runner's, agreement ok or None, engine's devices, engine
         runs, runner runs) of one peers run; the first is None if either is missing."""
-        by = {r["runner"]: r for r in get(name, "peers")}
-        ag = [r["ok"] for r in get(name, "agreement") if r["runner"] == runner]
-        eng, other = by.get("engine"), by.get(runner)
-        if not eng or not other or not other.get("runs_per_s"):
+        pr = get(name, "peers")
+        ratio = speedup(pr, runner)
+        if ratio is None:
             return None, None, None, None, None
-        return (eng["runs_per_s"] / other["runs_per_s"], ag[0] if ag else None,
-                eng.get("devices", 1), eng.get("runs"), other.get("runs"))
+        by = {r["runner"]: r for r in pr}
+        ag = [r["ok"] for r in get(name, "agreement") if r["runner"] == runner]
+        return (ratio, ag[0] if ag else None, by["engine"].get("devices", 1),
+                by["engine"].get("runs"), by[runner].get("runs"))
 
     def peer_row(target, name, runner, goal, label):
         ratio, ok, dev, n_eng, n_peer = peer(name, runner)
