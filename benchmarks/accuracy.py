@@ -66,20 +66,19 @@ def main():
         p = qh.paper_params(dtype)
         z0, thrust = 1.6, 0.4 * float(p.vehicle.m) * float(p.vehicle.g)
         t_ref = drop_touchdown(z0, thrust, p)
+        def touchdown(dt, **options):
+            """The drop's engine touchdown time against the closed form: a row's fields."""
+            tr = qh.simulate(p, qh.FF, jnp.asarray([0, 0.3, z0, 0, 0, 0], dtype),
+                             qh.constant_input(thrust / 2, thrust / 2, dtype), 1.0, dt,
+                             **options)
+            t_c = float(tr.transitions.t[0])
+            return {"precision": precision, "dt": dt, **options, "t_touchdown": t_c,
+                    "t_reference": t_ref, "abs_error_s": abs(t_c - t_ref)}
+
         for dt in args.dts:
-            tr = qh.simulate(p, qh.FF, jnp.asarray([0, 0.3, z0, 0, 0, 0], dtype),
-                             qh.constant_input(thrust / 2, thrust / 2, dtype), 1.0, dt)
-            t_c = float(tr.transitions.t[0])
-            c.emit({"bench": "accuracy_event", "precision": precision, "dt": dt,
-                    "t_touchdown": t_c, "t_reference": t_ref, "abs_error_s": abs(t_c - t_ref)})
+            c.emit({"bench": "accuracy_event", **touchdown(dt)})
         for iters in args.event_iters:
-            tr = qh.simulate(p, qh.FF, jnp.asarray([0, 0.3, z0, 0, 0, 0], dtype),
-                             qh.constant_input(thrust / 2, thrust / 2, dtype), 1.0, 0.001,
-                             event_iters=iters)
-            t_c = float(tr.transitions.t[0])
-            c.emit({"bench": "accuracy_event_iters", "precision": precision, "dt": 0.001,
-                    "event_iters": iters, "t_touchdown": t_c, "t_reference": t_ref,
-                    "abs_error_s": abs(t_c - t_ref)})
+            c.emit({"bench": "accuracy_event_iters", **touchdown(0.001, event_iters=iters)})
     if args.skip_closed_loop:
         return
     import peer_numpy
