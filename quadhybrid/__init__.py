@@ -3,53 +3,51 @@
 The model, maneuvers and controllers are those of "Robust take-off and landing for a quadrotor
 vehicle" (equation numbers in the code refer to it). Everything exported here is pure and
 `jit`/`vmap`-able unless it says otherwise; float64 needs `jax_enable_x64`.
+
+The names below load on first use (PEP 562): `import quadhybrid` does not import JAX, so the
+command line answers `--help` and refuses bad arguments without JAX's start-up (seconds on a
+small CPU). `from quadhybrid import simulate` and `quadhybrid.simulate` work as usual.
 """
 
-from . import program_cache as program_cache  # first: it digests the sources before they load
-from .config import ConfigError as ConfigError
-from .config import SweepConfig as SweepConfig
-from .config import load_config as load_config
-from .config import parse_config as parse_config
-from .control import FFGains as FFGains
-from .control import Landing as Landing
-from .control import LandingDesign as LandingDesign
-from .control import Takeoff as Takeoff
-from .control import TakeoffDesign as TakeoffDesign
-from .control import TLGains as TLGains
-from .control import landing_robustness as landing_robustness
-from .control import takeoff_robustness as takeoff_robustness
-from .control import tracking_errors as tracking_errors
-from .integrate import STATUS_NAMES as STATUS_NAMES
-from .integrate import SimConfig as SimConfig
-from .integrate import Status as Status
-from .integrate import Trajectory as Trajectory
-from .integrate import Transitions as Transitions
-from .integrate import simulate as simulate
-from .integrate import simulate_batch as simulate_batch
-from .claims import PROPERTIES as PROPERTIES
-from .claims import run_claim as run_claim
-from .model import FF as FF
-from .model import LL as LL
-from .model import MODE_NAMES as MODE_NAMES
-from .model import TL as TL
-from .model import flow as flow
-from .model import force_z as force_z
-from .model import guard as guard
-from .model import reset as reset
-from .model import to_com as to_com
-from .model import torque_contact as torque_contact
-from .params import Environment as Environment
-from .params import Nominal as Nominal
-from .params import Params as Params
-from .params import Vehicle as Vehicle
-from .params import paper_params as paper_params
-from .params import validate_params as validate_params
-from .runner import run_sweep as run_sweep
-from .signals import ConstantInput as ConstantInput
-from .signals import Controller as Controller
-from .signals import Measurement as Measurement
-from .signals import NoisySensor as NoisySensor
-from .signals import PerfectSensor as PerfectSensor
-from .signals import constant_input as constant_input
+import importlib
 
+from . import program_cache as program_cache  # first: it digests the sources before they load
+
+#: public name -> the module of this package that defines it
+_EXPORTS = {
+    **dict.fromkeys(("ConfigError", "SweepConfig", "load_config", "parse_config"), "config"),
+    **dict.fromkeys(("FFGains", "Landing", "LandingDesign", "Takeoff", "TakeoffDesign",
+                     "TLGains", "landing_robustness", "takeoff_robustness", "tracking_errors"),
+                    "control"),
+    **dict.fromkeys(("STATUS_NAMES", "SimConfig", "Status", "Trajectory", "Transitions",
+                     "simulate", "simulate_batch"), "integrate"),
+    **dict.fromkeys(("PROPERTIES", "run_claim"), "claims"),
+    **dict.fromkeys(("FF", "LL", "MODE_NAMES", "TL", "flow", "force_z", "guard", "reset",
+                     "to_com", "torque_contact"), "model"),
+    **dict.fromkeys(("Environment", "Nominal", "Params", "Vehicle", "paper_params",
+                     "validate_params"), "params"),
+    "run_sweep": "runner",
+    **dict.fromkeys(("ConstantInput", "Controller", "Measurement", "NoisySensor",
+                     "PerfectSensor", "constant_input"), "signals"),
+}
+#: the package's modules, loaded on first use as attributes too (`quadhybrid.model`)
+_MODULES = ("claims", "cli", "config", "control", "devices", "integrate", "io", "maneuvers",
+            "model", "params", "plots", "report", "runner", "signals", "stats", "sweep", "trig")
+
+__all__ = ["program_cache", *_EXPORTS]
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    if name in _MODULES:
+        return importlib.import_module(f".{name}", __name__)  # binds it here as well
+    mod = _EXPORTS.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'quadhybrid' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS) | set(_MODULES))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import platform
+import sys
 
 __all__ = ["configure", "NO_FMA_FLAG"]
 
@@ -47,17 +48,26 @@ def _env_count(name: str, default: int) -> int:
 def configure(n_devices: int | None = None) -> None:
     """Set the CPU device count (n_devices, else QUADHYBRID_CPU_DEVICES, else the core count)
     and the no-FMA flag, unless XLA_FLAGS sets them or JAX's backend is already running (then
-    the process keeps what it has)."""
-    import jax
+    the process keeps what it has).
 
+    Before JAX is imported this imports nothing: the count goes into JAX_NUM_CPU_DEVICES,
+    which JAX reads when it is imported (so the CLI refuses a bad argument without JAX's
+    start-up). With a count in XLA_FLAGS, a JAX_NUM_CPU_DEVICES in the environment is dropped,
+    since JAX would let it win over the XLA flag."""
     flags = os.environ.get("XLA_FLAGS", "")
     if (platform.machine().lower() in ("x86_64", "amd64")
             and "xla_cpu_max_isa" not in flags and os.environ.get("QUADHYBRID_FMA") != "1"):
         os.environ["XLA_FLAGS"] = (flags + " " + NO_FMA_FLAG).strip()
-    if "xla_force_host_platform_device_count" not in flags:
-        n = n_devices or _env_count("QUADHYBRID_CPU_DEVICES", os.cpu_count() or 1)
-        try:
-            jax.config.update("jax_num_cpu_devices", max(1, n))
-        except RuntimeError:  # the backend is already up (an embedding program): keep it
-            pass
-
+    jax = sys.modules.get("jax")
+    if "xla_force_host_platform_device_count" in flags:
+        if jax is None:
+            os.environ.pop("JAX_NUM_CPU_DEVICES", None)
+        return
+    n = max(1, n_devices or _env_count("QUADHYBRID_CPU_DEVICES", os.cpu_count() or 1))
+    if jax is None:
+        os.environ["JAX_NUM_CPU_DEVICES"] = str(n)
+        return
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # the backend is already up (an embedding program): keep it
+        pass

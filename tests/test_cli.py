@@ -86,6 +86,38 @@ def test_a_bad_device_count_in_the_environment_is_a_clear_error(value, tmp_path)
     assert f"QUADHYBRID_CPU_DEVICES={value!r}: must be a whole number >= 1" in r.stderr
 
 
+def test_the_default_is_one_cpu_device_per_core():
+    # What the CLI's main() sets up before any command (devices.configure): without
+    # QUADHYBRID_CPU_DEVICES or a count in XLA_FLAGS, one CPU device per core, whether JAX is
+    # imported after configure() (its JAX_NUM_CPU_DEVICES) or before (its config). The test
+    # sweeps run on one device (test_sweep's cache_env), so this is where the default is held.
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("QUADHYBRID_CPU_DEVICES", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    after = ("import sys; from quadhybrid.devices import configure; configure(); "
+             "assert 'jax' not in sys.modules; import jax; print(jax.local_device_count())")
+    before = ("import jax; from quadhybrid.devices import configure; configure(); "
+              "print(jax.local_device_count())")
+    for code in (after, before):
+        r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env,
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        assert int(r.stdout) == os.cpu_count()
+
+
+def test_help_and_argument_errors_do_not_start_jax():
+    # `import quadhybrid` loads its modules on first use: the CLI's --help and its argument
+    # checks answer before JAX is imported (JAX's import alone takes seconds on a small CPU).
+    code = ("import sys\nfrom quadhybrid import cli\ntry:\n    rc = cli.main(sys.argv[1:])\n"
+            "except SystemExit as e:  # argparse's refusal\n    rc = e.code\n"
+            "print('jax' in sys.modules, rc)")
+    for args, rc in ((["--help"], 0), (["simulate", "drop", "--dt", "-1"], 2),
+                     (["simulate", "takeoff", "--hold", "0"], 2),
+                     (["simulate", "drop", "--theta", "nan"], 2)):
+        r = subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True,
+                           text=True, timeout=300)
+        assert r.stdout.split()[-2:] == ["False", str(rc)], (r.stdout, r.stderr)
+
+
 def test_an_output_path_that_cannot_be_a_directory_is_a_clear_error(tmp_path):
     # --out under a regular file: refused before the run (nothing printed as a result),
     # naming the file, exit 2 (not a traceback).
