@@ -256,11 +256,12 @@ def test_the_batched_update_is_each_runs_update(maneuver, dtype):
 def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
     # The engine runs, per step, only the laws some run of the batch is in (integrate.by_law),
     # and, in the flow, only the modes (integrate._by_mode).
-    # The same 8 take-offs beside two different sets of 8 others (another λH and other noise
+    # The same 32 take-offs beside two different sets of 32 others (another λH and other noise
     # keys, so the batch is mixed on other steps and in other laws) must come out bit for bit
     # the same: one compiled program, so only the batch's composition differs. In this process
     # XLA's FMA contraction is on, which would expose a run computed by a different branch.
-    B = 16
+    # (B = 64, the supervisor test's batch: the same compiled program serves both.)
+    B = 64
     base = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(5), i))(jnp.arange(B))
     other = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(6), i))(jnp.arange(B))
     lam_h = jnp.linspace(6.0, 12.0, B)
@@ -271,8 +272,9 @@ def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
                                  sensor=sensor, keys=keys)
 
     a = batch(base, lam_h)
-    mixed_keys = jnp.concatenate([base[:8], other[8:]])
-    b = batch(mixed_keys, jnp.concatenate([lam_h[:8], 12.0 - 0.4 * lam_h[8:]]))
+    h = B // 2
+    mixed_keys = jnp.concatenate([base[:h], other[h:]])
+    b = batch(mixed_keys, jnp.concatenate([lam_h[:h], 12.0 - 0.4 * lam_h[h:]]))
     phase_a, phase_b = np.asarray(a.cstate.phase), np.asarray(b.cstate.phase)
     # The other runs really change the batch's law pattern (steps where the batch is mixed).
     mixed_a = (phase_a.min(axis=0) != phase_a.max(axis=0))
@@ -283,7 +285,7 @@ def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
     mixed_b = (mode_b.min(axis=0) != mode_b.max(axis=0))
     assert mixed_a.any() and (mixed_a != mixed_b).any()
     for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
-        np.testing.assert_array_equal(np.asarray(leaf_a)[:8], np.asarray(leaf_b)[:8])
+        np.testing.assert_array_equal(np.asarray(leaf_a)[:h], np.asarray(leaf_b)[:h])
 
 
 def test_engine_reads_the_documented_noise_stream():

@@ -352,13 +352,23 @@ def test_analyse_transitions_counts_an_overflow_as_spurious_and_marks_it():
 
 # --- Determinism, resume, replay, several processes ------------------------------------------
 
+@pytest.fixture(scope="session")
+def cache_env(cache_env):
+    """conftest's environment with one CPU device (the CLI's default is one per core): every
+    sweep of this file that is not about the device count shares the reference's one-device
+    programs instead of compiling a multi-device one of its own (a compile is most of a
+    sweep's time here). The device-count tests force theirs through XLA_FLAGS, which wins
+    (quadhybrid.devices); the default itself is test_cli's
+    test_the_default_is_one_cpu_device_per_core."""
+    return dict(cache_env, QUADHYBRID_CPU_DEVICES="1")
+
+
 @pytest.fixture(scope="module")
 def reference_sweep(tmp_path_factory, cache_env):
     """The SMALL sweep with chunk 16, one device: the reference dataset."""
     tmp = tmp_path_factory.mktemp("ref")
     out = tmp / "out"
-    env = dict(cache_env, QUADHYBRID_CPU_DEVICES="1")  # the CLI's default is one per core
-    r = cli("sweep", str(write(tmp, SMALL.format(chunk=16))), "--out", str(out), env=env)
+    r = cli("sweep", str(write(tmp, SMALL.format(chunk=16))), "--out", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
     return out, dataset(out), r.stdout
 
@@ -440,7 +450,7 @@ def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sw
     assert any(name.startswith("chunk1-") for name in programs), sorted(programs)
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
-            env=dict(cache_env, QUADHYBRID_CPU_DEVICES="1", JAX_LOG_COMPILES="1"))
+            env=dict(cache_env, JAX_LOG_COMPILES="1"))
     assert r.returncode == 0, r.stderr
     assert r.stderr.count("Finished tracing local for jit") == 1, r.stderr
     assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
@@ -465,7 +475,7 @@ def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, t
             .replace("values = [0.0, 0.8]", "values = [0.0, 0.3]"))
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, text)), "--out", str(out),
-            env=dict(cache_env, QUADHYBRID_CPU_DEVICES="1", JAX_LOG_COMPILES="1"))
+            env=dict(cache_env, JAX_LOG_COMPILES="1"))
     assert r.returncode == 0, r.stderr
     assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
     assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
@@ -508,7 +518,7 @@ def test_same_results_on_one_and_four_devices_landing_float64(tmp_path, cache_en
     # The other maneuver (FF -> contact events), float64 and Gaussian noise (its own draws).
     cfg = write(tmp_path, LANDING_F64)
     sets = []
-    for name, extra in (("one", dict(QUADHYBRID_CPU_DEVICES="1")),
+    for name, extra in (("one", {}),
                         ("four", dict(XLA_FLAGS="--xla_force_host_platform_device_count=4"))):
         out = tmp_path / name
         r = cli("sweep", str(cfg), "--out", str(out), env=dict(cache_env, **extra))
@@ -887,9 +897,8 @@ def test_a_sweep_with_overrides_replays_and_reports_as_swept(reference_sweep, tm
                                                             cache_env):
     # --runs 4 on SMALL (2 noise cells): 8 runs; the same compiled programs as the reference's.
     out = tmp_path / "over"
-    env = dict(cache_env, QUADHYBRID_CPU_DEVICES="1")
     r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
-            "--runs", "4", env=env)
+            "--runs", "4", env=cache_env)
     assert r.returncode == 0, r.stderr
     assert parse_config((out / "config.toml").read_text()).runs == 4
     assert len(dataset(out)["run"]) == 8
@@ -907,9 +916,8 @@ def test_a_sweep_with_overrides_replays_and_reports_as_swept(reference_sweep, tm
 def test_report_refuses_a_sweep_with_chunks_missing(reference_sweep, tmp_path, cache_env):
     # SMALL with chunk 16: 48 runs, 3 chunks; process 0 of 2 runs chunks 0 and 2 only.
     out = tmp_path / "half"
-    env = dict(cache_env, QUADHYBRID_CPU_DEVICES="1")
     r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
-            "--num-processes", "2", "--process-id", "0", env=env)
+            "--num-processes", "2", "--process-id", "0", env=cache_env)
     assert r.returncode == 0, r.stderr
     assert "other chunks are still missing" in r.stdout
     r = cli("report", str(out), env=cache_env)
