@@ -5,7 +5,7 @@ vehicle" (equation numbers in the code refer to it). Everything exported here is
 `jit`/`vmap`-able unless it says otherwise; float64 needs `jax_enable_x64`.
 
 The names below load on first use (PEP 562): `import quadhybrid` does not import JAX, so the
-command line answers `--help` and refuses bad arguments without JAX's start-up (seconds on a
+command line answers `--help` and argparse's refusals without JAX's start-up (seconds on a
 small CPU). `from quadhybrid import simulate` and `quadhybrid.simulate` work as usual.
 """
 

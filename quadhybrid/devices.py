@@ -50,18 +50,24 @@ def configure(n_devices: int | None = None) -> None:
     and the no-FMA flag, unless XLA_FLAGS sets them or JAX's backend is already running (then
     the process keeps what it has).
 
-    Before JAX is imported this imports nothing: the count goes into JAX_NUM_CPU_DEVICES,
-    which JAX reads when it is imported (so the CLI refuses a bad argument without JAX's
-    start-up). With a count in XLA_FLAGS, a JAX_NUM_CPU_DEVICES in the environment is dropped,
-    since JAX would let it win over the XLA flag."""
+    Before JAX is imported this imports nothing: the count goes into the environment's
+    JAX_NUM_CPU_DEVICES, which JAX reads when it is imported (so the CLI's argparse answers,
+    --help and its refusals, come without JAX's start-up); child processes inherit it, as they
+    do XLA_FLAGS. With a count in XLA_FLAGS, JAX's own count is dropped (the environment's, or
+    reset to JAX's default while the backend is not up), since JAX would let it win over the
+    XLA flag."""
     flags = os.environ.get("XLA_FLAGS", "")
     if (platform.machine().lower() in ("x86_64", "amd64")
             and "xla_cpu_max_isa" not in flags and os.environ.get("QUADHYBRID_FMA") != "1"):
         os.environ["XLA_FLAGS"] = (flags + " " + NO_FMA_FLAG).strip()
     jax = sys.modules.get("jax")
     if "xla_force_host_platform_device_count" in flags:
-        if jax is None:
-            os.environ.pop("JAX_NUM_CPU_DEVICES", None)
+        os.environ.pop("JAX_NUM_CPU_DEVICES", None)
+        if jax is not None:
+            try:
+                jax.config.update("jax_num_cpu_devices", -1)  # JAX's default: the XLA flag's
+            except RuntimeError:  # the backend is already up: keep it
+                pass
         return
     n = max(1, n_devices or _env_count("QUADHYBRID_CPU_DEVICES", os.cpu_count() or 1))
     if jax is None:

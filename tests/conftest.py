@@ -49,3 +49,23 @@ def cli_cache_dir(tmp_path_factory):
 def cache_env(cli_cache_dir):
     """Environment for CLI subprocesses: the session's compilation cache."""
     return dict(os.environ, QUADHYBRID_CACHE_DIR=str(cli_cache_dir))
+
+
+# The files that take longest, longest first (worker seconds measured in session 19: 440,
+# 280, 240, 133, 60; each of the others under 15). `--dist loadfile` gives a worker the next
+# file in this order when it is almost done, so with the longest first the workers finish
+# together (xdist's own default orders the files by their number of tests instead, which put
+# test_integrate.py last on one worker while the other idled). Files not named keep their
+# collection order after these; within a file the order is unchanged.
+LONGEST_FIRST = ("test_sweep.py", "test_control.py", "test_integrate.py", "test_cli.py",
+                 "test_claims.py")
+
+
+def pytest_configure(config):
+    if hasattr(config.option, "loadscopereorder"):  # pytest-xdist's: keep the order below
+        config.option.loadscopereorder = False
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # a stable sort

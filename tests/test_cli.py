@@ -89,19 +89,23 @@ def test_a_bad_device_count_in_the_environment_is_a_clear_error(value, tmp_path)
 def test_the_default_is_one_cpu_device_per_core():
     # What the CLI's main() sets up before any command (devices.configure): without
     # QUADHYBRID_CPU_DEVICES or a count in XLA_FLAGS, one CPU device per core, whether JAX is
-    # imported after configure() (its JAX_NUM_CPU_DEVICES) or before (its config). The test
-    # sweeps run on one device (test_sweep's cache_env), so this is where the default is held.
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("QUADHYBRID_CPU_DEVICES", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    # imported after configure() (its JAX_NUM_CPU_DEVICES) or before (its config); the
+    # variable's count on any machine (3); the XLA flag's over a JAX_NUM_CPU_DEVICES of the
+    # environment. test_sweep's sweeps run on one device (its cache_env): the default is held
+    # here.
+    base = {k: v for k, v in os.environ.items()
+            if k not in ("QUADHYBRID_CPU_DEVICES", "XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
     after = ("import sys; from quadhybrid.devices import configure; configure(); "
-             "assert 'jax' not in sys.modules; import jax; print(jax.local_device_count())")
+             "assert 'jax' not in sys.modules; import jax; print(len(jax.devices('cpu')))")
     before = ("import jax; from quadhybrid.devices import configure; configure(); "
-              "print(jax.local_device_count())")
-    for code in (after, before):
-        r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env,
-                           capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stderr
-        assert int(r.stdout) == os.cpu_count()
+              "print(len(jax.devices('cpu')))")
+    flag = dict(XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_NUM_CPU_DEVICES="5")
+    for extra, n in (({}, os.cpu_count()), (dict(QUADHYBRID_CPU_DEVICES="3"), 3), (flag, 2)):
+        for code in (after, before):
+            r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(base, **extra),
+                               capture_output=True, text=True, timeout=300)
+            assert r.returncode == 0, r.stderr
+            assert int(r.stdout) == n, (extra, code)
 
 
 def test_help_and_argument_errors_do_not_start_jax():

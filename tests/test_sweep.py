@@ -354,11 +354,11 @@ def test_analyse_transitions_counts_an_overflow_as_spurious_and_marks_it():
 
 @pytest.fixture(scope="session")
 def cache_env(cache_env):
-    """conftest's environment with one CPU device (the CLI's default is one per core): every
-    sweep of this file that is not about the device count shares the reference's one-device
-    programs instead of compiling a multi-device one of its own (a compile is most of a
-    sweep's time here). The device-count tests force theirs through XLA_FLAGS, which wins
-    (quadhybrid.devices); the default itself is test_cli's
+    """conftest's environment with one CPU device (the CLI's default is one per core): the
+    sweeps of this file that are not about the device count run on one device, and those of
+    SMALL's static config share the reference's program instead of compiling a multi-device
+    one (a compile is most of a sweep's time here). The device-count tests force theirs
+    through XLA_FLAGS, which wins (quadhybrid.devices); the default itself is test_cli's
     test_the_default_is_one_cpu_device_per_core."""
     return dict(cache_env, QUADHYBRID_CPU_DEVICES="1")
 
@@ -426,7 +426,16 @@ def test_same_results_for_another_chunk_size_on_four_devices(reference_sweep, tm
     assert len(os.listdir(out / "parts")) == 1
     meta = pq.read_schema(out / "parts" / "part-000000.parquet").metadata
     assert meta[b"quadhybrid_devices"] == b"4"  # the part records the count that computed it
-    assert_same(dataset(out), ref)
+    d = dataset(out)
+    assert_same(d, ref)
+    # A replay on another device count (cli._cmd_replay: any count gives the same bits with
+    # FMA contraction off on both sides): this four-device sweep's largest tube error in x,
+    # re-simulated on one device (cache_env), bit for bit. Its own compile (one device,
+    # chunk 48); the other replays here run on the sweep's count.
+    k = int(np.nanargmax(np.asarray(d["err_x"], float)))
+    r = cli("replay", str(out), "--run", str(k), env=cache_env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "identical to the stored ones" in r.stdout
 
 
 def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sweep, tmp_path,
@@ -967,8 +976,8 @@ def test_shipped_sweeps_are_valid(path):
 
 
 def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
-    # SMALL's static config (the same compiled program as the other default-device sweeps
-    # here: a cache hit), its axes replaced by four noise levels, 24 runs each.
+    # SMALL's static config (the reference's compiled program, one device: a cache hit), its
+    # axes replaced by four noise levels, 24 runs each.
     head = SMALL.format(chunk=16).split("[uncertainty]")[0]
     text = head + '[uncertainty]\nnoise_uniform = { values = [0.0, 0.9, 3.0, 6.0] }\n'
     assert (parse_config(text).static_key()
