@@ -411,27 +411,24 @@ def test_a_chunk_program_traces_the_trigonometry_chosen_when_it_was_made():
     assert " sin " in text and " cos " in text
 
 
-def test_same_results_for_another_chunk_size_on_four_devices(reference_sweep, tmp_path,
-                                                              cache_env):
-    # Both invariances in one compile: chunk 48 (one chunk of 48 runs) on four forced
-    # devices (12 runs each) against the reference's chunk 16 on one device; every column,
-    # bit for bit (the CLI compiles without FMA contraction: quadhybrid.devices). Another
-    # device count with the other maneuver: test_same_results_on_one_and_four_devices_...
+def test_same_results_and_replays_on_four_devices(reference_sweep, tmp_path, cache_env):
+    # The reference's config (chunk 16) on four forced devices (4 runs each) against the
+    # reference on one device: every column, bit for bit (the CLI compiles without FMA
+    # contraction: quadhybrid.devices). Then a replay across device counts (cli._cmd_replay:
+    # any count gives the same bits): this sweep's largest tube error in x re-simulated on
+    # one device, through the reference's program (no compile of its own). Chunk sizes 16/48
+    # with 1/4 devices, on the other maneuver: test_same_results_on_one_and_four_devices_...
     _, ref, _ = reference_sweep
     env = dict(cache_env, XLA_FLAGS="--xla_force_host_platform_device_count=4")
     out = tmp_path / "out"
-    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=48))), "--out", str(out), env=env)
+    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out), env=env)
     assert r.returncode == 0, r.stderr
     assert len(json.loads((out / "manifest.json").read_text())["versions"]["devices"]) == 4
-    assert len(os.listdir(out / "parts")) == 1
+    assert len(os.listdir(out / "parts")) == 3
     meta = pq.read_schema(out / "parts" / "part-000000.parquet").metadata
     assert meta[b"quadhybrid_devices"] == b"4"  # the part records the count that computed it
     d = dataset(out)
     assert_same(d, ref)
-    # A replay on another device count (cli._cmd_replay: any count gives the same bits with
-    # FMA contraction off on both sides): this four-device sweep's largest tube error in x,
-    # re-simulated on one device (cache_env), bit for bit. Its own compile (one device,
-    # chunk 48); the other replays here run on the sweep's count.
     k = int(np.nanargmax(np.asarray(d["err_x"], float)))
     r = cli("replay", str(out), "--run", str(k), env=cache_env)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -524,14 +521,18 @@ noise_bias = 0.1
 
 
 def test_same_results_on_one_and_four_devices_landing_float64(tmp_path, cache_env):
-    # The other maneuver (FF -> contact events), float64 and Gaussian noise (its own draws).
-    cfg = write(tmp_path, LANDING_F64)
+    # The other maneuver (FF -> contact events), float64 and Gaussian noise (its own draws);
+    # both invariances in these two compiles: chunk 16 (three chunks) on one device, chunk 48
+    # (one chunk, 12 runs a device) on four forced devices.
     sets = []
-    for name, extra in (("one", {}),
-                        ("four", dict(XLA_FLAGS="--xla_force_host_platform_device_count=4"))):
+    for name, chunk, extra in (
+            ("one", 16, {}),
+            ("four", 48, dict(XLA_FLAGS="--xla_force_host_platform_device_count=4"))):
+        cfg = write(tmp_path, LANDING_F64.replace("chunk = 16", f"chunk = {chunk}"), f"{name}.toml")
         out = tmp_path / name
         r = cli("sweep", str(cfg), "--out", str(out), env=dict(cache_env, **extra))
         assert r.returncode == 0, r.stderr
+        assert len(os.listdir(out / "parts")) == 48 // chunk
         sets.append(dataset(out))
     assert len(sets[0]["run"]) == 48 and set(sets[0]["mode_sequence"]) <= {"FF>LL", "FF>TL>LL"}
     assert_same(sets[0], sets[1])
