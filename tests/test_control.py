@@ -31,8 +31,19 @@ XI_HOVER = jnp.asarray([0.0, 0.0, 1.5, 0, 0, 0])
 TUBE = {"x": 0.15, "z": 0.05, "theta": 0.15}
 
 
+#: The batch of the batched take-off tests below; `takeoff` runs its one run in such a batch.
+B_TO = 64
+
+
 def takeoff(params=P, sensor=NoisySensor(), ctrl=C.Takeoff(), **kw):
-    return qh.simulate(params, qh.LL, XI_LANDED, ctrl, T_TO, DT, sensor=sensor, **kw)
+    """One take-off: run 0 of B_TO copies, with the key `qh.simulate` gives a single run
+    (fold_in(key(0), 0)), so that it is the batched tests' compiled program (B_TO runs, one
+    compile for all of them; a run does not depend on its batch-mates:
+    test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates)."""
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(B_TO))
+    tr = qh.simulate_batch(params, qh.LL, XI_LANDED, ctrl, T_TO, DT, sensor=sensor, keys=keys,
+                           **kw)
+    return jax.tree_util.tree_map(lambda a: a[0], tr)
 
 
 def transitions(tr):
@@ -126,7 +137,7 @@ def test_inversions_exact_on_nominal_plant():
 
 def test_supervisor_bounded_noise_never_tl_in_ff_and_switches_once():
     # 64 noise draws with |n| <= σ1 = 0.9 < σ2 = 1.0 in one batched run.
-    B = 64
+    B = B_TO
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(7), i))(jnp.arange(B))
     sensor = NoisySensor(uniform=0.9)
     tr = qh.simulate_batch(P, qh.LL, XI_LANDED, C.Takeoff(), T_TO, DT, sensor=sensor, keys=keys)
@@ -260,8 +271,8 @@ def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
     # keys, so the batch is mixed on other steps and in other laws) must come out bit for bit
     # the same: one compiled program, so only the batch's composition differs. In this process
     # XLA's FMA contraction is on, which would expose a run computed by a different branch.
-    # (B = 64, the supervisor test's batch: the same compiled program serves both.)
-    B = 64
+    # (B_TO runs: the compiled program of the other take-off tests.)
+    B = B_TO
     base = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(5), i))(jnp.arange(B))
     other = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(6), i))(jnp.arange(B))
     lam_h = jnp.linspace(6.0, 12.0, B)
