@@ -51,12 +51,12 @@ def cache_env(cli_cache_dir):
     return dict(os.environ, QUADHYBRID_CACHE_DIR=str(cli_cache_dir))
 
 
-# The files that take longest, longest first (worker seconds measured in session 19: 440,
-# 280, 240, 133, 60; each of the others under 15). `--dist loadfile` gives a worker the next
-# file in this order when it is almost done, so with the longest first the workers finish
-# together (xdist's own default orders the files by their number of tests instead, which put
-# test_integrate.py last on one worker while the other idled). Files not named keep their
-# collection order after these; within a file the order is unchanged.
+# The files that take longest, longest first (worker seconds in a full run of session 19:
+# 623, 274, 269, 158, 66; each of the others under 15). `--dist loadfile` gives a worker the
+# next file in this order when it is almost done, so the longest start first and the two
+# workers finish together (measured: 707 and 708 worker seconds); xdist's own default orders
+# the files by their number of tests instead. Files not named keep their collection order
+# after these; within a file the order is unchanged.
 LONGEST_FIRST = ("test_sweep.py", "test_control.py", "test_integrate.py", "test_cli.py",
                  "test_claims.py")
 
