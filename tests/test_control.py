@@ -35,12 +35,18 @@ TUBE = {"x": 0.15, "z": 0.05, "theta": 0.15}
 B_TO = 64
 
 
+def batch_keys(seed, n=B_TO):
+    """Run i's key fold_in(key(seed), i), i < n: the keys simulate_batch gives by default
+    (seed 0)."""
+    return jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(jnp.arange(n))
+
+
 def takeoff(params=P, sensor=NoisySensor(), ctrl=C.Takeoff(), **kw):
     """One take-off: run 0 of B_TO copies, with the key `qh.simulate` gives a single run
     (fold_in(key(0), 0)), so that it is the batched tests' compiled program (B_TO runs, one
     compile for all of them; a run does not depend on its batch-mates:
     test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates)."""
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(B_TO))
+    keys = batch_keys(0)
     tr = qh.simulate_batch(params, qh.LL, XI_LANDED, ctrl, T_TO, DT, sensor=sensor, keys=keys,
                            **kw)
     return jax.tree_util.tree_map(lambda a: a[0], tr)
@@ -138,7 +144,7 @@ def test_inversions_exact_on_nominal_plant():
 def test_supervisor_bounded_noise_never_tl_in_ff_and_switches_once():
     # 64 noise draws with |n| <= σ1 = 0.9 < σ2 = 1.0 in one batched run.
     B = B_TO
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(7), i))(jnp.arange(B))
+    keys = batch_keys(7, B)
     sensor = NoisySensor(uniform=0.9)
     tr = qh.simulate_batch(P, qh.LL, XI_LANDED, C.Takeoff(), T_TO, DT, sensor=sensor, keys=keys)
     mode = np.asarray(tr.mode)
@@ -273,8 +279,7 @@ def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
     # XLA's FMA contraction is on, which would expose a run computed by a different branch.
     # (B_TO runs: the compiled program of the other take-off tests.)
     B = B_TO
-    base = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(5), i))(jnp.arange(B))
-    other = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(6), i))(jnp.arange(B))
+    base, other = batch_keys(5, B), batch_keys(6, B)
     lam_h = jnp.linspace(6.0, 12.0, B)
     sensor = NoisySensor(uniform=0.5)
 
@@ -340,7 +345,7 @@ def test_batched_draws_are_the_per_run_draws(gaussian):
                           gaussian=jnp.asarray(gaussian, dtype),
                           bias=jnp.asarray([0.1, 0.0, -0.2], dtype),
                           contact_tol=jnp.full((3,), 1e-3, dtype))
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(5), i))(jnp.arange(3))
+    keys = batch_keys(5, 3)
     batched = np.asarray(jax.jit(lambda s, k: s.draw_batch(k, dtype, 64))(sensors, keys))
     alone = np.asarray(jax.jit(jax.vmap(lambda s, k: s.draw(k, dtype, 64)))(sensors, keys))
     np.testing.assert_array_equal(batched, alone)
