@@ -219,10 +219,11 @@ def test_one_law_alone_equals_the_selected_output(maneuver, dtype):
             return ctrl.output(tt, md, m, c, p, **kw), ctrl.reference(tt, c, xx, p, **kw)
         return jax.jit(jax.vmap(one))
 
+    selected = both(None)  # one compiled program for every phase
     for k, ph in enumerate(phases):
         c = cs._replace(phase=jnp.full((B,), ph, jnp.int32))
         assert int(ctrl.law(jax.tree_util.tree_map(lambda a: a[0], c))) == k
-        full, alone = both(None)(t, mode, meas, c, x), both(k)(t, mode, meas, c, x)
+        full, alone = selected(t, mode, meas, c, x), both(k)(t, mode, meas, c, x)
         tol = 256 * float(jnp.finfo(dtype).eps)
         for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(alone)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=tol, atol=tol)
@@ -249,11 +250,12 @@ def test_the_batched_update_is_each_runs_update(maneuver, dtype):
     pb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)), p)
     f_z = jnp.asarray(rng.uniform(-3, 1, size=B), dtype)  # around −σ2 = −1 N
     none = -5.0 if maneuver == "takeoff" else 5.0  # no latch; θ_off < θ < θ_on: no switch
+    batch_update = jax.jit(lambda c, *a: c.update_batch(t, *a))  # compiled once, called twice
+    run_update = jax.jit(jax.vmap(lambda md, m, s, q: ctrl.update(t, md, m, s, q)))
     for fz, xx in ((f_z, x), (jnp.full((B,), none, dtype), x.at[:, 4].set(0.15))):
         meas = qh.Measurement(x_com=xx, f_z=fz)
-        got = jax.jit(lambda c, *a: c.update_batch(t, *a))(batched, mode, meas, cs, pb)
-        want = jax.jit(jax.vmap(lambda md, m, s, q: ctrl.update(t, md, m, s, q)))(mode, meas,
-                                                                                    cs, pb)
+        got = batch_update(batched, mode, meas, cs, pb)
+        want = run_update(mode, meas, cs, pb)
         switched = np.asarray(got.switches != cs.switches)
         for f in got._fields:
             a, b = np.asarray(getattr(got, f)), np.asarray(getattr(want, f))

@@ -155,14 +155,15 @@ def test_vmap_equals_loop_and_batch_equals_loop():
 
 
 def test_jit_equals_eager():
-    args = dict(t_final=0.01, z0=Z_LANDED + 2e-4, vx0=0.5)  # touches down within 10 steps
-    a = _drop(**args)
-    b = _drop(jit=False, **args)
-    assert int(a.transitions.count) == int(b.transitions.count) == 1
+    args = dict(z0=Z_LANDED + 2e-4, vx0=0.5)  # touches down within 10 steps
+    a = _drop(**args)  # jit: the shared program's T (its first 10 steps are compared)
+    b = _drop(jit=False, t_final=0.01, **args)  # eager: 10 steps
+    assert int(b.transitions.count) == 1 and int(a.transitions.count) >= 1
+    assert float(a.transitions.t[0]) == pytest.approx(float(b.transitions.t[0]), abs=1e-13)
     # Eager runs op by op, jit fuses: XLA may contract a·b + c into an FMA in one and not the
     # other, a last-bit difference per operation. 10 RK4 steps (plus the event) are a few
     # hundred roundings of values |ξ| <= 2.1, each <= 2.2e-16 · 2.1: well under 1e-13.
-    np.testing.assert_allclose(a.xi, b.xi, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(a.xi[:len(b.xi)], b.xi, rtol=0, atol=1e-13)
 
 
 def test_float32_agrees_with_float64(drop64):
@@ -199,18 +200,20 @@ def _transitions(tr):
 def test_priority_from_ll_ff_before_tl():
     # F1 = F2 > m g / 2: F_Z > 0 and F_τ = ℓ_g F_Z > 0 hold together; FF wins (MODEL_NOTES).
     xi0 = jnp.asarray([0.0, 0.0, Z_LANDED, 0, 0, 0])
-    tr = qh.simulate(P, qh.LL, xi0, qh.constant_input(5.5, 5.5), 0.05, DT)
+    tr = qh.simulate(P, qh.LL, xi0, qh.constant_input(5.5, 5.5), T, DT)
     assert _transitions(tr) == [(qh.LL, qh.FF)]
     assert float(tr.transitions.t[0]) == 0.0
 
 
 def test_tilt_with_f1_above_f2():
-    # F1 > F2 with F_Z < 0 and F_τ > 0: LL -> TL, and it stays in TL (F_Z only falls with θ).
-    # (Going on to FF needs rising thrust: the closed loop's take-off, tested in test_control.)
+    # F1 > F2 with F_Z < 0 and F_τ > 0: LL -> TL, and it stays in TL (F_Z only falls with θ)
+    # until it tips over at θ_max, never lifting off. (Going on to FF needs rising thrust: the
+    # closed loop's take-off, tested in test_control.)
     xi0 = jnp.asarray([0.0, 0.0, Z_LANDED, 0, 0, 0])
-    tr = qh.simulate(P, qh.LL, xi0, qh.constant_input(6.0, 3.0), 0.05, DT)
+    tr = qh.simulate(P, qh.LL, xi0, qh.constant_input(6.0, 3.0), T, DT)
     assert _transitions(tr) == [(qh.LL, qh.TL)]
     assert int(tr.mode[-1]) == qh.TL and float(tr.xi[-1, 4]) > 0
+    assert int(tr.status) == qh.Status.OVERTURNED
 
 
 def test_level_tolerance_decides_ll_or_tl():
@@ -271,7 +274,7 @@ def test_touch_and_go_is_an_impact_then_lift_off():
     # Falling at 2 m/s with thrust above the weight: at the ground F_Z >= 0, but the ground is
     # not passed through: FF -> LL (impact) and LL -> FF at once (MODEL_NOTES).
     xi0 = jnp.asarray([0.0, 0.0, Z_LANDED + 0.02, -2.0, 0.0, 0.0])
-    tr = qh.simulate(P, qh.FF, xi0, qh.constant_input(5.5, 5.5), 0.05, DT)
+    tr = qh.simulate(P, qh.FF, xi0, qh.constant_input(5.5, 5.5), T, DT)
     assert _transitions(tr)[:2] == [(qh.FF, qh.LL), (qh.LL, qh.FF)]
     t = np.asarray(tr.transitions.t[:2])
     assert t[0] == t[1]
@@ -296,7 +299,7 @@ def test_jump_cap_on_endless_chain():
     diff = (M * G * ELL * math.cos(GAM) - f_sum * float(V.l_g)) / float(V.r) + 1e-6
     xi0 = jnp.asarray([0.0, -2.0, Z_LANDED, 0, 0, 0])
     tr = qh.simulate(P, qh.LL, xi0, qh.constant_input((f_sum + diff) / 2, (f_sum - diff) / 2),
-                     0.05, DT)
+                     T, DT)
     assert int(tr.status) == qh.Status.JUMP_CAP
     assert float(tr.t_stop) == 0.0
 

@@ -939,31 +939,37 @@ def test_report_refuses_a_sweep_with_chunks_missing(reference_sweep, tmp_path, c
 # --- Physics sanity across a sweep ------------------------------------------------------------
 
 def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
-    text = """
-    [sweep]
-    maneuver = "takeoff"
-    runs = 16
-    chunk = 16
-    precision = "float64"
-    t_final = 1.6
-    dt = 0.002
-    worst = 0
+    # SMALL's static config (the reference's compiled program: a cache hit), its axes replaced
+    # by the controller's own model (λx = λx0, λz = λz0, λH = λH0, no noise, β sampled) and,
+    # in a second cell, a drag 10 % off (λx = 0.55): the check is not vacuous.
+    head = SMALL.format(chunk=16).split("[uncertainty]")[0].replace("runs = 24", "runs = 8")
+    text = head + textwrap.dedent("""
     [uncertainty]
-    lam_x = 0.5
+    lam_x = { values = [0.5, 0.55] }
     lam_z = 0.5
     lam_h = 8.0
     beta = { dist = "uniform", low = 0.95, high = 1.02 }
-    """
+    """)
+    assert (parse_config(text).static_key()
+            == parse_config(SMALL.format(chunk=16)).static_key())
     s, d = run_sweep_text(tmp_path, cache_env, text)
-    assert s["overall"]["violation"]["k"] == 0 and s["overall"]["spurious"]["k"] == 0
-    # Zero failures in 16: the reported upper bound is 1 − 0.025^(1/16).
-    assert s["overall"]["violation"]["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 16))
+    nominal = s["cell_results"][0]
+    assert nominal["violation"]["k"] == 0 and nominal["spurious"]["k"] == 0
+    # Zero failures in 8: the reported upper bound is 1 − 0.025^(1/8).
+    assert nominal["violation"]["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 8))
     # The inversion is exact on the nominal plant: the tube errors of x, z and θ are the
-    # integrator's, whatever β is. At dt = 1 ms they are < 1e-9
-    # (test_control.test_inversions_exact_on_nominal_plant); RK4's O(dt⁴) error is 16× that
-    # at this dt = 2 ms: 1.6e-8 (a wrong inversion or drag model errs by mm or more).
+    # integrator's, whatever β is. RK4's own is < 1.6e-8 at this dt = 2 ms (16× the < 1e-9
+    # of test_control.test_inversions_exact_on_nominal_plant at 1 ms); float32 adds rounding:
+    # values |ξ| < 2, so a step's update rounds by ≤ 2 · 2^-24 = 1.2e-7, and h times its
+    # rate's rounding (a few hundred operations) adds about as much: 2.4e-7 a step, 2.4e-4
+    # over the 1000 steps if the loop damped none of it (it does: a few 1e-6 are seen). A
+    # drag 10 % off errs by about a centimetre (x) and a hundredth of a radian (θ), 40× that
+    # bound; z does not see λx.
+    cell = np.asarray(d["cell"])
     for col in ("err_x", "err_z", "err_theta"):
-        assert np.nanmax(np.asarray(d[col], float)) < 1.6e-8, col
+        assert np.max(np.asarray(d[col], float)[cell == 0]) < 2.4e-4, col
+    for col in ("err_x", "err_theta"):
+        assert np.min(np.asarray(d[col], float)[cell == 1]) > 1e-3, col
 
 
 @pytest.mark.parametrize("path", sorted(
