@@ -119,7 +119,7 @@ def test_touchdown_time_and_final_state_gradients_match_finite_differences():
 
     theta = jnp.asarray([1.0, 1.0])
     jac = np.asarray(jax.jit(jax.jacrev(outputs))(theta))  # reverse mode: rows are jax.grad's
-    f = jax.jit(outputs)
+    f = outputs  # not under a jit of its own: each call runs drop64's compiled program
     h = 1e-5
     for i in range(2):
         d = jnp.zeros(2).at[i].set(h)
