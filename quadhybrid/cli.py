@@ -35,8 +35,10 @@ def _compile_cache() -> None:
     JAX loads what it finds there as code.
 
     Its `programs/` subdirectory keeps the sweep programs themselves, traced and lowered
-    (`program_cache`): a hit there skips tracing as well, about half of a cached sweep's
-    start-up. With JAX_COMPILATION_CACHE_DIR set, no program is kept (each run traces)."""
+    (`program_cache`): the chunk's and the single-run program of the report's worst-run
+    plots and `replay --plot` (sweep.run_curves). A hit there skips tracing as well, about
+    half of a cached sweep's start-up. With JAX_COMPILATION_CACHE_DIR set, no program is
+    kept (each run traces)."""
     import os
 
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
@@ -427,20 +429,15 @@ def _cmd_replay(args) -> int:
     _check_plot(args.plot, args.force)
     _setup_jax(cfg.precision)
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    import quadhybrid as qh
-    from . import control as C
-    from .sweep import build_run_inputs, qmc_table, sweep_chunk_fn
+    from .sweep import run_curves, sweep_chunk_fn
 
     if not 0 <= args.run < cfg.total_runs:
         raise UsageError(f"--run {args.run} is not a run of this sweep (0..{cfg.total_runs - 1})")
     stored = runner.read_run(args.dir, cfg, args.run)
     if stored is None:
         raise UsageError(f"--run {args.run}: its chunk has not been run yet")
-    qt = qmc_table(cfg)
-    dtype = np.float64 if cfg.precision == "float64" else np.float32
     # The sweep's own program, the same chunk width, filled with copies of run K. Any device
     # count gives the same bits when FMA contraction is off on both sides (quadhybrid.devices).
     import json
@@ -474,17 +471,12 @@ def _cmd_replay(args) -> int:
         return 1
     print("replayed metrics identical to the stored ones (bit for bit)")
     if args.plot:
-        u_run = None if qt is None else jnp.asarray(qt[args.run % cfg.runs].astype(dtype))
-        params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(
-            cfg, jnp.asarray(args.run, jnp.int32), u_run)
         print("drawing the run: a single-run simulation (its curves may differ from the "
               "batched metrics in the last bits)")
-        traj = qh.simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,
-                           key=key, dxi0=dxi0, hold=cfg.hold, zoh=cfg.hold > 1)
-        _, x_ref, u_ref = C.tracking_errors(ctrl, traj, params)
+        c = run_curves(cfg, args.run)
         from .plots import plot_fig2
 
-        plot_fig2(traj, x_ref, u_ref, args.plot, title=f"run {args.run}")
+        plot_fig2(c, c.x_ref, c.u_ref, args.plot, title=f"run {args.run}")
         print(f"figure written to {args.plot}")
     return 0
 

@@ -93,11 +93,15 @@ def atomic_bytes(path: str, data: bytes, exclusive: bool = False) -> bool:
 
 
 def phase_switches(traj):
-    """[(t, from_phase, to_phase)] of a single run's controller; [] for a controller without
-    a `phase` field (open loop)."""
-    if not hasattr(traj.cstate, "phase"):
+    """[(t, from_phase, to_phase)] of a single run's controller (a `Trajectory`'s
+    cstate.phase, or the `phase` of a `sweep.RunCurves`); [] for a controller without a
+    `phase` field (open loop)."""
+    ph = getattr(traj, "phase", None)
+    if ph is None:
+        ph = getattr(traj.cstate, "phase", None)
+    if ph is None:
         return []
-    ph = np.asarray(traj.cstate.phase)
+    ph = np.asarray(ph)
     t = np.asarray(traj.t)
     return [(float(t[i]), int(ph[i - 1]), int(ph[i])) for i in range(1, len(ph))
             if ph[i] != ph[i - 1]]

@@ -9,7 +9,8 @@ deserializes it (milliseconds) and calls it, and the call's compile is then read
 cache.
 
 The digest covers everything the traced program depends on besides its caller's `key` (the
-sweep's static config and device count: `sweep.sweep_chunk_fn`): the argument shapes and
+sweep's static config and device count: `sweep.sweep_chunk_fn`; the static config of a
+sweep's single-run program: `sweep.run_curves`): the argument shapes and
 dtypes, the source of every module of this package (read when the package is imported; a
 program traced after the files changed on disk is not stored), the
 JAX, jaxlib and numpy versions, the backend and `trace_settings()`: the settings that change

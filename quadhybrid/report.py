@@ -250,23 +250,14 @@ def _figures(cfg, table, out_dir) -> list[str]:
 
 def _worst_run_plots(cfg: SweepConfig, out_dir: str, runs) -> list[str]:
     """Tube plots of the given runs, re-simulated one by one with their trajectory kept."""
-    import jax.numpy as jnp
-
-    from .control import tracking_errors
-    from .integrate import simulate
     from .plots import plot_tube
-    from .sweep import build_run_inputs, qmc_table
+    from .sweep import run_curves
 
-    qt = qmc_table(cfg)
     names = []
     for k in runs:
-        u = None if qt is None else jnp.asarray(qt[k % cfg.runs])
-        params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(cfg, jnp.asarray(k), u)
-        traj = simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor, key=key,
-                        dxi0=dxi0, hold=cfg.hold, zoh=cfg.hold > 1)
-        err, _, _ = tracking_errors(ctrl, traj, params)
+        c = run_curves(cfg, k)
         name = f"worst_run_{k}.png"
-        plot_tube(traj, err, cfg.tube, os.path.join(out_dir, name), title=f"run {k}")
+        plot_tube(c, c.err, cfg.tube, os.path.join(out_dir, name), title=f"run {k}")
         names.append(name)
     return names
 

@@ -11,7 +11,8 @@ The CLI runs its chunks through `sweep_chunk_fn`: the runs' uncertain values are
 small program of their own (`make_sampler`) and enter the simulation program as inputs
 (`make_chunk_fn(..., given=True)`), which then depends on the static config alone; that
 program runs as a `jax.export.Exported`, which `program_cache` may keep on disk, so that a
-later process neither traces nor compiles it.
+later process neither traces nor compiles it. `run_curves` re-simulates one run of a sweep
+with its trajectory kept (the report's worst-run plots, `replay --plot`) the same way.
 
 Runs are laid out cell-major: run i belongs to grid cell i // runs and is the (i % runs)-th
 Monte-Carlo sample of that cell.
@@ -30,15 +31,15 @@ from jax.scipy.special import ndtr, ndtri
 
 from .config import AXES, SweepConfig
 from .control import (ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff,
-                      TakeoffDesign, TLGains)
-from .integrate import RunState, SimConfig, Status, _run, by_law
+                      TakeoffDesign, TLGains, tracking_errors)
+from .integrate import RunState, SimConfig, Status, Transitions, _run, by_law, simulate
 from . import program_cache, trig
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
 from .signals import NoisySensor
 
 __all__ = ["Metrics", "make_chunk_fn", "sweep_chunk_fn", "make_sampler", "sample_parameters",
-           "build_run_inputs", "qmc_table",
+           "build_run_inputs", "qmc_table", "run_curves", "RunCurves",
            "intended_sequences", "analyse_transitions", "METRIC_COLUMNS"]
 
 
@@ -297,11 +298,75 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     return run, sim
 
 
-#: (static key, devices, trace settings) -> the exported chunk program's jitted call
+class RunCurves(NamedTuple):
+    """Run k of a sweep re-simulated with its trajectory kept (host arrays, n_steps + 1 rows,
+    t = j dt): what the replay's and the report's figures draw (`plots` reads t, x_com, u,
+    transitions and the controller's phase, as of a `Trajectory`).
+
+    t (n+1,) [s]; mode (n+1,) int; phase (n+1,) int, the controller's; x_com (n+1, 6) centre
+    of mass (x, ẋ, z, ż, θ, θ̇); u (n+1, 2) rotor forces [N]; transitions (`Transitions`); err,
+    x_ref (n+1, 6) and u_ref (n+1, 2): `control.tracking_errors` of the run.
+    """
+
+    t: np.ndarray
+    mode: np.ndarray
+    phase: np.ndarray
+    x_com: np.ndarray
+    u: np.ndarray
+    transitions: Transitions
+    err: np.ndarray
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+
+
+def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
+    """Sweep run k's curves (`RunCurves`): its uncertain values sampled as the sweep samples
+    them (`make_sampler`), then one run simulated with its trajectory kept. Like the chunk
+    program, the simulation program takes the sampled values as inputs and depends on the
+    static config alone; it runs through the same exported path (`_exported_call`), so a
+    process that finds it in `program_cache`'s store does not trace it (the report's
+    worst-run figures and `replay --plot` both come here). A single run's program, not the
+    chunk's: its curves may differ from the sweep's batched metrics in the last bits."""
+    dtype = _dtype(cfg)
+    table = qmc_table(cfg)
+    i = jnp.asarray([k], jnp.int32)
+    u = np.zeros((1, 0)) if table is None else table[[k % cfg.runs]]
+    s = {a: v[0] for a, v in make_sampler(cfg)(i, jnp.asarray(u, dtype)).items()}
+    static = cfg.static_key()
+    key = (static, "curves", program_cache.trace_settings())
+    if key not in _CALLS:
+        _CALLS[key] = _exported_call(_make_curves_fn(cfg), (i[0], s), 1, static, "curves")
+    c = jax.device_get(_CALLS[key](i[0], s))
+    return RunCurves(t=c["t"], mode=c["mode"], phase=c["phase"], x_com=c["x_com"], u=c["u"],
+                     transitions=Transitions(t=c["tr_t"], q_from=c["tr_from"],
+                                             q_to=c["tr_to"], count=c["tr_count"]),
+                     err=c["err"], x_ref=c["x_ref"], u_ref=c["u_ref"])
+
+
+def _make_curves_fn(cfg: SweepConfig):
+    lib = trig.using_library()  # as in _make_chunk_fn
+
+    def curves(index, sampled):
+        with trig.library(lib):
+            params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(
+                cfg, index, sampled=sampled)
+            traj = simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,
+                            key=key, dxi0=dxi0, hold=cfg.hold, zoh=cfg.hold > 1)
+            err, x_ref, u_ref = tracking_errors(ctrl, traj, params)
+        tr = traj.transitions
+        return dict(t=traj.t, mode=traj.mode, phase=traj.cstate.phase, x_com=traj.x_com,
+                    u=traj.u, tr_t=tr.t,
+                    tr_from=tr.q_from, tr_to=tr.q_to, tr_count=tr.count, err=err,
+                    x_ref=x_ref, u_ref=u_ref)
+
+    return jax.jit(curves)
+
+
+#: (static key, devices or "curves", trace settings) -> an exported program's jitted call
 _CALLS: dict = {}
 
 
-def _exported_call(prog, args, n_devices: int, static_key: str):
+def _exported_call(prog, args, n_devices: int, static_key: str, name: str | None = None):
     """`prog` run through `jax.export`: exported (or read back from `program_cache`'s store,
     untraced), then called under `jit`, lowered and compiled here (a stored program that
     fails to, a damaged module say, is replaced by a fresh trace; the first call reuses the
@@ -311,7 +376,7 @@ def _exported_call(prog, args, n_devices: int, static_key: str):
     test_sweep gave the same Parquet bytes through `prog` itself, on one and two devices,
     when this path came in (parts now also record their device count in their metadata, so
     across device counts it is their columns that are the same)."""
-    name = f"chunk{n_devices}"
+    name = name or f"chunk{n_devices}"
     exp, stored = program_cache.exported(prog, args, name, static_key)
     call = _call_exported(exp, n_devices)
     if stored:

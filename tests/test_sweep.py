@@ -363,12 +363,17 @@ def cache_env(cache_env):
     return dict(cache_env, QUADHYBRID_CPU_DEVICES="1")
 
 
+# The reference: SMALL with chunk 16 and the tube plot of its worst run (its report's
+# single-run program, which `replay --plot` then reads back: sweep.run_curves).
+REFERENCE = SMALL.format(chunk=16).replace("worst = 0", "worst = 1")
+
+
 @pytest.fixture(scope="module")
 def reference_sweep(tmp_path_factory, cache_env):
-    """The SMALL sweep with chunk 16, one device: the reference dataset."""
+    """The REFERENCE sweep, one device: the reference dataset."""
     tmp = tmp_path_factory.mktemp("ref")
     out = tmp / "out"
-    r = cli("sweep", str(write(tmp, SMALL.format(chunk=16))), "--out", str(out), env=cache_env)
+    r = cli("sweep", str(write(tmp, REFERENCE)), "--out", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
     return out, dataset(out), r.stdout
 
@@ -393,6 +398,15 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
     assert sorted(data["run"]) == list(range(48))
     assert set(data["cell"]) == {0, 1}
     assert all(s == "LL>TL>FF" for s in data["mode_sequence"])
+    # worst = 1: the run whose largest tube error, each over its tube's half-width, is the
+    # sweep's largest is the report's worst, and its tube plot is drawn.
+    cfg = parse_config(REFERENCE)
+    norm = np.max([np.asarray(data[c], float) / w for c, w in
+                   zip(("err_x", "err_z", "err_theta"), cfg.tube)], axis=0)
+    k = int(data["run"][int(np.argmax(norm))])
+    assert json.loads((out / "summary.json").read_text())["worst_runs_by_tube_error"] == [k]
+    assert (out / f"worst_run_{k}.png").stat().st_size > 10_000
+    assert f"worst_run_{k}.png" in (out / "report.md").read_text()
 
 
 def test_a_chunk_program_traces_the_trigonometry_chosen_when_it_was_made():
@@ -437,13 +451,14 @@ def test_same_results_and_replays_on_four_devices(reference_sweep, tmp_path, cac
 
 def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sweep, tmp_path,
                                                                     cache_env, cli_cache_dir):
-    # The reference sweep compiled its program into the CLI's cache (QUADHYBRID_CACHE_DIR)
-    # and kept the traced program in its programs/ (program_cache); the same config again
-    # must read both back: the traced program, so that only the ms-long wrapper that calls
-    # it is traced (JAX logs each trace when it logs compiles: a run that traces the engine
-    # logs `local` twice, the engine's then the wrapper's), and the compiled one (JAX logs
-    # the hit); it must write no new sweep-program entry (the small sampling program's is
-    # written only when its compile took over the cache's 1 s threshold, which on a busy
+    # The reference sweep compiled its programs into the CLI's cache (QUADHYBRID_CACHE_DIR)
+    # and kept the traced programs in its programs/ (program_cache): the chunk's and its
+    # worst run's (sweep.run_curves). The same config again must read both kinds back: the
+    # traced programs, so that only the ms-long wrappers that call them are traced (JAX logs
+    # each trace when it logs compiles: a run that traces the engine logs `local` twice, the
+    # engine's then the wrapper's, and `curves` for the worst run's), and the compiled ones
+    # (JAX logs the hits); it must write no new program entry (the small sampling program's
+    # is written only when its compile took over the cache's 1 s threshold, which on a busy
     # machine one run may and another may not), and give the same bits.
     _, ref, _ = reference_sweep
 
@@ -453,13 +468,14 @@ def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sw
     before = sweep_entries()
     programs = set(os.listdir(cli_cache_dir / "programs"))
     assert before, sorted(os.listdir(cli_cache_dir))
-    assert any(name.startswith("chunk1-") for name in programs), sorted(programs)
+    assert {name.split("-")[0] for name in programs} >= {"chunk1", "curves"}, sorted(programs)
     out = tmp_path / "out"
-    r = cli("sweep", str(write(tmp_path, SMALL.format(chunk=16))), "--out", str(out),
+    r = cli("sweep", str(write(tmp_path, REFERENCE)), "--out", str(out),
             env=dict(cache_env, JAX_LOG_COMPILES="1"))
     assert r.returncode == 0, r.stderr
-    assert r.stderr.count("Finished tracing local for jit") == 1, r.stderr
-    assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
+    assert r.stderr.count("Finished tracing local for jit") == 2, r.stderr
+    assert "Finished tracing curves" not in r.stderr, r.stderr
+    assert r.stderr.count("Persistent compilation cache hit for 'jit_local'") == 2, r.stderr
     assert "Error reading persistent compilation cache" not in r.stderr
     assert "not a stored program" not in r.stderr
     assert sweep_entries() == before
