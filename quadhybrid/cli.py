@@ -474,6 +474,9 @@ def _cmd_replay(args) -> int:
         print("drawing the run: a single-run simulation (its curves may differ from the "
               "batched metrics in the last bits)")
         c = run_curves(cfg, args.run)
+        e = c.tube_errors(cfg.tube_t_start)
+        print(f"  the drawn run's largest tube errors x/z/theta: {e[0]:.9g} {e[1]:.9g} "
+              f"{e[2]:.9g}")
         from .plots import plot_fig2
 
         plot_fig2(c, c.x_ref, c.u_ref, args.plot, title=f"run {args.run}")

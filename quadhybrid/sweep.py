@@ -304,8 +304,9 @@ class RunCurves(NamedTuple):
     transitions and the controller's phase, as of a `Trajectory`).
 
     t (n+1,) [s]; mode (n+1,) int; phase (n+1,) int, the controller's; x_com (n+1, 6) centre
-    of mass (x, ẋ, z, ż, θ, θ̇); u (n+1, 2) rotor forces [N]; transitions (`Transitions`); err,
-    x_ref (n+1, 6) and u_ref (n+1, 2): `control.tracking_errors` of the run.
+    of mass (x, ẋ, z, ż, θ, θ̇); u (n+1, 2) rotor forces [N]; transitions (`Transitions`);
+    status () (`integrate.Status`) and t_stop () [s]; err, x_ref (n+1, 6) and u_ref (n+1, 2):
+    `control.tracking_errors` of the run.
     """
 
     t: np.ndarray
@@ -314,9 +315,17 @@ class RunCurves(NamedTuple):
     x_com: np.ndarray
     u: np.ndarray
     transitions: Transitions
+    status: np.ndarray
+    t_stop: np.ndarray
     err: np.ndarray
     x_ref: np.ndarray
     u_ref: np.ndarray
+
+    def tube_errors(self, t_start: float = 0.0) -> np.ndarray:
+        """The largest |error| of x, z and θ (3,) over the samples t_start <= t < t_stop: what
+        the sweep's err_x, err_z, err_theta hold for the run (`Metrics`)."""
+        m = (self.t >= t_start) & (self.t < self.t_stop)
+        return np.max(np.abs(self.err[m][:, [0, 2, 4]]), axis=0, initial=0.0)
 
 
 def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
@@ -328,10 +337,13 @@ def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
     worst-run figures and `replay --plot` both come here). A single run's program, not the
     chunk's: its curves may differ from the sweep's batched metrics in the last bits."""
     dtype = _dtype(cfg)
-    table = qmc_table(cfg)
+    digest = cfg.digest()
+    if digest not in _SAMPLERS:  # a sweep's several worst runs: one sampling program
+        _SAMPLERS[digest] = (make_sampler(cfg), qmc_table(cfg))
+    sampler, table = _SAMPLERS[digest]
     i = jnp.asarray([k], jnp.int32)
     u = np.zeros((1, 0)) if table is None else table[[k % cfg.runs]]
-    s = {a: v[0] for a, v in make_sampler(cfg)(i, jnp.asarray(u, dtype)).items()}
+    s = {a: v[0] for a, v in sampler(i, jnp.asarray(u, dtype)).items()}
     static = cfg.static_key()
     key = (static, "curves", program_cache.trace_settings())
     if key not in _CALLS:
@@ -340,7 +352,8 @@ def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
     return RunCurves(t=c["t"], mode=c["mode"], phase=c["phase"], x_com=c["x_com"], u=c["u"],
                      transitions=Transitions(t=c["tr_t"], q_from=c["tr_from"],
                                              q_to=c["tr_to"], count=c["tr_count"]),
-                     err=c["err"], x_ref=c["x_ref"], u_ref=c["u_ref"])
+                     status=c["status"], t_stop=c["t_stop"], err=c["err"], x_ref=c["x_ref"],
+                     u_ref=c["u_ref"])
 
 
 def _make_curves_fn(cfg: SweepConfig):
@@ -356,14 +369,16 @@ def _make_curves_fn(cfg: SweepConfig):
         tr = traj.transitions
         return dict(t=traj.t, mode=traj.mode, phase=traj.cstate.phase, x_com=traj.x_com,
                     u=traj.u, tr_t=tr.t,
-                    tr_from=tr.q_from, tr_to=tr.q_to, tr_count=tr.count, err=err,
-                    x_ref=x_ref, u_ref=u_ref)
+                    tr_from=tr.q_from, tr_to=tr.q_to, tr_count=tr.count,
+                    status=traj.status, t_stop=traj.t_stop, err=err, x_ref=x_ref, u_ref=u_ref)
 
     return jax.jit(curves)
 
 
 #: (static key, devices or "curves", trace settings) -> an exported program's jitted call
 _CALLS: dict = {}
+#: config digest -> (make_sampler's program, qmc_table) for run_curves
+_SAMPLERS: dict = {}
 
 
 def _exported_call(prog, args, n_devices: int, static_key: str, name: str | None = None):

@@ -158,7 +158,7 @@ def test_jit_equals_eager():
     args = dict(z0=Z_LANDED + 2e-4, vx0=0.5)  # touches down within 10 steps
     a = _drop(**args)  # jit: the shared program's T (its first 10 steps are compared)
     b = _drop(jit=False, t_final=0.01, **args)  # eager: 10 steps
-    assert int(b.transitions.count) == 1 and int(a.transitions.count) >= 1
+    assert int(a.transitions.count) == int(b.transitions.count) == 1  # touchdown, then landed
     assert float(a.transitions.t[0]) == pytest.approx(float(b.transitions.t[0]), abs=1e-13)
     # Eager runs op by op, jit fuses: XLA may contract a·b + c into an FMA in one and not the
     # other, a last-bit difference per operation. 10 RK4 steps (plus the event) are a few

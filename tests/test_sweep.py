@@ -467,7 +467,7 @@ def test_a_second_run_reads_the_compiled_program_from_the_cli_cache(reference_sw
 
     before = sweep_entries()
     programs = set(os.listdir(cli_cache_dir / "programs"))
-    assert before, sorted(os.listdir(cli_cache_dir))
+    assert len(before) >= 2, sorted(os.listdir(cli_cache_dir))  # the chunk's, the curves
     assert {name.split("-")[0] for name in programs} >= {"chunk1", "curves"}, sorted(programs)
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, REFERENCE)), "--out", str(out),
@@ -913,10 +913,24 @@ def test_replay_reproduces_metrics_bit_for_bit(reference_sweep, tmp_path, cache_
     out, data, _ = reference_sweep
     k = int(np.nanargmax(np.asarray(data["err_x"], float)))
     fig = tmp_path / "run.png"
-    r = cli("replay", str(out), "--run", str(k), "--plot", str(fig), env=cache_env)
+    r = cli("replay", str(out), "--run", str(k), "--plot", str(fig),
+            env=dict(cache_env, JAX_LOG_COMPILES="1"))
     assert r.returncode == 0, r.stdout + r.stderr
     assert "identical to the stored ones" in r.stdout
     assert fig.stat().st_size > 10_000
+    # The drawn run is run k: the single-run program (sweep.run_curves, read back from the
+    # store where the reference's worst-run plot put it: not traced here) gives its tube
+    # errors. It computes the sweep's arithmetic in another program (one run, its reference
+    # evaluated after the run rather than in the flow's law branch); without FMA contraction
+    # its operations round as the chunk's, so 1e-5 relative (~100 float32 ulp) only allows
+    # for a last-bit difference carried through the loop; run k is the only run whose
+    # errors match.
+    assert "Finished tracing curves" not in r.stderr, r.stderr
+    drawn = re.search(r"drawn run's largest tube errors x/z/theta: (\S+) (\S+) (\S+)", r.stdout)
+    assert drawn, r.stdout
+    errs = np.stack([np.asarray(data[c], float) for c in ("err_x", "err_z", "err_theta")], 1)
+    same = np.all(np.isclose(errs, [float(v) for v in drawn.groups()], rtol=1e-5, atol=0), 1)
+    assert list(np.asarray(data["run"])[same]) == [k]
 
 
 def test_a_sweep_with_overrides_replays_and_reports_as_swept(reference_sweep, tmp_path,
@@ -956,13 +970,14 @@ def test_report_refuses_a_sweep_with_chunks_missing(reference_sweep, tmp_path, c
 
 def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
     # SMALL's static config (the reference's compiled program: a cache hit), its axes replaced
-    # by the controller's own model (λx = λx0, λz = λz0, λH = λH0, no noise, β sampled) and,
-    # in a second cell, a drag 10 % off (λx = 0.55): the check is not vacuous.
-    head = SMALL.format(chunk=16).split("[uncertainty]")[0].replace("runs = 24", "runs = 8")
+    # by the controller's own model (λx = λx0, λz = λz0, λH = λH0, no noise, β sampled) in
+    # cell 0, and drags 10 % off in the other cells (λz, λx, both): the bound is seen to
+    # discriminate.
+    head = SMALL.format(chunk=16).split("[uncertainty]")[0].replace("runs = 24", "runs = 16")
     text = head + textwrap.dedent("""
     [uncertainty]
     lam_x = { values = [0.5, 0.55] }
-    lam_z = 0.5
+    lam_z = { values = [0.5, 0.55] }
     lam_h = 8.0
     beta = { dist = "uniform", low = 0.95, high = 1.02 }
     """)
@@ -970,22 +985,23 @@ def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
             == parse_config(SMALL.format(chunk=16)).static_key())
     s, d = run_sweep_text(tmp_path, cache_env, text)
     nominal = s["cell_results"][0]
+    assert nominal["grid"] == {"lam_x": 0.5, "lam_z": 0.5}
     assert nominal["violation"]["k"] == 0 and nominal["spurious"]["k"] == 0
-    # Zero failures in 8: the reported upper bound is 1 − 0.025^(1/8).
-    assert nominal["violation"]["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 8))
+    # Zero failures in 16: the reported upper bound is 1 − 0.025^(1/16).
+    assert nominal["violation"]["ci_high"] == pytest.approx(1 - 0.025 ** (1 / 16))
     # The inversion is exact on the nominal plant: the tube errors of x, z and θ are the
     # integrator's, whatever β is. RK4's own is < 1.6e-8 at this dt = 2 ms (16× the < 1e-9
-    # of test_control.test_inversions_exact_on_nominal_plant at 1 ms); float32 adds rounding:
-    # values |ξ| < 2, so a step's update rounds by ≤ 2 · 2^-24 = 1.2e-7, and h times its
-    # rate's rounding (a few hundred operations) adds about as much: 2.4e-7 a step, 2.4e-4
-    # over the 1000 steps if the loop damped none of it (it does: a few 1e-6 are seen). A
-    # drag 10 % off errs by about a centimetre (x) and a hundredth of a radian (θ), 40× that
-    # bound; z does not see λx.
+    # of test_control.test_inversions_exact_on_nominal_plant at 1 ms); float32's rounding is
+    # ~1e-7 a step (half an ulp of |ξ| < 2, 6e-8, and h times the rate's), of either sign,
+    # so over 1000 steps it sums like a random walk, √1000 · 1e-7 ≈ 3e-6 (a few 1e-6 are
+    # seen); the bound is ten times that. A drag 10 % off errs by about a millimetre (λz) or
+    # a centimetre (λx): more than ten times the bound.
     cell = np.asarray(d["cell"])
-    for col in ("err_x", "err_z", "err_theta"):
-        assert np.max(np.asarray(d[col], float)[cell == 0]) < 2.4e-4, col
-    for col in ("err_x", "err_theta"):
-        assert np.min(np.asarray(d[col], float)[cell == 1]) > 1e-3, col
+    err = {c: np.asarray(d[c], float) for c in ("err_x", "err_z", "err_theta")}
+    for c, e in err.items():
+        assert np.max(e[cell == 0]) < 3e-5, c
+    assert np.min(err["err_z"][cell == 1]) > 3e-4  # λz off (λx does not move z)
+    assert np.min(err["err_x"][cell == 2]) > 3e-4 and np.min(err["err_theta"][cell == 2]) > 3e-4
 
 
 @pytest.mark.parametrize("path", sorted(
