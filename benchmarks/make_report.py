@@ -627,8 +627,8 @@ def render(profile):
                        "persistent compilation cache (the CLI's own, "
                        "`QUADHYBRID_CACHE_DIR`), which leaves a fixed cost of "
                        f"{fit[0]['fixed_s']} s (start-up, the sampling program, tracing the "
-                       "worst-run replays' programs to find them in the cache, the report "
-                       "and its plots) and "
+                       "worst-run replays' program to find it in the cache until session "
+                       "20 stored it too, the report and its plots) and "
                        f"{fit[0]['marginal_runs_per_s']:,} runs/s after it.")
         ex = rows("scaling", "scaling_extrapolation")
         if ex and not rows("scaling_1m", "scaling_prediction"):  # measured below instead
