@@ -274,7 +274,6 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     sim = make_chunk_fn(cfg, n_devices, given=True)[1]
     sampler = make_sampler(cfg)
     table = qmc_table(cfg)
-    dtype = _dtype(cfg)
     width = -(-cfg.chunk // n_devices) * n_devices  # every device gets an equal share
     static = cfg.static_key()
     call = []  # the chunk program, found on the first chunk: every chunk of the sweep runs it
@@ -284,9 +283,7 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
         if not 1 <= len(idx) <= width:
             raise ValueError(f"a chunk holds 1..{width} runs, not {len(idx)}")
         idx = np.concatenate([idx, np.full(width - len(idx), idx[-1])])
-        u = np.zeros((len(idx), 0)) if table is None else table[idx % cfg.runs]
-        i = jnp.asarray(idx, jnp.int32)
-        s = sampler(i, jnp.asarray(u, dtype))
+        i, s = _sample_runs(cfg, sampler, table, idx)
         if not call:
             key = (static, n_devices, program_cache.trace_settings())
             if key not in _CALLS:  # the program of this key's settings (make_chunk_fn's memo)
@@ -296,6 +293,14 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
         return jax.device_get(call[0](i, s))
 
     return run, sim
+
+
+def _sample_runs(cfg: SweepConfig, sampler, table, idx):
+    """(indices (n,) int32, sampled dict of (n,)): runs `idx` (host ints) sampled as the sweep
+    samples them, by `sampler` (make_sampler) from their rows of `table` (qmc_table)."""
+    u = np.zeros((len(idx), 0)) if table is None else table[np.asarray(idx) % cfg.runs]
+    i = jnp.asarray(idx, jnp.int32)
+    return i, sampler(i, jnp.asarray(u, _dtype(cfg)))
 
 
 class RunCurves(NamedTuple):
@@ -336,19 +341,16 @@ def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
     process that finds it in `program_cache`'s store does not trace it (the report's
     worst-run figures and `replay --plot` both come here). A single run's program, not the
     chunk's: its curves may differ from the sweep's batched metrics in the last bits."""
-    dtype = _dtype(cfg)
     digest = cfg.digest()
     if digest not in _SAMPLERS:  # a sweep's several worst runs: one sampling program
         _SAMPLERS[digest] = (make_sampler(cfg), qmc_table(cfg))
-    sampler, table = _SAMPLERS[digest]
-    i = jnp.asarray([k], jnp.int32)
-    u = np.zeros((1, 0)) if table is None else table[[k % cfg.runs]]
-    s = {a: v[0] for a, v in sampler(i, jnp.asarray(u, dtype)).items()}
+    i, s = _sample_runs(cfg, *_SAMPLERS[digest], [k])
+    i, s = i[0], {a: v[0] for a, v in s.items()}
     static = cfg.static_key()
     key = (static, "curves", program_cache.trace_settings())
     if key not in _CALLS:
-        _CALLS[key] = _exported_call(_make_curves_fn(cfg), (i[0], s), 1, static, "curves")
-    c = jax.device_get(_CALLS[key](i[0], s))
+        _CALLS[key] = _exported_call(_make_curves_fn(cfg), (i, s), 1, static, "curves")
+    c = jax.device_get(_CALLS[key](i, s))
     return RunCurves(t=c["t"], mode=c["mode"], phase=c["phase"], x_com=c["x_com"], u=c["u"],
                      transitions=Transitions(t=c["tr_t"], q_from=c["tr_from"],
                                              q_to=c["tr_to"], count=c["tr_count"]),
@@ -368,8 +370,7 @@ def _make_curves_fn(cfg: SweepConfig):
             err, x_ref, u_ref = tracking_errors(ctrl, traj, params)
         tr = traj.transitions
         return dict(t=traj.t, mode=traj.mode, phase=traj.cstate.phase, x_com=traj.x_com,
-                    u=traj.u, tr_t=tr.t,
-                    tr_from=tr.q_from, tr_to=tr.q_to, tr_count=tr.count,
+                    u=traj.u, tr_t=tr.t, tr_from=tr.q_from, tr_to=tr.q_to, tr_count=tr.count,
                     status=traj.status, t_stop=traj.t_stop, err=err, x_ref=x_ref, u_ref=u_ref)
 
     return jax.jit(curves)
