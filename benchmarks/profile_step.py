@@ -20,6 +20,10 @@ Self time is an event's duration less that of the events nested inside it. Print
   fused loop over (B,) arrays, over run-major (B, k) arrays (B the major dimension: a run's
   k values side by side, so a component is a strided slice), over component-major ones (B
   minor), conditions, loops, copies, and the rest;
+- `profile_phase`: self time by phase of the step (`integrate._run`'s named scopes: the
+  sensor draws, the sample, the settle, the flow with its law(s) and the monitor's reading,
+  the events, the monitor's update; the rest between them), each kernel's completion
+  marker counted with it;
 - `profile_top`: the kernels with the most self time, with their output shape, how many HLO
   operations each fuses, and the JAX operation it came from.
 
@@ -79,6 +83,20 @@ def hlo_index(text):
         out[name] = (shape, op, op_name.group(1) if op_name else "",
                      bodies.get(calls.group(1), 0) if calls and op == "fusion" else 1)
     return out
+
+
+#: the step's phases, as `integrate._run` names them (`jax.named_scope`), in step order
+PHASES = ("draw", "sample", "settle", "flow", "events", "monitor")
+
+
+def phase_of(op_name):
+    """The step phase a kernel belongs to: the outermost of PHASES in its op_name's path
+    (an event's own flow counts as "events"), else "between phases" (the loops' and
+    conditions' own kernels, the carry's copies, the status and finite checks)."""
+    for part in op_name.split("/"):
+        if part in PHASES:
+            return part
+    return "between phases"
 
 
 def classify(name, shape, op, batch):
@@ -230,6 +248,18 @@ def main():
         c.emit({"bench": "profile_class", "precision": args.precision, "class": cl,
                 "share": round(v / total, 3), "per_step": round(k / n / n_dev, 1),
                 "us_each": round(v / k, 2)})
+    phases = collections.defaultdict(lambda: [0.0, 0])
+    for name, (v, k) in st.items():
+        target = name[len("end: "):] if name.startswith("end: ") else name
+        ph = phase_of(index.get(target, ("", "", "", 0))[2])
+        phases[ph][0] += v
+        phases[ph][1] += k
+    for ph in PHASES + ("between phases",):
+        v, k = phases.get(ph, (0.0, 0))
+        c.emit({"bench": "profile_phase", "precision": args.precision, "phase": ph,
+                "share": round(v / total, 3), "kernels_per_step": round(k / n / n_dev, 1),
+                "us_per_step": round(v / n / n_dev, 1),
+                "ns_per_run_step": round(v * 1e3 / (n * B), 1)})
     for name, (v, k) in sorted(st.items(), key=lambda kv: -kv[1][0])[:args.top]:
         shape, op, op_name, size = index.get(name, ("?", "?", "", 0))
         c.emit({"bench": "profile_top", "precision": args.precision, "kernel": name,

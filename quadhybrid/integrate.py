@@ -778,19 +778,21 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                 in_axes=(_CTX_AXES, 0, 0, 0))(c, md, m, cs), ctx, md, meas, cs)
             return u, cs
 
-        if cfg.hold == 1:
-            u, cs = do_sample(runs)
-        else:
-            u, cs = lax.cond(k % cfg.hold == 0, do_sample, lambda r: (r.u, r.cstate), runs)
+        with jax.named_scope("sample"):  # the scopes name the step's phases in profiles
+            if cfg.hold == 1:
+                u, cs = do_sample(runs)
+            else:
+                u, cs = lax.cond(k % cfg.hold == 0, do_sample, lambda r: (r.u, r.cstate), runs)
         live = runs.status == Status.FINISHED
         runs = runs._replace(u=_select_runs(live, u, runs.u),
                              cstate=_select_runs(live, cs, runs.cstate))
         # 2. settle the jumps of this instant
-        need, undecided = vm(lambda r, p: _needs_settle(r, r.xi, p, True))(runs, params)
-        need = _batch_cond(undecided, lambda r: vm(_needs_settle)(r, r.xi, params),
-                           lambda r: need, runs)
-        runs, xi = _on_runs(need, vm(lambda c, r: _settle(cfg, c, r, t, r.xi)), (ctx, runs),
-                            (runs, runs.xi), cfg.settle_group)
+        with jax.named_scope("settle"):
+            need, undecided = vm(lambda r, p: _needs_settle(r, r.xi, p, True))(runs, params)
+            need = _batch_cond(undecided, lambda r: vm(_needs_settle)(r, r.xi, params),
+                               lambda r: need, runs)
+            runs, xi = _on_runs(need, vm(lambda c, r: _settle(cfg, c, r, t, r.xi)),
+                                (ctx, runs), (runs, runs.xi), cfg.settle_group)
         runs = runs._replace(xi=xi)
         record = (t, runs.mode, runs.xi, runs.u, runs.cstate)
         # 3. flow, with the law(s) of the runs whose step is kept (live before the settle)
@@ -805,13 +807,15 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                 lambda c, r: monitor.observe(law, t, c.controller, r, c.params))(c, r)
             return cand, vm(_surfaces)(r.mode, cand, u_end, c.params), seen
 
-        cand, s, seen = by_law(controller, runs.cstate, live, flow_all, ctx, runs)
+        with jax.named_scope("flow"):
+            cand, s, seen = by_law(controller, runs.cstate, live, flow_all, ctx, runs)
         event = jnp.any(s >= 0, axis=-1) & (runs.status == Status.FINISHED)
         # 4. events
         # Runs without an event keep exactly the main path's result (bit for bit), so a run
         # never depends on whether another run of its chunk crossed a guard.
-        new_runs, xi_new = _on_runs(event, lambda c, r: _event_steps(cfg, c, r, t, r.xi),
-                                    (ctx, runs), (runs, cand), cfg.event_group)
+        with jax.named_scope("events"):
+            new_runs, xi_new = _on_runs(event, lambda c, r: _event_steps(cfg, c, r, t, r.xi),
+                                        (ctx, runs), (runs, cand), cfg.event_group)
         xi_new = jnp.where(live[:, None], xi_new, runs.xi)
         finite = jnp.all(jnp.isfinite(xi_new), axis=-1)
         bad = (~finite) & (new_runs.status == Status.FINISHED)
@@ -821,7 +825,8 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
             t_stop=jnp.where(bad, t + dt, new_runs.t_stop),
         )
         if monitor is not None:
-            acc = monitor.update(acc, k, t, runs, new_runs, params, seen)
+            with jax.named_scope("monitor"):
+                acc = monitor.update(acc, k, t, runs, new_runs, params, seen)
         out = record if cfg.save else None
         return (new_runs, acc), out
 
@@ -831,7 +836,8 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         return carry, out if cfg.save else None
 
     def block(carry, b):  # one block of steps with its sensor randomness, drawn at once
-        draws = _block_batch(sensor, keys, b, dtype)
+        with jax.named_scope("draw"):
+            draws = _block_batch(sensor, keys, b, dtype)
 
         def inner(carry, j):
             k = b * DRAW_BLOCK + j

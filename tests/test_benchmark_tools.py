@@ -16,6 +16,7 @@ import _common  # noqa: E402
 import profile_compile  # noqa: E402
 import profile_step  # noqa: E402
 
+import quadhybrid as qh  # noqa: E402
 from quadhybrid.params import paper_params  # noqa: E402
 
 
@@ -32,6 +33,40 @@ def test_self_time_is_the_duration_less_the_nested_kernels():
     st = profile_step.self_times(events)
     assert st == {"A": (60, 1), "B": (25, 1), "B2": (5, 1), "C": (10, 1), "D": (20, 2),
                   "E": (50, 1)}
+
+
+def test_a_kernel_belongs_to_the_outermost_phase_its_op_name_holds():
+    # the names as XLA writes them: an event's own flow is the events phase's
+    assert profile_step.phase_of("jit(local)/while/body/closed_call/events/cond/branch_1_fun/"
+                                 "while/body/flow/vmap()/sin") == "events"
+    assert profile_step.phase_of("jit(local)/while/body/flow/vmap()/div") == "flow"
+    assert profile_step.phase_of("jit(local)/while/body/flowers/x") == "between phases"
+    assert profile_step.phase_of("") == "between phases"
+
+
+def test_the_step_names_the_phases_the_profile_reads():
+    # profile_step.PHASES must match integrate._run's scopes: traced (not compiled) with a
+    # noisy sensor and the sweep's monitor absent, every phase but the monitor's appears
+    xi0 = jnp.asarray([0.0, 0.0, 2.0, 0.0, 0.0, 0.0], jnp.float32)
+    params = paper_params(jnp.float32)
+    ctrl = qh.constant_input(2.0, 2.0, jnp.float32)
+    sensor = qh.NoisySensor(uniform=0.1)
+    jaxpr = jax.make_jaxpr(lambda x: qh.simulate(params, qh.FF, x, ctrl, 0.004, 1e-3,
+                                                 sensor=sensor, key=jax.random.key(0)).xi)(xi0)
+    found = set()
+
+    def walk(j):
+        for e in j.eqns:
+            found.add(profile_step.phase_of(str(e.source_info.name_stack)))
+            for v in e.params.values():
+                for sub in v if isinstance(v, (list, tuple)) else [v]:
+                    if hasattr(sub, "eqns"):
+                        walk(sub)
+                    elif hasattr(sub, "jaxpr") and hasattr(sub.jaxpr, "eqns"):
+                        walk(sub.jaxpr)
+
+    walk(jaxpr.jaxpr)
+    assert set(profile_step.PHASES) - {"monitor"} <= found, found
 
 
 def test_compile_phases_sum_the_spans_xla_names():
