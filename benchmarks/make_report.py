@@ -494,6 +494,18 @@ def render(profile):
                            + (f"{r['share_in_completion_markers']:.0%} |"
                               if "share_in_completion_markers" in r else "— |")
                            + f" {fmt(r.get('recorded_share_of_steps'))} |")
+        phases = [rows(n, "profile_phase") for n in ("profile_f32", "profile_f64")]
+        if any(phases):
+            out += ["", "By phase of the step (the scopes `integrate._run` names; an event's "
+                    "own flow and jumps count as the events'; the loops', conditions' and "
+                    "carry's own kernels as between phases), ns per run-step and share:", "",
+                    "| phase | " + " | ".join(f"{ph[0]['precision']}: ns per run-step (share)"
+                                             f" | kernels per step" for ph in phases if ph)
+                    + " |", "|---|" + "---|---|" * sum(1 for ph in phases if ph)]
+            for i, r0 in enumerate(next(ph for ph in phases if ph)):
+                cells = [f"{ph[i]['ns_per_run_step']} ({ph[i]['share']:.0%}) | "
+                         f"{ph[i]['kernels_per_step']}" for ph in phases if ph]
+                out.append(f"| {r0['phase']} | " + " | ".join(cells) + " |")
         for p, cls, top in prof:
             if not cls:
                 continue
