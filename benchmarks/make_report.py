@@ -498,14 +498,17 @@ def render(profile):
         if any(phases):
             out += ["", "By phase of the step (the scopes `integrate._run` names; an event's "
                     "own flow and jumps count as the events'; the loops', conditions' and "
-                    "carry's own kernels as between phases), ns per run-step and share:", "",
+                    "carry's own kernels, and copies XLA names no op for, as between phases; "
+                    "a fusion counts in its root's phase), ns per run-step and share:", "",
                     "| phase | " + " | ".join(f"{ph[0]['precision']}: ns per run-step (share)"
                                              f" | kernels per step" for ph in phases if ph)
                     + " |", "|---|" + "---|---|" * sum(1 for ph in phases if ph)]
-            for i, r0 in enumerate(next(ph for ph in phases if ph)):
-                cells = [f"{ph[i]['ns_per_run_step']} ({ph[i]['share']:.0%}) | "
-                         f"{ph[i]['kernels_per_step']}" for ph in phases if ph]
-                out.append(f"| {r0['phase']} | " + " | ".join(cells) + " |")
+            by_name = [{r["phase"]: r for r in ph} for ph in phases if ph]
+            for name in dict.fromkeys(r["phase"] for ph in phases for r in ph):
+                cells = [f"{d[name]['ns_per_run_step']} ({d[name]['share']:.0%}) | "
+                         f"{d[name]['kernels_per_step']}" if name in d else "— | —"
+                         for d in by_name]
+                out.append(f"| {name} | " + " | ".join(cells) + " |")
         for p, cls, top in prof:
             if not cls:
                 continue

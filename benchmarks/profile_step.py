@@ -22,8 +22,9 @@ Self time is an event's duration less that of the events nested inside it. Print
   minor), conditions, loops, copies, and the rest;
 - `profile_phase`: self time by phase of the step (`integrate._run`'s named scopes: the
   sensor draws, the sample, the settle, the flow with its law(s) and the monitor's reading,
-  the events, the monitor's update; the rest between them), each kernel's completion
-  marker counted with it;
+  the events, the monitor's update; the rest between them: `phase_of`), each kernel's
+  completion marker counted in its time, and its kernels per step (the profile line's
+  kind of count);
 - `profile_top`: the kernels with the most self time, with their output shape, how many HLO
   operations each fuses, and the JAX operation it came from.
 
@@ -90,12 +91,16 @@ PHASES = ("draw", "sample", "settle", "flow", "events", "monitor")
 
 
 def phase_of(op_name):
-    """The step phase a kernel belongs to: the outermost of PHASES in its op_name's path
-    (an event's own flow counts as "events"), else "between phases" (the loops' and
-    conditions' own kernels, the carry's copies, the status and finite checks)."""
+    """The step phase a kernel belongs to: the outermost of PHASES in its op_name's path,
+    also as a transform writes it (`vmap(flow)`), so an event's own flow counts as
+    "events"; else "between phases": the loops' and conditions' own kernels, the carry's
+    copies, the status and finite checks, and any kernel XLA gives no op_name (a copy it
+    inserts). A fusion carries its root instruction's op_name, so one that XLA fuses across
+    a phase boundary counts wholly in its root's phase."""
     for part in op_name.split("/"):
-        if part in PHASES:
-            return part
+        bare = re.sub(r"^(?:[\w.\-]+\()+|\)+$", "", part)  # vmap(jvp(flow)) -> flow
+        if bare in PHASES:
+            return bare
     return "between phases"
 
 
@@ -248,12 +253,15 @@ def main():
         c.emit({"bench": "profile_class", "precision": args.precision, "class": cl,
                 "share": round(v / total, 3), "per_step": round(k / n / n_dev, 1),
                 "us_each": round(v / k, 2)})
+    # a phase's time holds its kernels' completion markers; its count, its kernels alone
+    # (as the profile line's kernels per step)
     phases = collections.defaultdict(lambda: [0.0, 0])
     for name, (v, k) in st.items():
         target = name[len("end: "):] if name.startswith("end: ") else name
         ph = phase_of(index.get(target, ("", "", "", 0))[2])
         phases[ph][0] += v
-        phases[ph][1] += k
+        if name in index:
+            phases[ph][1] += k
     for ph in PHASES + ("between phases",):
         v, k = phases.get(ph, (0.0, 0))
         c.emit({"bench": "profile_phase", "precision": args.precision, "phase": ph,

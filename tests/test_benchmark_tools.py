@@ -41,6 +41,8 @@ def test_a_kernel_belongs_to_the_outermost_phase_its_op_name_holds():
                                  "while/body/flow/vmap()/sin") == "events"
     assert profile_step.phase_of("jit(local)/while/body/flow/vmap()/div") == "flow"
     assert profile_step.phase_of("jit(local)/while/body/flowers/x") == "between phases"
+    # a scope traced under a transform is written wrapped: still its phase
+    assert profile_step.phase_of("jit(local)/vmap(jvp(settle))/add") == "settle"
     assert profile_step.phase_of("") == "between phases"
 
 
