@@ -575,12 +575,12 @@ def render(profile):
             r, bound = sc[0], scipy_own_bound(pr)
             out += ["", f"scipy at rtol {r['rtol']:g} (atol rtol / 100), timed once over its "
                     f"{r['runs']} runs: {r['nfev']:,} evaluations of the rate. Of its "
-                    f"{r['run_s']} s, {r['solve_ivp_s']} s were inside solve_ivp, "
-                    f"{r['callbacks_s']} s of them in its callbacks (the rate and the event "
+                    f"{r['run_s']:.2f} s, {r['solve_ivp_s']:.2f} s were inside solve_ivp, "
+                    f"{r['callbacks_s']:.2f} s of them in its callbacks (the rate and the event "
                     "surfaces: the numpy port's code at one run, which a hand-written scalar "
-                    f"loop could make cheaper). solve_ivp's own work alone, {r['solve_ivp_own_s']}"
-                    f" s, bounds any loop around it at this rtol: the engine is "
-                    f"{_times(bound)} that bound." if bound else ""]
+                    "loop could make cheaper). solve_ivp's own work alone, "
+                    f"{r['solve_ivp_own_s']:.2f} s, bounds any loop around it at this rtol: "
+                    f"the engine is {_times(bound)} that bound." if bound else ""]
         out.append("")
     # Accuracy.
     ev = rows("accuracy", "accuracy_event")
