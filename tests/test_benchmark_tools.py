@@ -17,6 +17,7 @@ import profile_compile  # noqa: E402
 import profile_step  # noqa: E402
 
 import quadhybrid as qh  # noqa: E402
+from _jaxprs import equations  # noqa: E402
 from quadhybrid.params import paper_params  # noqa: E402
 
 
@@ -53,21 +54,9 @@ def test_the_step_names_the_phases_the_profile_reads():
     params = paper_params(jnp.float32)
     ctrl = qh.constant_input(2.0, 2.0, jnp.float32)
     sensor = qh.NoisySensor(uniform=0.1)
-    jaxpr = jax.make_jaxpr(lambda x: qh.simulate(params, qh.FF, x, ctrl, 0.004, 1e-3,
-                                                 sensor=sensor, key=jax.random.key(0)).xi)(xi0)
-    found = set()
-
-    def walk(j):
-        for e in j.eqns:
-            found.add(profile_step.phase_of(str(e.source_info.name_stack)))
-            for v in e.params.values():
-                for sub in v if isinstance(v, (list, tuple)) else [v]:
-                    if hasattr(sub, "eqns"):
-                        walk(sub)
-                    elif hasattr(sub, "jaxpr") and hasattr(sub.jaxpr, "eqns"):
-                        walk(sub.jaxpr)
-
-    walk(jaxpr.jaxpr)
+    found = {profile_step.phase_of(str(e.source_info.name_stack)) for e in equations(
+        lambda x: qh.simulate(params, qh.FF, x, ctrl, 0.004, 1e-3, sensor=sensor,
+                              key=jax.random.key(0)).xi, xi0)}
     assert set(profile_step.PHASES) - {"monitor"} <= found, found
 
 

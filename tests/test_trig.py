@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from _jaxprs import equations
 from quadhybrid import trig
 
 
@@ -33,16 +34,8 @@ def test_polynomial_derivative_is_the_exact_identity_and_switch_works():
 
 
 def _primitives(fn, *args):
-    """The primitives of fn's jaxpr, nested ones too (a fresh lambda: JAX's trace cache would
-    return the first choice's trace of the same function)."""
-    from jax.extend.core import jaxprs_in_params
-
-    names, todo = set(), [jax.make_jaxpr(lambda *a: fn(*a))(*args).jaxpr]
-    while todo:
-        for e in todo.pop().eqns:
-            names.add(e.primitive.name)
-            todo += [getattr(j, "jaxpr", j) for j in jaxprs_in_params(e.params)]
-    return names
+    """The primitives of fn's jaxpr, nested ones too."""
+    return {e.primitive.name for e in equations(fn, *args)}
 
 
 def test_the_switch_chooses_what_is_traced():
