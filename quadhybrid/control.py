@@ -37,7 +37,8 @@ from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion,
                         ff_numerator_denominator, force_z_bounds, polynomial_jet, ramp_jet,
                         robustness_margins, smoothstep, tl_alpha_acc, tl_inversion,
                         tl_theta_only_inversion)
-from .model import FF, TL, contact_coordinates, contact_height, rotor_forces, tl_state, to_com
+from .model import (FF, TL, contact_coordinates, contact_height, rotor_forces, rotor_pair,
+                    tl_state, to_com)
 from .params import Params
 from .signals import Controller
 
@@ -104,7 +105,7 @@ def tl_theta_law(x_com, ref: TLRef, f_sum, gains: TLGains, params: Params):
     f_theta = ref.f_theta - gains.kp_theta * ((th - ref.theta[0])
                                               + gains.kd_theta * (thd - ref.theta[1]))  # (15)
     f_diff = f_diff_for_f_theta(th, f_sum, f_theta, params)  # eq. (11) at the real θ
-    return jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2])
+    return rotor_pair(f_sum, f_diff)
 
 
 def tl_alpha_theta_law(x_com, ref: TLRef, gains: TLGains, params: Params):
@@ -132,7 +133,7 @@ def ff_law(x_com, ref: FFRef, gains: FFGains, params: Params):
                            + theta_out)                                        # eq. (17)
     u_cmd, v_cmd = u_star + u_tilde, v_star + v_tilde
     f_sum = u_cmd / trig.cos(th)            # u = (F1 + F2) cos θ, v = F1 − F2 (Sec. V-C)
-    return jnp.stack([(f_sum + v_cmd) / 2, (f_sum - v_cmd) / 2])
+    return rotor_pair(f_sum, v_cmd)
 
 
 def _ff_anchored(anchor, t, params):
@@ -142,8 +143,12 @@ def _ff_anchored(anchor, t, params):
     t0, x0, xd0, z0, zd0, ax, az, jx, tj = anchor
     tau = t - t0
     e = trig.exp(-tau / tj)
-    fade = jnp.stack([tj * (0.5 * tau**2 - tj * tau + tj**2 * (1 - e)),  # ∫∫ T(1 − e^{−τ/T})
-                      tj * (tau - tj * (1 - e)), tj * (1 - e), e, -e / tj])
+    # (∫∫, ∫, 1) of T(1 − e^{−τ/T}) as T (a + b (1 − e)), then e^{−τ/T} and its rate: the
+    # broadcast (1 − e) keeps the exponential out of the stack's rows (as model.rotor_pair)
+    zero = jnp.zeros_like(tau)
+    a = jnp.stack([0.5 * tau**2 - tj * tau, tau, zero])
+    b = jnp.stack([tj**2, -tj, jnp.ones_like(tau)])
+    fade = jnp.concatenate([tj * (a + b * (1 - e)), jnp.stack([e, -e / tj])])
     x_jet = polynomial_jet((x0, xd0, 0.5 * ax), tau) + jx * fade
     return ff_inversion(x_jet, polynomial_jet((z0, zd0, 0.5 * az), tau), params)
 

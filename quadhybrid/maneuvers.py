@@ -27,7 +27,7 @@ import numpy as np
 
 from . import trig
 from .model import (FF, TL, contact_height, f_theta_tl, force_z, h_alpha, h_theta, rotor_forces,
-                    torque_contact, virtual_forces)
+                    rotor_pair, torque_contact, virtual_forces)
 from .params import Params
 
 __all__ = [
@@ -139,7 +139,7 @@ def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
     f_sum = jnp.sqrt(R)     # Sec. IV-B, F1* + F2* = D / cos θ*, and cos atan2(N, D) = D / √R
     f_diff = v.J / v.r * thdd                         # Sec. IV-B, F1* − F2*
     return FFRef(xi=jnp.stack([x, xd, z, zd, th, thd]), theta_dd=thdd,
-                 u=jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2]),
+                 u=rotor_pair(f_sum, f_diff),
                  cos_theta=D / f_sum, tan_theta=N / D)
 
 
@@ -176,7 +176,7 @@ def tl_theta_only_inversion(theta_jet, f_sum, alpha_dot, params: Params) -> TLRe
     th = theta_jet[:3]
     f_theta = th[2] - h_theta(th[0], th[1], alpha_dot, lam, v)  # eq. (9)
     f_diff = f_diff_for_f_theta(th[0], f_sum, f_theta, params)
-    u = jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2])
+    u = rotor_pair(f_sum, f_diff)
     zero = jnp.zeros_like(f_theta)
     return TLRef(alpha=jnp.stack([zero, alpha_dot, zero]), theta=th, f_alpha=zero,
                  f_theta=f_theta, u=u)

@@ -108,6 +108,17 @@ def virtual_forces(theta, u, v: Vehicle):
     return f_alpha, f_theta
 
 
+def rotor_pair(f_sum, f_diff):
+    """(F1, F2) (2,) [N] from F1 + F2 and F1 − F2: ((Σ + Δ)/2, (Σ − Δ)/2).
+
+    Written as Σ + (1, −1) Δ, not as a stack of two rows: XLA's CPU backend computes each row
+    of a fused stack on its own, so both rows would recompute Σ and Δ, a controller law's
+    whole arithmetic; broadcast, Σ and Δ are computed once (an expensive operation is not
+    fused into a consumer that reads its elements more than once). The same bits: (−1) Δ is
+    exact."""
+    return (f_sum + jnp.asarray([1.0, -1.0], jnp.result_type(f_sum)) * f_diff) / 2
+
+
 def rotor_forces(theta, f_alpha, f_theta, v: Vehicle):
     """(F1, F2) = G(θ)⁻¹ L(θ) (F_α, F_θ), eq. (10) [N]. Singular at θ = 0 (sin θ = 0)."""
     ls = v.ell * trig.sin(theta + v.gamma)
@@ -115,7 +126,7 @@ def rotor_forces(theta, f_alpha, f_theta, v: Vehicle):
     w2 = v.m * (ls * f_alpha + v.ell**2 * f_theta)  # (L Fv)_2 = (F1+F2) ℓ_g + (F1-F2) r
     f_sum = w1 / trig.sin(theta)
     f_diff = (w2 - f_sum * v.l_g) / v.r
-    return jnp.stack([(f_sum + f_diff) / 2, (f_sum - f_diff) / 2])  # eq. (10)
+    return rotor_pair(f_sum, f_diff)  # eq. (10)
 
 
 # --- Flow maps f(q, ξ, u) (Sec. II-B.3) ----------------------------------------------------
