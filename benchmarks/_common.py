@@ -200,3 +200,72 @@ def floor_compiled(n_steps, dt, dtype, params, xi0, form="engine"):
     # trigonometry is chosen at trace time: the polynomials, or the caller's choice
     with trig.library(False) if form == "scalar_poly" else contextlib.nullcontext():
         return fn.lower(params, xi0).compile()
+
+
+LAW_FLOORS = ("ff", "tl")
+
+
+def law_floor_compiled(cfg, which):
+    """The floor under the engine's own controller: the nominal take-off's law `which`, "ff"
+    (the FF law of eq. 17 on its reference by inversion, Sec. IV-B, in FF) or "tl" (the TL
+    θ-law of Sec. V-B on the θ-only reference, eqs. 9 and 11: the tilt, in TL), with each
+    run's sensor reading and noise, evaluated as the engine's main path evaluates it: at the
+    four RK4 stages (integrate._rk4_batch, the flow mode by mode and the projection onto the
+    contact) and at the step's end (integrate._input_at, the next step's input). Left out:
+    the sample's controller update (the supervisor; the state is held in that law), the
+    settle, the guard surfaces, the events and the metrics. cfg: a take-off sweep config; its
+    chunk is the batch B. Returns (compiled fn, args, steps): fn(*args) -> final state (B, 6),
+    after `steps` steps (whole blocks of integrate.DRAW_BLOCK, the engine's unit of noise).
+
+    engine / law floor is what the hybrid machinery (and the take-off's other phases) cost
+    beyond one law; law floor / bare floor, what the paper's controller costs beyond a hover
+    law."""
+    from jax import lax
+
+    from quadhybrid import integrate as I
+    from quadhybrid.control import FREE_FLIGHT, THETA_ONLY
+    from quadhybrid.model import FF, TL, tl_state, to_com
+
+    if which not in LAW_FLOORS:
+        raise ValueError(f"law floor {which!r}: expected one of {LAW_FLOORS}")
+    B = cfg.chunk
+    dtype = jnp.float64 if cfg.precision == "float64" else jnp.float32
+    params, ctrl, sensor, _, xi0, _, keys, _ = jax.vmap(
+        lambda i: build_run_inputs(cfg, i))(jnp.arange(B, dtype=jnp.int32))
+    mode, law = (FF, FREE_FLIGHT) if which == "ff" else (TL, THETA_ONLY)
+    # the state the law starts from at t = 0: FF 0.3 m up, level (the lift-off's state,
+    # roughly); TL on the foot P2 at θ = 0, at rest (where the tilt starts)
+    if which == "ff":
+        xi0 = xi0.at[:, 2].add(0.3)
+    else:
+        xi0 = jax.vmap(lambda x, p: tl_state(x[0], x[1], x[4], x[5], p))(xi0, params)
+    n_blocks = -(-int(round(cfg.t_final / cfg.dt)) // I.DRAW_BLOCK)
+    sim = I.make_config(cfg.t_final, cfg.dt, save=False)
+    dt = jnp.asarray(cfg.dt, dtype)
+
+    def run(params, ctrl, sensor, keys, xi):
+        modes = jnp.full((B,), mode, jnp.int32)
+        cs = jax.vmap(lambda c, p, m, x: c.init(p, m, to_com(m, x, p)))(ctrl, params, modes, xi)
+        cs = cs._replace(phase=jnp.full((B,), law, jnp.int32))
+        live = jnp.ones((B,), bool)
+
+        def block(carry, b):
+            draws = I._block_batch(sensor, keys, b, dtype)
+
+            def step(carry, j):
+                xi, u = carry
+                t = (b * I.DRAW_BLOCK + j).astype(dtype) * dt
+                ctx = I._Ctx(params, ctrl, sensor, jax.tree_util.tree_map(
+                    lambda a: a[:, j], draws))
+                xi = I._rk4_batch(sim, ctx, modes, live, t, xi, dt, u, cs, law)
+                u = jax.vmap(lambda c, m, x, u, s: I._input_at(sim, c, t + dt, m, x, u, s, law),
+                             in_axes=(I._CTX_AXES, 0, 0, 0, 0))(ctx, modes, xi, u, cs)
+                return (xi, u), None
+
+            return lax.scan(step, carry, jnp.arange(I.DRAW_BLOCK, dtype=jnp.int32))
+
+        u0 = jax.vmap(lambda p: jnp.full((2,), 0.5 * p.vehicle.m * p.vehicle.g, dtype))(params)
+        return lax.scan(block, (xi, u0), jnp.arange(n_blocks, dtype=jnp.int32))[0][0]
+
+    args = (params, ctrl, sensor, keys, xi0)
+    return jax.jit(run).lower(*args).compile(), args, n_blocks * I.DRAW_BLOCK

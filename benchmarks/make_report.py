@@ -24,7 +24,8 @@ FIGS = os.path.join(HERE, "report")
 PROFILES = {
     "quick": {
         "throughput_1dev": ["--batches", "256", "1024", "4096", "--repeats", "2",
-                            "--floor-forms", "engine", "scalar", "scalar_poly"],
+                            "--floor-forms", "engine", "scalar", "scalar_poly",
+                            "--law-floors", "ff", "tl"],
         "throughput_2dev": ["--batches", "1024", "4096", "--repeats", "2", "--devices", "2",
                             "--no-floor"],
         "throughput_unroll": ["--batches", "1024", "--precision", "float32", "--unroll", "1",
@@ -50,7 +51,7 @@ PROFILES = {
     "full": {
         "throughput_1dev": ["--batches", "256", "1024", "4096", "16384", "65536",
                             "--repeats", "3", "--floor-forms", "engine", "scalar",
-                            "scalar_poly"],
+                            "scalar_poly", "--law-floors", "ff", "tl"],
         "throughput_2dev": ["--batches", "1024", "4096", "16384", "65536", "--repeats", "3",
                             "--devices", "2", "--no-floor"],
         "throughput_unroll": ["--batches", "4096", "--precision", "float32", "--unroll", "1",
@@ -469,6 +470,37 @@ def render(profile):
                        f"{r['floor_scalar_run_steps_per_s']:,} | "
                        f"{'—' if poly is None else f'{poly:,}'} | "
                        f"{best / r['run_steps_per_s']:.0f} |")
+    lf = [r for r in t1 if r.get("law_floor_ff_run_steps_per_s")
+          or r.get("law_floor_tl_run_steps_per_s")]
+    if lf:
+        out += ["", "The floor under the take-off's own laws (one device, "
+                "`_common.law_floor_compiled`): the FF law of eq. (17) in FF, and the TL θ-law "
+                "of the tilt in TL, each with the sensor and its reference, evaluated as the "
+                "engine's main path does (at the four RK4 stages and the step's end), without "
+                "the supervisor, guards, events or metrics. Law floor / bare floor is what the "
+                "paper's controller costs beyond a hover law; engine / law floor, what the "
+                "hybrid machinery and the take-off's other phases cost beyond one law (a "
+                "non-finite end state would be marked †):", "",
+                "| precision | batch | bare floor | FF law | TL tilt law | engine | FF law / "
+                "floor | TL law / floor | engine / FF law | engine / TL law |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
+
+        def law(r, k):
+            v = r.get(f"law_floor_{k}_run_steps_per_s")
+            mark = "" if r.get(f"law_floor_{k}_finite", True) else " †"
+            return "—" if v is None else f"{v:,}{mark}"
+
+        def over(a, b):
+            return "—" if not (a and b) else f"{a / b:.1f}"
+
+        for r in lf:
+            fl = r.get("floor_run_steps_per_s")
+            ff_, tl_ = (r.get(f"law_floor_{k}_run_steps_per_s") for k in ("ff", "tl"))
+            fl_s = "—" if fl is None else f"{fl:,}"
+            out.append(f"| {r['precision']} | {r['batch']} | {fl_s} | {law(r, 'ff')} | "
+                       f"{law(r, 'tl')} | {r['run_steps_per_s']:,} | {over(fl, ff_)} | "
+                       f"{over(fl, tl_)} | {over(r.get('engine_over_law_floor_ff'), 1)} | "
+                       f"{over(r.get('engine_over_law_floor_tl'), 1)} |")
     # Where a step's time goes.
     prof = [(rows(n, "profile"), rows(n, "profile_class"), rows(n, "profile_top"))
             for n in ("profile_f32", "profile_f64")]

@@ -12,6 +12,10 @@ time is lower().compile() on its own. The ratio engine / floor is the cost per r
 the hybrid machinery (guards, events, supervisor, references, metrics). --floor-forms engine
 scalar scalar_poly adds the same floor with the state as six (B,) arrays, and with polynomial
 sin/cos: what the state layout and the trigonometry cost apart from the hybrid machinery.
+--law-floors ff tl (one device) adds the floor under the take-off's own FF and TL-tilt laws,
+with the sensor, evaluated as the engine's main path does, but without the supervisor, guards,
+events or metrics (benchmarks/_common.law_floor_compiled): engine / law floor is the cost of
+the hybrid machinery beyond the controller, law floor / floor that of the controller.
 """
 
 from __future__ import annotations
@@ -46,7 +50,12 @@ def main():
     ap.add_argument("--floor-forms", nargs="+", default=["engine"],
                     choices=["engine", "scalar", "scalar_poly"],
                     help="the floor's formulations (benchmarks/_common.floor_compiled)")
+    ap.add_argument("--law-floors", nargs="*", default=[], choices=["ff", "tl"],
+                    help="floors under the engine's own laws (one device only)")
     args = ap.parse_args()
+    if args.law_floors and args.devices != 1:
+        raise SystemExit("throughput.py: --law-floors runs on one device (--devices 1), got "
+                         f"--devices {args.devices}")
     import jax
 
     from quadhybrid.devices import configure
@@ -110,6 +119,17 @@ def main():
                         else:
                             row[f"{key}_max_dev_from_{args.floor_forms[0]}"] = float(
                                 np.max(np.abs(end - first)))
+                for which in args.law_floors if unroll == args.unroll[0] else ():
+                    lf, largs, lsteps = c.law_floor_compiled(cfg, which)
+                    lmed, llo, lhi, end = c.timed(lambda: jax.block_until_ready(lf(*largs)),
+                                                  args.repeats, warmup=1)
+                    key = f"law_floor_{which}"
+                    rate = B * lsteps / lmed  # its step count is whole noise blocks
+                    # the ratio per run-step, as engine / floor
+                    row.update({f"{key}_run_steps_per_s": round(rate),
+                                f"{key}_s_median": round(lmed, 4),
+                                f"engine_over_{key}": round(rate * med / steps, 2),
+                                f"{key}_finite": bool(np.all(np.isfinite(np.asarray(end))))})
                 c.emit(row)
 
 

@@ -155,6 +155,54 @@ def test_the_floor_forms_compute_the_same_rollout(floor_inputs):
         _common.floor_compiled(4, 1e-3, jnp.float64, p, xi0, "bogus")
 
 
+def test_the_law_floors_run_the_papers_closed_loop():
+    # The floors under the take-off's own laws must run the closed loop they name, or the
+    # ratios engine / law floor measure nothing. Four runs of the nominal take-off sweep's
+    # sampled parameters and noise, 1.6 s (25 blocks of 64 steps = 1.6 s).
+    cfg = _common.takeoff_config(4, "float64", t_final=1.6)
+    ff, args, steps = _common.law_floor_compiled(cfg, "ff")
+    assert steps == 1600
+    z0 = np.asarray(args[4][:, 2])
+    end = np.asarray(ff(*args))
+    # FF: the reference climbs with a_z = 1 m/s² from rest (TakeoffDesign.az_ff), so
+    # z*(1.6 s) = z0 + 1.28 m. The law tracks it; what is left is the drag the nominal
+    # lambda_z0 = 1 leaves out (the sampled lambda_z in [0.5, 1.5] at dz/dt <= 1.6 m/s: up
+    # to 0.055 m below here). 0.1 m is twice the sweep's z tube; a law that did not track
+    # would be metres off.
+    np.testing.assert_allclose(end[:, 2], z0 + 0.5 * 1.0 * 1.6**2, atol=0.1)
+    tl, targs, _ = _common.law_floor_compiled(cfg, "tl")
+    end = np.asarray(tl(*targs))
+    # TL: the tilt's theta-law takes theta from 0 to theta_bar = 0.3 rad over t_tilt = 1.4 s
+    # (C4 ramp, TakeoffDesign) and holds it; 0.02 rad is an eighth of the sweep's theta tube
+    # (the law's remaining error, from the sampled lambda_H against the nominal: < 0.007 rad
+    # here). A law that did not track would not stop at theta_bar.
+    np.testing.assert_allclose(end[:, 4], 0.3, atol=0.02)
+    with pytest.raises(ValueError, match="law floor 'bogus'"):
+        _common.law_floor_compiled(cfg, "bogus")
+
+
+def test_the_report_tables_the_law_floors(tmp_path, monkeypatch):
+    import make_report
+
+    row = {"bench": "throughput", "precision": "float32", "batch": 1024, "unroll": 1,
+           "devices": 1, "steps": 2000, "compile_s": 25.0, "run_s_median": 1.0,
+           "run_s_min": 1.0, "run_s_max": 1.0, "run_steps_per_s": 2048000, "runs_per_s": 1024.0,
+           "floor_run_steps_per_s": 20480000, "engine_over_floor": 10.0,
+           "law_floor_ff_run_steps_per_s": 4096000, "engine_over_law_floor_ff": 2.0,
+           "law_floor_ff_finite": True, "law_floor_tl_run_steps_per_s": 3072000,
+           "engine_over_law_floor_tl": 1.5, "law_floor_tl_finite": False}
+    monkeypatch.setattr(make_report, "rows", lambda name, bench: [row] if (
+        name, bench) == ("throughput_1dev", "throughput") else [])
+    monkeypatch.setattr(make_report, "HERE", str(tmp_path))
+    monkeypatch.setattr(make_report, "FIGS", str(tmp_path / "report"))
+    make_report.render("quick")
+    text = (tmp_path / "REPORT.md").read_text()
+    # the ratios by hand: 20.48 M / 4.096 M = 5.0, 20.48 M / 3.072 M = 6.67; the TL law's
+    # end state was not finite, so its rate is marked
+    assert ("| float32 | 1024 | 20,480,000 | 4,096,000 | 3,072,000 † | 2,048,000 | 5.0 | 6.7 "
+            "| 2.0 | 1.5 |") in text
+
+
 def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_checks():
     # The take-off's F_τ − 64 eps m g ℓ rises like c t³ from t = 0 (θ* starts with a C⁴ ramp),
     # so the first foot lifts at t = (64 eps m g ℓ / c)^(1/3): float32's tolerance moves it by
