@@ -45,6 +45,8 @@ PROFILES = {
                     "--device-runs", "4096"],
         "profile_f32": ["--precision", "float32", "--batch", "2048"],
         "profile_f64": ["--precision", "float64", "--batch", "2048"],
+        "stretches_f32": ["--precision", "float32", "--batch", "2048"],
+        "stretches_f64": ["--precision", "float64", "--batch", "2048"],
         "compile_1dev": ["--precision", "float32", "--batch", "1024", "--devices", "1"],
         "compile_2dev": ["--precision", "float32", "--batch", "1024", "--devices", "2"],
     },
@@ -68,6 +70,8 @@ PROFILES = {
         "scaling": ["--runs", "1000", "10000", "100000", "1000000", "--devices", "1", "2", "4"],
         "profile_f32": ["--precision", "float32", "--batch", "4096"],
         "profile_f64": ["--precision", "float64", "--batch", "4096"],
+        "stretches_f32": ["--precision", "float32", "--batch", "4096"],
+        "stretches_f64": ["--precision", "float64", "--batch", "4096"],
         "compile_1dev": ["--precision", "float32", "--batch", "4096", "--devices", "1"],
         "compile_2dev": ["--precision", "float32", "--batch", "4096", "--devices", "2"],
     },
@@ -77,7 +81,8 @@ SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py
            "peers_f32": "peers.py", "peers2_f64": "peers.py", "peers2_f32": "peers.py",
            "accuracy": "accuracy.py", "scaling": "scaling.py",
            "scaling_1m": "scaling.py", "profile_f32": "profile_step.py",
-           "profile_f64": "profile_step.py", "compile_1dev": "profile_compile.py",
+           "profile_f64": "profile_step.py", "stretches_f32": "stretches.py",
+           "stretches_f64": "stretches.py", "compile_1dev": "profile_compile.py",
            "compile_2dev": "profile_compile.py", "throughput_2dev_large": "throughput.py"}
 # The issue's 1,000,000-run sweep (about half an hour on 2 cores): --million adds it to a
 # profile; its prediction is fitted on the two smaller points only.
@@ -554,6 +559,30 @@ def render(profile):
             out += [f"| {r['kernel']} | `{_shape_cell(r['shape'])}` | {r['fused_ops']} | "
                     f"{r['share']:.1%} | "
                     f"{r['us_each']} | {r['per_step']} | `{r['from']}` |" for r in top]
+    # The step's cost along the maneuver.
+    st = [(rows(n, "stretch"), rows(n, "stretch_law_floor"))
+          for n in ("stretches_f32", "stretches_f64")]
+    if any(s_ for s_, _ in st):
+        out += ["", "## A step's cost along the take-off (`benchmarks/stretches.py`)", "",
+                "The take-off chunk compiled for each end time and timed (one device, "
+                "medians); a stretch's cost is the difference between two consecutive chunks, "
+                "whose common steps are the same runs with the same noise. Beside it, the "
+                "floors under the take-off's own laws at the same batch (the throughput "
+                "section's law floors), and what happens in the stretch (of the batch's "
+                "runs: tilts LL → TL, lift-offs TL → FF, latches of the FF law by the "
+                "supervisor):", "",
+                "| precision | batch | stretch [s] | µs per step | ns per run-step | "
+                "tilts | lift-offs | FF latches |", "|---|---|---|---|---|---|---|---|"]
+        for stretch, _ in st:
+            for r in stretch:
+                out.append(f"| {r['precision']} | {r['batch']} | {r['start']:g}–{r['end']:g} | "
+                           f"{r['us_per_step']:,} | {r['ns_per_run_step']:,} | {r['tilts']} | "
+                           f"{r['lift_offs']} | {r['ff_latches']} |")
+        floors = [f for _, fs in st for f in fs]
+        if floors:
+            out += ["", "Law floors at the same batch, ns per run-step: " + "; ".join(
+                f"{f['precision']} {'FF law' if f['law'] == 'ff' else 'TL tilt law'} "
+                f"{f['ns_per_run_step']:,}" for f in floors) + "."]
     # Where the compile's time goes.
     comp = rows("compile_1dev", "profile_compile") + rows("compile_2dev", "profile_compile")
     if comp:

@@ -181,7 +181,7 @@ def test_the_law_floors_run_the_papers_closed_loop():
         _common.law_floor_compiled(cfg, "bogus")
 
 
-def test_the_report_tables_the_law_floors(tmp_path, monkeypatch):
+def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatch):
     import make_report
 
     row = {"bench": "throughput", "precision": "float32", "batch": 1024, "unroll": 1,
@@ -191,8 +191,14 @@ def test_the_report_tables_the_law_floors(tmp_path, monkeypatch):
            "law_floor_ff_run_steps_per_s": 4096000, "engine_over_law_floor_ff": 2.0,
            "law_floor_ff_finite": True, "law_floor_tl_run_steps_per_s": 3072000,
            "engine_over_law_floor_tl": 1.5, "law_floor_tl_finite": False}
-    monkeypatch.setattr(make_report, "rows", lambda name, bench: [row] if (
-        name, bench) == ("throughput_1dev", "throughput") else [])
+    stretch = {"bench": "stretch", "precision": "float64", "batch": 2048, "devices": 1,
+               "start": 1.0, "end": 1.5, "steps": 500, "us_per_step": 1438.0,
+               "ns_per_run_step": 702.1, "tilts": 0, "lift_offs": 2040, "ff_latches": 2041}
+    floor = {"bench": "stretch_law_floor", "precision": "float64", "batch": 2048, "law": "tl",
+             "steps": 2048, "ns_per_run_step": 317.0}
+    data = {("throughput_1dev", "throughput"): [row], ("stretches_f64", "stretch"): [stretch],
+            ("stretches_f64", "stretch_law_floor"): [floor]}
+    monkeypatch.setattr(make_report, "rows", lambda name, bench: data.get((name, bench), []))
     monkeypatch.setattr(make_report, "HERE", str(tmp_path))
     monkeypatch.setattr(make_report, "FIGS", str(tmp_path / "report"))
     make_report.render("quick")
@@ -201,6 +207,8 @@ def test_the_report_tables_the_law_floors(tmp_path, monkeypatch):
     # end state was not finite, so its rate is marked
     assert ("| float32 | 1024 | 20,480,000 | 4,096,000 | 3,072,000 † | 2,048,000 | 5.0 | 6.7 "
             "| 2.0 | 1.5 |") in text
+    assert "| float64 | 2048 | 1–1.5 | 1,438.0 | 702.1 | 0 | 2040 | 2041 |" in text
+    assert "ns per run-step: float64 TL tilt law 317.0." in text
 
 
 def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_checks():
