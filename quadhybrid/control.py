@@ -147,7 +147,7 @@ def _ff_anchored(anchor, t, params):
     # broadcast (1 − e) keeps the exponential out of the stack's rows (as model.rotor_pair)
     zero = jnp.zeros_like(tau)
     a = jnp.stack([0.5 * tau**2 - tj * tau, tau, zero])
-    b = jnp.stack([tj**2, -tj, jnp.ones_like(tau)])
+    b = jnp.stack(jnp.broadcast_arrays(tj**2, -tj, jnp.ones_like(tau)))
     fade = jnp.concatenate([tj * (a + b * (1 - e)), jnp.stack([e, -e / tj])])
     x_jet = polynomial_jet((x0, xd0, 0.5 * ax), tau) + jx * fade
     return ff_inversion(x_jet, polynomial_jet((z0, zd0, 0.5 * az), tau), params)

@@ -20,7 +20,7 @@ from .params import Params, Vehicle
 __all__ = [
     "LL", "TL", "FF", "MODE_NAMES",
     "force_z", "torque_contact", "h_alpha", "h_theta", "g_matrix", "l_matrix",
-    "virtual_forces", "rotor_forces", "f_theta_tl",
+    "virtual_forces", "rotor_forces", "rotor_pair", "f_theta_tl",
     "flow", "flow_ff", "flow_tl", "flow_ll", "flow_fused", "guard", "reset", "reset_fused",
     "to_com", "contact_coordinates", "tl_state", "ll_state",
     "contact_height", "foot_heights", "theta_max",
@@ -109,14 +109,18 @@ def virtual_forces(theta, u, v: Vehicle):
 
 
 def rotor_pair(f_sum, f_diff):
-    """(F1, F2) (2,) [N] from F1 + F2 and F1 − F2: ((Σ + Δ)/2, (Σ − Δ)/2).
+    """(F1, F2) [N] from F1 + F2 and F1 − F2: ((Σ + Δ)/2, (Σ − Δ)/2), shape (2,) + the
+    inputs' broadcast shape (a stack of the two rows).
 
     Written as Σ + (1, −1) Δ, not as a stack of two rows: XLA's CPU backend computes each row
     of a fused stack on its own, so both rows would recompute Σ and Δ, a controller law's
     whole arithmetic; broadcast, Σ and Δ are computed once (an expensive operation is not
     fused into a consumer that reads its elements more than once). The same bits: (−1) Δ is
     exact."""
-    return (f_sum + jnp.asarray([1.0, -1.0], jnp.result_type(f_sum)) * f_diff) / 2
+    f_sum, f_diff = jnp.broadcast_arrays(f_sum, f_diff)
+    sign = jnp.asarray([1.0, -1.0], jnp.result_type(f_sum, f_diff)).reshape(
+        (2,) + (1,) * f_diff.ndim)
+    return (f_sum + sign * f_diff) / 2
 
 
 def rotor_forces(theta, f_alpha, f_theta, v: Vehicle):
