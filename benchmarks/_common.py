@@ -208,18 +208,22 @@ LAW_FLOORS = ("ff", "tl")
 def law_floor_compiled(cfg, which):
     """The floor under the engine's own controller: the nominal take-off's law `which`, "ff"
     (the FF law of eq. 17 on its reference by inversion, Sec. IV-B, in FF) or "tl" (the TL
-    θ-law of Sec. V-B on the θ-only reference, eqs. 9 and 11: the tilt, in TL), with each
-    run's sensor reading and noise, evaluated as the engine's main path evaluates it: at the
-    four RK4 stages (integrate._rk4_batch, the flow mode by mode and the projection onto the
-    contact) and at the step's end (integrate._input_at, the next step's input). Left out:
-    the sample's controller update (the supervisor; the state is held in that law), the
-    settle, the guard surfaces, the events and the metrics. cfg: a take-off sweep config; its
-    chunk is the batch B. Returns (compiled fn, args, steps): fn(*args) -> final state (B, 6),
-    after `steps` steps (whole blocks of integrate.DRAW_BLOCK, the engine's unit of noise).
+    θ-law of Sec. V-B on the θ-only reference, eqs. 9 and 11: the tilt, in TL), with the
+    sensor's reading of the state, evaluated as the engine's main path evaluates it in its
+    flow: at the four RK4 stages (integrate._rk4_batch, the flow mode by mode and the
+    projection onto the contact) and at the step's end (integrate._input_at, where the engine
+    evaluates the guard surfaces; here it is carried, and returned, so that it is computed).
+    Left out: the sample (the engine evaluates the law once more a step there, with the
+    controller's update, the supervisor; here the state is held in that law), the noise (it
+    enters only F̂_Z, which only the supervisor reads: none is drawn), the settle, the guard
+    surfaces, the events and the metrics. cfg: a take-off sweep config; its chunk is the
+    batch B. Returns (compiled fn, args, steps): fn(*args) -> (final state (B, 6), last
+    input (B, 2)) after `steps` = t_final / dt steps.
 
-    engine / law floor is what the hybrid machinery (and the take-off's other phases) cost
-    beyond one law; law floor / bare floor, what the paper's controller costs beyond a hover
-    law."""
+    engine / law floor is what the hybrid machinery (the sample and its extra law
+    evaluation, the supervisor, the guards, the events, the metrics) and the take-off's other
+    phases cost beyond one law; law floor / bare floor, what the paper's controller costs
+    beyond a hover law."""
     from jax import lax
 
     from quadhybrid import integrate as I
@@ -230,7 +234,7 @@ def law_floor_compiled(cfg, which):
         raise ValueError(f"law floor {which!r}: expected one of {LAW_FLOORS}")
     B = cfg.chunk
     dtype = jnp.float64 if cfg.precision == "float64" else jnp.float32
-    params, ctrl, sensor, _, xi0, _, keys, _ = jax.vmap(
+    params, ctrl, sensor, _, xi0, _, _, _ = jax.vmap(
         lambda i: build_run_inputs(cfg, i))(jnp.arange(B, dtype=jnp.int32))
     mode, law = (FF, FREE_FLIGHT) if which == "ff" else (TL, THETA_ONLY)
     # the state the law starts from at t = 0: FF 0.3 m up, level (the lift-off's state,
@@ -239,33 +243,26 @@ def law_floor_compiled(cfg, which):
         xi0 = xi0.at[:, 2].add(0.3)
     else:
         xi0 = jax.vmap(lambda x, p: tl_state(x[0], x[1], x[4], x[5], p))(xi0, params)
-    n_blocks = -(-int(round(cfg.t_final / cfg.dt)) // I.DRAW_BLOCK)
     sim = I.make_config(cfg.t_final, cfg.dt, save=False)
     dt = jnp.asarray(cfg.dt, dtype)
 
-    def run(params, ctrl, sensor, keys, xi):
+    def run(params, ctrl, sensor, xi):
         modes = jnp.full((B,), mode, jnp.int32)
         cs = jax.vmap(lambda c, p, m, x: c.init(p, m, to_com(m, x, p)))(ctrl, params, modes, xi)
         cs = cs._replace(phase=jnp.full((B,), law, jnp.int32))
         live = jnp.ones((B,), bool)
+        ctx = I._Ctx(params, ctrl, sensor, jnp.zeros((B,), dtype))  # no noise (see above)
 
-        def block(carry, b):
-            draws = I._block_batch(sensor, keys, b, dtype)
-
-            def step(carry, j):
-                xi, u = carry
-                t = (b * I.DRAW_BLOCK + j).astype(dtype) * dt
-                ctx = I._Ctx(params, ctrl, sensor, jax.tree_util.tree_map(
-                    lambda a: a[:, j], draws))
-                xi = I._rk4_batch(sim, ctx, modes, live, t, xi, dt, u, cs, law)
-                u = jax.vmap(lambda c, m, x, u, s: I._input_at(sim, c, t + dt, m, x, u, s, law),
-                             in_axes=(I._CTX_AXES, 0, 0, 0, 0))(ctx, modes, xi, u, cs)
-                return (xi, u), None
-
-            return lax.scan(step, carry, jnp.arange(I.DRAW_BLOCK, dtype=jnp.int32))
+        def step(carry, k):
+            xi, u = carry
+            t = k.astype(dtype) * dt
+            xi = I._rk4_batch(sim, ctx, modes, live, t, xi, dt, u, cs, law)
+            u = jax.vmap(lambda c, m, x, u, s: I._input_at(sim, c, t + dt, m, x, u, s, law),
+                         in_axes=(I._CTX_AXES, 0, 0, 0, 0))(ctx, modes, xi, u, cs)
+            return (xi, u), None
 
         u0 = jax.vmap(lambda p: jnp.full((2,), 0.5 * p.vehicle.m * p.vehicle.g, dtype))(params)
-        return lax.scan(block, (xi, u0), jnp.arange(n_blocks, dtype=jnp.int32))[0][0]
+        return lax.scan(step, (xi, u0), jnp.arange(sim.n_steps, dtype=jnp.int32))[0]
 
-    args = (params, ctrl, sensor, keys, xi0)
-    return jax.jit(run).lower(*args).compile(), args, n_blocks * I.DRAW_BLOCK
+    args = (params, ctrl, sensor, xi0)
+    return jax.jit(run).lower(*args).compile(), args, sim.n_steps

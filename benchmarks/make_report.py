@@ -568,15 +568,18 @@ def render(profile):
                 "medians); a stretch's cost is the difference between two consecutive chunks, "
                 "whose common steps are the same runs with the same noise. Beside it, the "
                 "floors under the take-off's own laws at the same batch (the throughput "
-                "section's law floors), and what happens in the stretch (of the batch's "
-                "runs: tilts LL → TL, lift-offs TL → FF, latches of the FF law by the "
-                "supervisor):", "",
+                "section's law floors), and what happens in the stretch (transitions of the "
+                "batch's runs: tilts LL → TL, lift-offs TL → FF; runs whose supervisor latched "
+                "the FF law). The first stretch also holds the chunk's fixed cost (its launch, "
+                "set-up and final reduction; marked *):", "",
                 "| precision | batch | stretch [s] | µs per step | ns per run-step | "
                 "tilts | lift-offs | FF latches |", "|---|---|---|---|---|---|---|---|"]
         for stretch, _ in st:
             for r in stretch:
-                out.append(f"| {r['precision']} | {r['batch']} | {r['start']:g}–{r['end']:g} | "
-                           f"{r['us_per_step']:,} | {r['ns_per_run_step']:,} | {r['tilts']} | "
+                mark = " *" if r.get("holds_fixed_cost") else ""
+                out.append(f"| {r['precision']} | {r['batch']} | "
+                           f"{r['start']:g}–{r['end']:g}{mark} | {r['us_per_step']:,} | "
+                           f"{r['ns_per_run_step']:,} | {r['tilts']} | "
                            f"{r['lift_offs']} | {r['ff_latches']} |")
         floors = [f for _, fs in st for f in fs]
         if floors:

@@ -2,7 +2,7 @@
 floors under its own laws.
 
     python benchmarks/stretches.py [--precision float32] [--batch 2048] [--devices 1]
-                                   [--ends 0.5 1.0 1.5 2.0] [--repeats 5]
+                                   [--ends 0.008 0.5 1.0 1.5 2.0] [--repeats 5]
 
 A profile (profile_step.py) holds only the chunk's first steps, and the take-off's steps
 differ along it: the tilt in TL under the θ-only law (with, at 0.0115 s, the one step where
@@ -12,14 +12,20 @@ flight under the FF law. This compiles the nominal take-off chunk once for each 
 --ends (as throughput.py: the same program but for its step count) and times each (medians
 over --repeats calls). A stretch's cost is the difference of two consecutive chunks' times,
 per step and per run-step: the steps the shorter chunk runs are the same steps of the longer
-one (the same runs, the same noise), and a chunk's fixed cost (its launch, the metrics'
-final reduction) cancels. On one device it also times the floors under the take-off's FF and
+one (the same runs, the same noise), and a chunk's fixed cost (its launch, the set-up, the
+metrics' final reduction) cancels, except in the first stretch, which holds it (the default
+first end, 8 ms, comes before the float32 tilt at 11.5 ms; float64's tilt is at 15 µs, in
+it). A chunk's last block of 64 steps also runs the steps past its end as skipped steps (a
+condition each, a few µs), which the differences count in. On one device it also times the
+floors under the take-off's FF and
 TL-tilt laws (`_common.law_floor_compiled`, as throughput.py --law-floors) at the same batch,
 so the engine's steady stretches can be read against the law they run.
 
 Prints JSON lines (machine first): one `stretch_chunk` line per end time (its compile and run
-times), one `stretch` line per stretch [start, end) with µs per step and ns per run-step, and
-one `stretch_law_floor` line per law floor with ns per run-step.
+times), one `stretch` line per stretch [start, end) with µs per step, ns per run-step and the
+transitions in it (tilts LL → TL and lift-offs TL → FF, among the first max_transitions of
+each run, and the runs whose supervisor latched the FF law), and one `stretch_law_floor` line
+per law floor with ns per run-step.
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ def main():
     ap.add_argument("--batch", type=int, default=2048, help="runs per chunk")
     ap.add_argument("--devices", type=int, default=1,
                     help="host CPU devices the chunk is sharded over")
-    ap.add_argument("--ends", type=float, nargs="+", default=[0.5, 1.0, 1.5, 2.0],
+    ap.add_argument("--ends", type=float, nargs="+", default=[0.008, 0.5, 1.0, 1.5, 2.0],
                     help="end times of the chunks [s], increasing; the stretches lie between")
     ap.add_argument("--repeats", type=int, default=5, help="timed calls per chunk")
     args = ap.parse_args()
@@ -94,7 +100,7 @@ def main():
                 "us_per_step": round((s - prev_s) / n * 1e6, 1),
                 "ns_per_run_step": round((s - prev_s) / (n * B) * 1e9, 1),
                 "tilts": count(start, end, LL, TL), "lift_offs": count(start, end, TL, FF),
-                "ff_latches": count(start, end)})
+                "ff_latches": count(start, end), "holds_fixed_cost": start == 0.0})
         prev_steps, prev_s, start = steps, s, end
     if n_dev == 1:
         cfg = c.takeoff_config(B, args.precision, t_final=ends[-1])

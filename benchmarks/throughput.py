@@ -13,9 +13,10 @@ the hybrid machinery (guards, events, supervisor, references, metrics). --floor-
 scalar scalar_poly adds the same floor with the state as six (B,) arrays, and with polynomial
 sin/cos: what the state layout and the trigonometry cost apart from the hybrid machinery.
 --law-floors ff tl (one device) adds the floor under the take-off's own FF and TL-tilt laws,
-with the sensor, evaluated as the engine's main path does, but without the supervisor, guards,
-events or metrics (benchmarks/_common.law_floor_compiled): engine / law floor is the cost of
-the hybrid machinery beyond the controller, law floor / floor that of the controller.
+evaluated as the engine's flow evaluates them (four RK4 stages and the step's end), without
+the sample, the supervisor, the noise, the guards, events or metrics
+(benchmarks/_common.law_floor_compiled): engine / law floor is the cost of the hybrid
+machinery beyond the controller, law floor / floor that of the controller.
 """
 
 from __future__ import annotations
@@ -124,12 +125,12 @@ def main():
                     lmed, llo, lhi, end = c.timed(lambda: jax.block_until_ready(lf(*largs)),
                                                   args.repeats, warmup=1)
                     key = f"law_floor_{which}"
-                    rate = B * lsteps / lmed  # its step count is whole noise blocks
+                    rate = B * lsteps / lmed
                     # the ratio per run-step, as engine / floor
                     row.update({f"{key}_run_steps_per_s": round(rate),
                                 f"{key}_s_median": round(lmed, 4),
                                 f"engine_over_{key}": round(rate * med / steps, 2),
-                                f"{key}_finite": bool(np.all(np.isfinite(np.asarray(end))))})
+                                f"{key}_finite": bool(np.all(np.isfinite(np.asarray(end[0]))))})
                 c.emit(row)
 
 

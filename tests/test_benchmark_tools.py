@@ -158,22 +158,23 @@ def test_the_floor_forms_compute_the_same_rollout(floor_inputs):
 def test_the_law_floors_run_the_papers_closed_loop():
     # The floors under the take-off's own laws must run the closed loop they name, or the
     # ratios engine / law floor measure nothing. Four runs of the nominal take-off sweep's
-    # sampled parameters and noise, 1.6 s (25 blocks of 64 steps = 1.6 s).
+    # sampled parameters, 1.6 s.
     cfg = _common.takeoff_config(4, "float64", t_final=1.6)
     ff, args, steps = _common.law_floor_compiled(cfg, "ff")
     assert steps == 1600
-    z0 = np.asarray(args[4][:, 2])
-    end = np.asarray(ff(*args))
+    z0 = np.asarray(args[3][:, 2])
+    end, u_end = (np.asarray(a) for a in ff(*args))
+    assert u_end.shape == (4, 2) and np.all(u_end > 0)  # the law's last input, both rotors
     # FF: the reference climbs with a_z = 1 m/s² from rest (TakeoffDesign.az_ff), so
     # z*(1.6 s) = z0 + 1.28 m. The law tracks it; what is left is the drag the nominal
     # lambda_z0 = 1 leaves out (the sampled lambda_z in [0.5, 1.5] at dz/dt <= 1.6 m/s: up
-    # to 0.055 m below here). 0.1 m is twice the sweep's z tube; a law that did not track
+    # to 0.055 m off here). 0.1 m is twice the sweep's z tube; a law that did not track
     # would be metres off.
     np.testing.assert_allclose(end[:, 2], z0 + 0.5 * 1.0 * 1.6**2, atol=0.1)
     tl, targs, _ = _common.law_floor_compiled(cfg, "tl")
-    end = np.asarray(tl(*targs))
+    end = np.asarray(tl(*targs)[0])
     # TL: the tilt's theta-law takes theta from 0 to theta_bar = 0.3 rad over t_tilt = 1.4 s
-    # (C4 ramp, TakeoffDesign) and holds it; 0.02 rad is an eighth of the sweep's theta tube
+    # (C4 ramp, TakeoffDesign) and holds it; 0.02 rad is about an eighth of the theta tube
     # (the law's remaining error, from the sampled lambda_H against the nominal: < 0.007 rad
     # here). A law that did not track would not stop at theta_bar.
     np.testing.assert_allclose(end[:, 4], 0.3, atol=0.02)
