@@ -382,6 +382,17 @@ def _cores_line():
             "XLA CPU device per core by default.")
 
 
+def _fastest_stretch(r, chunks):
+    """(" (µs per step)", " (ns per run-step)") of stretch r from its two chunks' fastest
+    calls (chunks: t_final -> stretch_chunk row; the first stretch starts from nothing), or
+    ("", "") without them."""
+    hi, lo = chunks.get(r["end"]), chunks.get(r["start"], {"run_s_min": 0.0})
+    if hi is None or lo is None:
+        return "", ""
+    d = hi["run_s_min"] - lo["run_s_min"]
+    return f" ({d / r['steps'] * 1e6:,.1f})", f" ({d / (r['steps'] * r['batch']) * 1e9:,.1f})"
+
+
 def render(profile):
     import matplotlib
 
@@ -560,9 +571,9 @@ def render(profile):
                     f"{r['share']:.1%} | "
                     f"{r['us_each']} | {r['per_step']} | `{r['from']}` |" for r in top]
     # The step's cost along the maneuver.
-    st = [(rows(n, "stretch"), rows(n, "stretch_law_floor"))
+    st = [(rows(n, "stretch"), rows(n, "stretch_law_floor"), rows(n, "stretch_chunk"))
           for n in ("stretches_f32", "stretches_f64")]
-    if any(s_ for s_, _ in st):
+    if any(s_ for s_, _, _ in st):
         out += ["", "## A step's cost along the take-off (`benchmarks/stretches.py`)", "",
                 "The take-off chunk compiled for each end time and timed (one device, "
                 "medians); a stretch's cost is the difference between two consecutive chunks, "
@@ -571,17 +582,21 @@ def render(profile):
                 "section's law floors), and what happens in the stretch (transitions of the "
                 "batch's runs: tilts LL → TL, lift-offs TL → FF; runs whose supervisor latched "
                 "the FF law). The first stretch also holds the chunk's fixed cost (its launch, "
-                "set-up and final reduction; marked *):", "",
+                "set-up and final reduction; marked *). The chunks' times spread from call "
+                "to call on this machine, so each stretch is given from the chunks' medians "
+                "and, in brackets, from their fastest calls:", "",
                 "| precision | batch | stretch [s] | µs per step | ns per run-step | "
                 "tilts | lift-offs | FF latches |", "|---|---|---|---|---|---|---|---|"]
-        for stretch, _ in st:
+        for stretch, _, chunks in st:
+            ends = {c_["t_final"]: c_ for c_ in chunks}
             for r in stretch:
                 mark = " *" if r.get("holds_fixed_cost") else ""
+                us, ns = _fastest_stretch(r, ends)
                 out.append(f"| {r['precision']} | {r['batch']} | "
-                           f"{r['start']:g}–{r['end']:g}{mark} | {r['us_per_step']:,} | "
-                           f"{r['ns_per_run_step']:,} | {r['tilts']} | "
+                           f"{r['start']:g}–{r['end']:g}{mark} | {r['us_per_step']:,}{us} | "
+                           f"{r['ns_per_run_step']:,}{ns} | {r['tilts']} | "
                            f"{r['lift_offs']} | {r['ff_latches']} |")
-        floors = [f for _, fs in st for f in fs]
+        floors = [f for _, fs, _ in st for f in fs]
         if floors:
             out += ["", "Law floors at the same batch, ns per run-step: " + "; ".join(
                 f"{f['precision']} {'FF law' if f['law'] == 'ff' else 'TL tilt law'} "

@@ -13,9 +13,10 @@ Self time is an event's duration less that of the events nested inside it. Print
   runtime's "end: X" completion markers are timed apart) and how many of them are fused
   loops over the batch, µs per step, ns per run-step, the share of the time in kernels
   shorter than 2 µs (the per-kernel cost of the runtime, not the arithmetic), and the
-  share of the steps the trace holds (the median count per step of the batched fusions,
-  most of which run once a step: under 1 the profiler dropped events, and the numbers are
-  not to be read; a warning says so);
+  share of the steps the trace holds (the upper decile of the batched fusions' counts per
+  step: those of the laws and modes the window reaches run once a step, the others never;
+  under 1 the profiler dropped events, and the numbers are not to be read; a warning says
+  so; the deciles go to stderr);
 - `profile_class`: self time by kind of kernel and the layout of its output in memory: a
   fused loop over (B,) arrays, over run-major (B, k) arrays (B the major dimension: a run's
   k values side by side, so a component is a strided slice), over component-major ones (B
@@ -225,11 +226,15 @@ def main():
     batched_k = [k for name, (_, k) in prog.items() if index[name][1] == "fusion"
                  and re.search(rf"[\[,]{B_dev}[\],]", index[name][0])]
     batched = sum(batched_k)
-    # Most batched fusions run once a step, so the median of their counts per step is the
-    # share of the steps the trace holds: 1.0, unless the profiler dropped events (its buffer
-    # holds a few hundred thousand; then the numbers are not to be read).
+    # The batched fusions of the laws and modes the window reaches run once a step, those of
+    # the others (the FF law's, in the take-off's first steps) never, so the upper decile of
+    # their counts per step is the share of the steps the trace holds: 1.0, unless the
+    # profiler dropped events (its buffer holds a few hundred thousand; then the numbers are
+    # not to be read). (The median was used until the FF law's fusions outnumbered them.)
     per = sorted(k / (n * n_dev) for k in batched_k)
-    recorded = round(per[len(per) // 2], 3) if per else None
+    recorded = round(per[(9 * len(per)) // 10], 3) if per else None
+    print("profile_step.py: batched fusions' runs per step, deciles:",
+          [round(per[(i * len(per)) // 10], 2) for i in range(10)], file=sys.stderr)
     if recorded is not None and recorded < 0.95:
         print(f"profile_step.py: the trace holds only {recorded:.0%} of the steps (the "
               "profiler dropped events); use a shorter --t-final", file=sys.stderr)

@@ -197,8 +197,13 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
                "ns_per_run_step": 702.1, "tilts": 0, "lift_offs": 2040, "ff_latches": 2041}
     floor = {"bench": "stretch_law_floor", "precision": "float64", "batch": 2048, "law": "tl",
              "steps": 2048, "ns_per_run_step": 317.0}
+    # the stretch's two chunks: their fastest calls 0.9 s and 1.25 s apart by 500 steps of
+    # 2048 runs: 0.35 s / 500 = 700 µs a step, / 2048 = 341.8 ns a run-step
+    chunks = [{"bench": "stretch_chunk", "t_final": t, "run_s_min": m}
+              for t, m in ((1.0, 0.9), (1.5, 1.25))]
     data = {("throughput_1dev", "throughput"): [row], ("stretches_f64", "stretch"): [stretch],
-            ("stretches_f64", "stretch_law_floor"): [floor]}
+            ("stretches_f64", "stretch_law_floor"): [floor],
+            ("stretches_f64", "stretch_chunk"): chunks}
     monkeypatch.setattr(make_report, "rows", lambda name, bench: data.get((name, bench), []))
     monkeypatch.setattr(make_report, "HERE", str(tmp_path))
     monkeypatch.setattr(make_report, "FIGS", str(tmp_path / "report"))
@@ -208,7 +213,7 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     # end state was not finite, so its rate is marked
     assert ("| float32 | 1024 | 20,480,000 | 4,096,000 | 3,072,000 † | 2,048,000 | 5.0 | 6.7 "
             "| 2.0 | 1.5 |") in text
-    assert "| float64 | 2048 | 1–1.5 | 1,438.0 | 702.1 | 0 | 2040 | 2041 |" in text
+    assert "| float64 | 2048 | 1–1.5 | 1,438.0 (700.0) | 702.1 (341.8) | 0 | 2040 | 2041 |" in text
     assert "ns per run-step: float64 TL tilt law 317.0." in text
 
 
