@@ -491,9 +491,11 @@ def render(profile):
     if lf:
         out += ["", "The floor under the take-off's own laws (one device, "
                 "`_common.law_floor_compiled`): the FF law of eq. (17) in FF, and the TL θ-law "
-                "of the tilt in TL, each with the sensor and its reference, evaluated as the "
-                "engine's main path does (at the four RK4 stages and the step's end), without "
-                "the supervisor, guards, events or metrics. Law floor / bare floor is what the "
+                "of the tilt in TL, each on its reference and the sensor's reading of the "
+                "state, evaluated as the engine's flow evaluates it (at the four RK4 stages "
+                "and the step's end), without the sample, the supervisor, the noise (only the "
+                "supervisor reads F̂_Z), the guards, events or metrics. Law floor / bare floor "
+                "is what the "
                 "paper's controller costs beyond a hover law; engine / law floor, what the "
                 "hybrid machinery and the take-off's other phases cost beyond one law (a "
                 "non-finite end state would be marked †):", "",
