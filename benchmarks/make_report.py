@@ -387,7 +387,7 @@ def _fastest_stretch(r, chunks):
     calls (chunks: t_final -> stretch_chunk row; the first stretch starts from nothing), or
     ("", "") without them."""
     hi, lo = chunks.get(r["end"]), chunks.get(r["start"], {"run_s_min": 0.0})
-    if hi is None or lo is None:
+    if hi is None:
         return "", ""
     d = hi["run_s_min"] - lo["run_s_min"]
     return f" ({d / r['steps'] * 1e6:,.1f})", f" ({d / (r['steps'] * r['batch']) * 1e9:,.1f})"
