@@ -254,9 +254,13 @@ class Takeoff(Controller):
                 + (acc1 - acc0) * ramp_jet(tau, self.design.t_ramp, 2))
 
     laws = 3  # THETA_ONLY, ALPHA_THETA, FREE_FLIGHT: the phase is the law's index
+    output_reads_force = False  # the supervisor (update) reads F̂_Z; the laws do not
 
     def law(self, cs: TakeoffState):
         return cs.phase
+
+    def output_state(self, cs: TakeoffState):
+        return cs.phase, cs.alpha_anchor, cs.ff_anchor
 
     def _reference_of(self, k, t, cs: TakeoffState, x_com, params: Params):
         """The reference of law k (a static int) at time t."""
@@ -466,9 +470,13 @@ class Landing(Controller):
         return tl_theta_only_inversion(theta_jet, f_sum, ad, params), f_sum
 
     laws = 2  # 0: the FF approach; 1: touchdown (TL/LL)
+    output_reads_force = False  # the supervisor (update) reads F̂_Z; the laws do not
 
     def law(self, cs: LandingState):
         return (cs.phase == TOUCHDOWN).astype(jnp.int32)
+
+    def output_state(self, cs: LandingState):
+        return cs.phase, cs.start, cs.touchdown
 
     def _output_of(self, k, t, mode, x_com, cs: LandingState, params):
         if k == 0:

@@ -25,6 +25,15 @@ take-off sweep a third of its time, its lift-offs falling on a tenth of the step
 runs each, and its one event step, where every run tilts at once, ran a third round of
 localisation that none needed.)
 
+A law is evaluated at the sample, at the four RK4 stages and at the step's end (for the
+guards there). Where the controller's output does not read F̂_Z (`Controller.
+output_reads_force`: the take-off's and the landing's laws read the state), the sample's
+output is the previous step's end point's (the same law at the same time and state, unless
+the update changed what the output reads, `Controller.output_state`, or the step ended in an
+event), and the first stage's is the sample's (unless a jump at the sample moved the state):
+the law runs four times a step instead of six, with the bits of evaluating it afresh (without
+FMA contraction, as the CLI compiles; `SimConfig.carry_output`).
+
 The controller's laws get the same treatment (`by_law`): a hybrid controller's output selects
 among its phases' laws, and the main path evaluates, law by law under batch-level conditions,
 only the laws some run of the batch is in: one law on most steps, where the whole batch is in
@@ -56,6 +65,7 @@ the slowest, and a hybrid restart loop re-enters `diffeqsolve` per event; the ba
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -105,6 +115,9 @@ class SimConfig(NamedTuple):
     unroll: int = 1             #: lax.scan unroll factor (a benchmark knob; 1 is fastest here)
     settle_group: int = 16      #: runs gathered per group for the jumps at a step's start
     event_group: int = 128      #: runs gathered per group for event localisation
+    carry_output: bool = True   #: take a sample's output from the previous step's end point
+                                #: where the controller allows it (`_run`); False evaluates the
+                                #: law afresh at every sample (the same bits, FMA contraction off)
 
 
 def make_config(t_final: float, dt: float, **kw) -> SimConfig:
@@ -279,10 +292,10 @@ def _rk4_dense(cfg, ctx, mode, t, xi, h, u, cstate, start=False):
     return jnp.where(start, xi, _project(mode, xi + h * acc, p)), u_end
 
 
-def _rk4_stages(f, t, xi, h):
+def _rk4_stages(f, t, xi, h, k1=None):
     """The classical RK4 combination of four unrolled stages of ξ̇ = f(t, ξ) (any batch shape
-    of ξ, t and h scalars)."""
-    k1 = f(t, xi)
+    of ξ, t and h scalars); k1: the first stage's rate f(t, ξ), when the caller has it."""
+    k1 = f(t, xi) if k1 is None else k1
     k2 = f(t + h / 2, xi + (h / 2) * k1)
     k3 = f(t + h / 2, xi + (h / 2) * k2)
     k4 = f(t + h, xi + h * k3)
@@ -306,16 +319,18 @@ def _flow_by_mode(modes, live, xi, u, params):
     return out
 
 
-def _rk4_batch(cfg, ctx, modes, live, t, xi, h, u, cstate, law):
+def _rk4_batch(cfg, ctx, modes, live, t, xi, h, u, cstate, law, u1=None):
     """`_rk4` of a whole batch (every argument with a leading axis B but t, h), the flow by
-    `_flow_by_mode`: the main path's step. live (B,) bool as in `by_law`."""
+    `_flow_by_mode`: the main path's step. live (B,) bool as in `by_law`. u1 (B, 2), optional:
+    the law's output at (t, xi), which the first stage then does not evaluate again."""
     def f(tt, x):
         uu = u if cfg.zoh else jax.vmap(
             lambda c, m, x, u, cs: _output(c, tt, m, x, u, cs, law),
             in_axes=(_CTX_AXES, 0, 0, 0, 0))(ctx, modes, x, u, cstate)
         return _flow_by_mode(modes, live, x, uu, ctx.params)
 
-    return jax.vmap(_project)(modes, _rk4_stages(f, t, xi, h), ctx.params)
+    k1 = None if u1 is None else _flow_by_mode(modes, live, xi, u1, ctx.params)
+    return jax.vmap(_project)(modes, _rk4_stages(f, t, xi, h, k1), ctx.params)
 
 
 def _input_at(cfg, ctx, t, mode, xi, u, cstate, law=None):
@@ -686,6 +701,21 @@ def sensor_draws(sensor, key, n: int, dtype):
                                   blocks)
 
 
+def _output_changed(controller, old, new, n):
+    """(n,) bool: the part of each run's controller state that its output reads
+    (`Controller.output_state`) differs between two batched states, bit for bit."""
+    def bits(x):
+        x = x.reshape(x.shape[0], -1)
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            x = lax.bitcast_convert_type(x, jnp.int64 if x.dtype == jnp.float64 else jnp.int32)
+        return x
+
+    pair = [jax.vmap(lambda c, s: c.output_state(s))(controller, cs) for cs in (old, new)]
+    diff = [jnp.any(bits(a) != bits(b), axis=1)
+            for a, b in zip(*(jax.tree_util.tree_leaves(p) for p in pair))]
+    return functools.reduce(jnp.logical_or, diff, jnp.zeros((n,), bool))
+
+
 def _select_runs(pred_b, a, b):
     """Per-run select between two batched PyTrees (pred_b has shape (B,))."""
     return jax.tree_util.tree_map(
@@ -761,9 +791,32 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
     dxi0 = jnp.zeros_like(xi0) if dxi0 is None else dxi0
     runs = vm(init_run)(params, controller, sensor, mode0, xi0, keys, dxi0)
 
+    # The input carried over: a controller whose output does not read F̂_Z has, at step k + 1's
+    # sample, the output of step k's end point (the same law, time, state and output state),
+    # so the sample takes it from there, and the first RK4 stage takes the sample's, and the
+    # monitor's reading at t is the one taken at that end point. Only the runs whose step
+    # ended in an event, whose update changed what the output reads, or whose state the
+    # settle moved evaluate the law at t again, under batch-level conditions: a step runs the
+    # law at its three later stages and its end point, instead of six times.
+    carry_u = (cfg.carry_output and cfg.hold == 1 and not cfg.zoh
+               and not getattr(type(controller), "output_reads_force", True))
+    fin = Status.FINISHED
+
+    def laws_at(ctx, t, r, md, meas, cs, with_seen):  # each run's law output at t (and reading)
+        def fn(law, c, r, md, m, cs):
+            u = vm(lambda c, md, m, cs: _control(c, t, md, m, cs, law),
+                   in_axes=(_CTX_AXES, 0, 0, 0))(c, md, m, cs)
+            seen = None if not with_seen or monitor is None else vm(
+                lambda c, r: monitor.observe(law, t, c.controller, r, c.params),
+                in_axes=(_CTX_AXES, 0))(c, r)
+            return u, seen
+
+        return by_law(controller, cs, r.status == fin, fn, ctx, r, md, meas, cs)
+
     def step(carry, k, draw):
-        runs, acc = carry
+        runs, acc, ahead = carry
         t = k.astype(dtype) * dt
+        t_next = (k + 1).astype(dtype) * dt  # the step's end, as the next step's t
         ctx = _Ctx(params, controller, sensor, draw)
 
         def per_run(fn):  # vmap over runs; ctx's controller and sensor are shared
@@ -773,17 +826,22 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         def do_sample(r):
             md, meas = per_run(lambda c, r: _sense(c, t, r.mode, r.xi, r.u))(ctx, r)
             cs = _update_batch(controller, t, md, meas, r.cstate, params)
-            u = by_law(controller, cs, r.status == Status.FINISHED, lambda law, c, md, m, cs: vm(
-                lambda c, md, m, cs: _control(c, t, md, m, cs, law),
-                in_axes=(_CTX_AXES, 0, 0, 0))(c, md, m, cs), ctx, md, meas, cs)
-            return u, cs
+            if not carry_u:
+                return laws_at(ctx, t, r, md, meas, cs, False)[0], cs, None
+            u_end, _, ok = ahead
+            stale = ~ok | _output_changed(controller, r.cstate, cs, ok.shape[0])
+            u = _batch_cond(stale & (r.status == fin), lambda a: _select_runs(
+                stale, laws_at(ctx, t, *a, False)[0], u_end), lambda a: u_end,
+                (r, md, meas, cs))
+            return u, cs, stale
 
         with jax.named_scope("sample"):  # the scopes name the step's phases in profiles
             if cfg.hold == 1:
-                u, cs = do_sample(runs)
+                u, cs, stale = do_sample(runs)
             else:
-                u, cs = lax.cond(k % cfg.hold == 0, do_sample, lambda r: (r.u, r.cstate), runs)
-        live = runs.status == Status.FINISHED
+                u, cs = lax.cond(k % cfg.hold == 0, lambda r: do_sample(r)[:2],
+                                 lambda r: (r.u, r.cstate), runs)
+        live = runs.status == fin
         runs = runs._replace(u=_select_runs(live, u, runs.u),
                              cstate=_select_runs(live, cs, runs.cstate))
         # 2. settle the jumps of this instant
@@ -795,21 +853,45 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                                 (ctx, runs), (runs, runs.xi), cfg.settle_group)
         runs = runs._replace(xi=xi)
         record = (t, runs.mode, runs.xi, runs.u, runs.cstate)
+        u1 = seen = None
+        if carry_u:  # the first stage's input and the monitor's reading at t, after the jumps
+            redo = (stale | need) & live
+
+            def again(r):
+                md, meas = per_run(lambda c, r: _sense(c, t, r.mode, r.xi, r.u))(ctx, r)
+                return _select_runs(redo, laws_at(ctx, t, r, md, meas, r.cstate, True),
+                                    (r.u, ahead[1]))
+
+            u1, seen = _batch_cond(redo, again, lambda r: (r.u, ahead[1]), runs)
         # 3. flow, with the law(s) of the runs whose step is kept (live before the settle)
 
         def flow_all(law, c, r):
-            cand = _rk4_batch(cfg, c, r.mode, live, t, r.xi, dt, r.u, r.cstate, law)
-            u_end = vm(lambda c, r, x: _input_at(cfg, c, t + dt, r.mode, x, r.u, r.cstate, law),
+            # a mode's flow runs where some live run of this law is in it: a batch mixing two
+            # laws in two modes (the take-off's lift-offs) computes each mode's flow once
+            mine = live if law is None else live & (laws == law)
+            cand = _rk4_batch(cfg, c, r.mode, mine, t, r.xi, dt, r.u, r.cstate, law, u1)
+            u_end = vm(lambda c, r, x: _input_at(cfg, c, t_next, r.mode, x, r.u, r.cstate, law),
                        in_axes=(_CTX_AXES, 0, 0))(c, r, cand)
-            # the monitor's reading at t, in the same branch: its reference is the first
-            # stage's (one evaluation, by common-subexpression elimination)
-            seen = None if monitor is None else per_run(
-                lambda c, r: monitor.observe(law, t, c.controller, r, c.params))(c, r)
-            return cand, vm(_surfaces)(r.mode, cand, u_end, c.params), seen
+            # the monitor's reading in the same branch: at t, where the first stage computed
+            # its reference; or (the input carried over) at the end point for the next step
+            if monitor is None:
+                look = None
+            elif carry_u:
+                look = per_run(lambda c, r: monitor.observe(law, t_next, c.controller, r,
+                                                            c.params))(
+                    c, r._replace(xi=cand, u=u_end))
+            else:
+                look = per_run(lambda c, r: monitor.observe(law, t, c.controller, r, c.params))(
+                    c, r)
+            return cand, vm(_surfaces)(r.mode, cand, u_end, c.params), look, (
+                u_end if carry_u else None)
 
         with jax.named_scope("flow"):
-            cand, s, seen = by_law(controller, runs.cstate, live, flow_all, ctx, runs)
-        event = jnp.any(s >= 0, axis=-1) & (runs.status == Status.FINISHED)
+            laws = None if _laws(controller) == 1 else vm(lambda c, cs: c.law(cs))(
+                controller, runs.cstate)
+            cand, s, look, u_end = by_law(controller, runs.cstate, live, flow_all, ctx, runs)
+        seen = look if not carry_u else seen
+        event = jnp.any(s >= 0, axis=-1) & (runs.status == fin)
         # 4. events
         # Runs without an event keep exactly the main path's result (bit for bit), so a run
         # never depends on whether another run of its chunk crossed a guard.
@@ -818,7 +900,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                                         (ctx, runs), (runs, cand), cfg.event_group)
         xi_new = jnp.where(live[:, None], xi_new, runs.xi)
         finite = jnp.all(jnp.isfinite(xi_new), axis=-1)
-        bad = (~finite) & (new_runs.status == Status.FINISHED)
+        bad = (~finite) & (new_runs.status == fin)
         new_runs = new_runs._replace(
             xi=jnp.where(finite[:, None], xi_new, runs.xi),
             status=jnp.where(bad, Status.NONFINITE, new_runs.status),
@@ -827,8 +909,10 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
         if monitor is not None:
             with jax.named_scope("monitor"):
                 acc = monitor.update(acc, k, t, runs, new_runs, params, seen)
+        if carry_u:  # a run whose step ended at `cand` without an event carries its end point
+            ahead = (u_end, look, live & ~event & (new_runs.status == fin))
         out = record if cfg.save else None
-        return (new_runs, acc), out
+        return (new_runs, acc, ahead), out
 
     def skip(carry, k):  # a step past n_steps in the last block: nothing happens
         runs = carry[0]
@@ -851,8 +935,16 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                         unroll=cfg.unroll)
 
     acc0 = monitor.init(runs, params) if monitor is not None else None
+    ahead0 = None
+    if carry_u:  # nothing carried into step 0: its sample evaluates the law
+        zeros = lambda sd: jnp.zeros(sd.shape, sd.dtype)  # noqa: E731
+        look0 = None if monitor is None else jax.tree_util.tree_map(zeros, jax.eval_shape(
+            lambda r: vm(lambda c, r, p: monitor.observe(None, jnp.zeros((), dtype), c, r, p))(
+                controller, r, params), runs))
+        ahead0 = (jnp.zeros_like(runs.u), look0, jnp.zeros(runs.status.shape, bool))
     n_blocks = -(-cfg.n_steps // DRAW_BLOCK)
-    (runs, acc), rec = lax.scan(block, (runs, acc0), jnp.arange(n_blocks, dtype=jnp.int32))
+    (runs, acc, _), rec = lax.scan(block, (runs, acc0, ahead0),
+                                   jnp.arange(n_blocks, dtype=jnp.int32))
     if cfg.save:  # (n_blocks, DRAW_BLOCK, B, ...) -> (n_steps, B, ...)
         rec = jax.tree_util.tree_map(
             lambda a: a.reshape((n_blocks * DRAW_BLOCK,) + a.shape[2:])[:cfg.n_steps], rec)

@@ -57,6 +57,19 @@ class Controller:
 
     laws = 1  #: number of control laws `output` selects among (see the module docstring)
 
+    #: Whether `output` reads the force measurement meas.f_z. Where it does not, the output
+    #: at a time is a function of that time, the measured state, `output_state(cstate)` and
+    #: the controller's and vehicle's parameters alone, and the engine takes a sample's output
+    #: from the previous step's end point (the law at the same time and state, with the same
+    #: output_state) instead of evaluating the law there again (`integrate`, "the input
+    #: carried over").
+    output_reads_force = True
+
+    def output_state(self, cstate):
+        """The part of `cstate` that `output`, `law` and `reference` read (a PyTree); an
+        update that leaves it bit for bit as it was leaves the output as it was."""
+        return cstate
+
     def law(self, cstate):
         """The index () int32 of the law `output` applies in controller state `cstate`."""
         return jnp.zeros((), jnp.int32)

@@ -287,3 +287,40 @@ def test_a_counterexample_replays_from_its_config_and_reads_in_the_report(name, 
     assert f"run 7 (no transition, status 0); [replay config](counterexample_{name}.toml)" in text
     assert (tmp_path / f"counterexample_{name}.toml").read_text() == claims.replay_snippet(cfg,
                                                                                           rec)
+
+
+def test_the_carried_input_gives_the_metrics_of_the_law_evaluated_afresh(monkeypatch):
+    # The engine takes a sample's output from the previous step's end point, and the monitor's
+    # reading at t from there (integrate._run, "the input carried over"; SimConfig.carry_output),
+    # re-evaluating the law only for runs whose update changed what it reads, whose step ended
+    # in an event or whose state a jump moved. The take-off claims' program (tilt, (α, θ)
+    # switch, FF latch and lift-off inside 32 noisy runs) against the same program evaluating
+    # the law afresh at every sample: every per-run metric the same.
+    import functools
+
+    from quadhybrid import sweep
+    from quadhybrid.integrate import SimConfig
+
+    cfg = load("takeoff_transitions")
+    carried = make_chunk_fn(cfg, given=True)[0]  # the claims' shared program
+    monkeypatch.setattr(sweep, "SimConfig", functools.partial(SimConfig, carry_output=False))
+    fresh = sweep._make_chunk_fn(cfg, 1, True)[0]
+    rng = np.random.default_rng(4)
+    sampled = {a.name: jnp.asarray(rng.uniform(*bounds(a), size=B), jnp.float32)
+               for a in cfg.axes}
+    idx = jnp.arange(B, dtype=jnp.int32)
+    a, b = (jax.device_get(f(idx, sampled)) for f in (carried, fresh))
+    assert (np.asarray(a["switches"]) >= 2).all()  # every run switched law twice
+    assert (np.asarray(a["tr_count"]) >= 2).all()  # and tilted and lifted off
+    # Decisions exactly; values to 256 ulp: this process keeps XLA's FMA contraction (the
+    # CLI turns it off, and then the two programs give the same bits, checked on 2048-run
+    # take-off chunks in float32 and float64), which may round the two programs' products
+    # differently; a law evaluated at a stale state or output state moves them by far more.
+    tol = 256 * float(jnp.finfo(jnp.float32).eps)
+    for k in a:
+        for x, y in zip(jax.tree_util.tree_leaves(a[k]), jax.tree_util.tree_leaves(b[k])):
+            x, y = np.asarray(x), np.asarray(y)
+            if x.dtype.kind == "f":
+                np.testing.assert_allclose(x, y, rtol=tol, atol=0, err_msg=k)
+            else:
+                np.testing.assert_array_equal(x, y, err_msg=k)

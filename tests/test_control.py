@@ -306,6 +306,42 @@ def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
         np.testing.assert_array_equal(np.asarray(leaf_a)[:h], np.asarray(leaf_b)[:h])
 
 
+@pytest.mark.parametrize("maneuver", ["takeoff", "landing"])
+def test_the_carried_input_is_the_law_evaluated_afresh(maneuver):
+    # The engine takes a sample's output from the previous step's end point (the same law at
+    # the same time and state) and the first RK4 stage's from the sample, evaluating the law
+    # again only for runs whose update changed what it reads (a switch: the take-off's (α, θ)
+    # switch and FF latch, the landing's touchdown latch), whose step ended in an event (the
+    # landing's touchdown) or whose state a jump at the sample moved (integrate._run, "the
+    # input carried over"). Against the same runs with the law evaluated afresh at every
+    # sample (SimConfig.carry_output=False): the states, modes, controller states and
+    # transitions bit for bit (here with XLA's FMA contraction on, too); the recorded input
+    # u to 256 ulp, since with FMA contraction the end point's program may round the law's
+    # products differently from the sample's (without it, as the CLI runs, the same bits).
+    # (The carried runs are the other tests' compiled programs.)
+    if maneuver == "takeoff":
+        def run(**kw):
+            return qh.simulate_batch(P.replace(lam_h=jnp.linspace(6.0, 12.0, B_TO)), qh.LL,
+                                     XI_LANDED, C.Takeoff(), T_TO, DT,
+                                     sensor=NoisySensor(uniform=0.5), keys=batch_keys(5), **kw)
+    else:
+        def run(**kw):
+            return qh.simulate(P, qh.FF, XI_HOVER, C.Landing(), T_LAND, DT, sensor=NoisySensor(),
+                               **kw)
+    a, b = run(), run(carry_output=False)
+    assert int(np.min(np.asarray(a.cstate.switches)[..., -1])) >= (2 if maneuver == "takeoff"
+                                                                    else 1)
+    def without_u(tr):
+        return tr._replace(u=None, final=tr.final._replace(u=None))
+
+    for x, y in zip(jax.tree_util.tree_leaves(without_u(a)), jax.tree_util.tree_leaves(
+            without_u(b))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    tol = 256 * float(jnp.finfo(jnp.float64).eps)
+    for x, y in ((a.u, b.u), (a.final.u, b.final.u)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=tol, atol=0)
+
+
 def test_engine_reads_the_documented_noise_stream():
     # A controller that keeps what its force sensor read: in LL at θ = 0 under constant
     # forces, F̂_Z − F_Z is the noise of each sample, which must be sample k of
