@@ -798,11 +798,15 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
     # ended in an event, whose update changed what the output reads, or whose state the
     # settle moved evaluate the law at t again, under batch-level conditions: a step runs the
     # law at its three later stages and its end point, instead of six times.
+    # (The sensor must measure the state exactly too, so that the end point and the next
+    # sample see the same state and detected mode: signals, `measures_state_exactly`.)
     carry_u = (cfg.carry_output and cfg.hold == 1 and not cfg.zoh
-               and not getattr(type(controller), "output_reads_force", True))
+               and not getattr(type(controller), "output_reads_force", True)
+               and getattr(type(sensor), "measures_state_exactly", False))
     fin = Status.FINISHED
 
-    def laws_at(ctx, t, r, md, meas, cs, with_seen):  # each run's law output at t (and reading)
+    def laws_at(ctx, t, r, md, meas, cs, live, with_seen):  # each run's law output at t
+        # (and the monitor's reading), law by law for the laws of the runs in `live`
         def fn(law, c, r, md, m, cs):
             u = vm(lambda c, md, m, cs: _control(c, t, md, m, cs, law),
                    in_axes=(_CTX_AXES, 0, 0, 0))(c, md, m, cs)
@@ -811,7 +815,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                 in_axes=(_CTX_AXES, 0))(c, r)
             return u, seen
 
-        return by_law(controller, cs, r.status == fin, fn, ctx, r, md, meas, cs)
+        return by_law(controller, cs, live, fn, ctx, r, md, meas, cs)
 
     def step(carry, k, draw):
         runs, acc, ahead = carry
@@ -827,11 +831,11 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
             md, meas = per_run(lambda c, r: _sense(c, t, r.mode, r.xi, r.u))(ctx, r)
             cs = _update_batch(controller, t, md, meas, r.cstate, params)
             if not carry_u:
-                return laws_at(ctx, t, r, md, meas, cs, False)[0], cs, None
+                return laws_at(ctx, t, r, md, meas, cs, r.status == fin, False)[0], cs, None
             u_end, _, ok = ahead
             stale = ~ok | _output_changed(controller, r.cstate, cs, ok.shape[0])
             u = _batch_cond(stale & (r.status == fin), lambda a: _select_runs(
-                stale, laws_at(ctx, t, *a, False)[0], u_end), lambda a: u_end,
+                stale, laws_at(ctx, t, *a, r.status == fin, False)[0], u_end), lambda a: u_end,
                 (r, md, meas, cs))
             return u, cs, stale
 
@@ -859,7 +863,8 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
 
             def again(r):
                 md, meas = per_run(lambda c, r: _sense(c, t, r.mode, r.xi, r.u))(ctx, r)
-                return _select_runs(redo, laws_at(ctx, t, r, md, meas, r.cstate, True),
+                # `live` from before the settle: a run the settle stops still takes its step
+                return _select_runs(redo, laws_at(ctx, t, r, md, meas, r.cstate, live, True),
                                     (r.u, ahead[1]))
 
             u1, seen = _batch_cond(redo, again, lambda r: (r.u, ahead[1]), runs)

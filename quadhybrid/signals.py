@@ -27,7 +27,10 @@ A sensor maps the true hybrid state to what the controller sees:
 `key` is the run's PRNG key folded with the index of a block of `integrate.DRAW_BLOCK`
 samples, so noise is reproducible per run and independent of the batch. The engine draws one
 block at a time and reuses a sample's draw at every Runge-Kutta stage of that step (the noise
-is held over the sample period).
+is held over the sample period). A sensor class whose measured state and detected mode are
+functions of the true mode and state alone (the noise, if any, on F̂_Z only) says so with
+`measures_state_exactly = True`, as PerfectSensor and NoisySensor do: the engine's carried
+input (`Controller.output_reads_force`) relies on it, and is not used with any other sensor.
 """
 
 from __future__ import annotations
@@ -116,6 +119,8 @@ def constant_input(f1, f2, dtype=None) -> ConstantInput:
 class PerfectSensor:
     """Noise-free sensing: the detected mode is the true mode and F̂_Z = F_Z(θ, u_prev)."""
 
+    measures_state_exactly = True  # (the module docstring)
+
     def draw(self, key, dtype, n=None):
         return ()
 
@@ -142,6 +147,8 @@ class NoisySensor:
     noise-free, threshold contact_tol [m]); the true mode is never shown to the controller.
     All amplitudes are leaves: changing the noise kind does not recompile.
     """
+
+    measures_state_exactly = True  # the noise is on F̂_Z only (the module docstring)
 
     uniform: float = 0.0
     gaussian: float = 0.0

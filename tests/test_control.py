@@ -312,12 +312,15 @@ def test_the_carried_input_is_the_law_evaluated_afresh(maneuver):
     # the same time and state) and the first RK4 stage's from the sample, evaluating the law
     # again only for runs whose update changed what it reads (a switch: the take-off's (α, θ)
     # switch and FF latch, the landing's touchdown latch), whose step ended in an event (the
-    # landing's touchdown) or whose state a jump at the sample moved (integrate._run, "the
-    # input carried over"). Against the same runs with the law evaluated afresh at every
-    # sample (SimConfig.carry_output=False): the states, modes, controller states and
-    # transitions bit for bit (here with XLA's FMA contraction on, too); the recorded input
-    # u to 256 ulp, since with FMA contraction the end point's program may round the law's
-    # products differently from the sample's (without it, as the CLI runs, the same bits).
+    # take-off's tilt, the landing's touchdown) or whose state a jump at the sample moved
+    # (integrate._run, "the input carried over"). Against the same runs with the law
+    # evaluated afresh at every sample (SimConfig.carry_output=False): modes, phases, counts
+    # and transitions exactly; every value to 256 ulp of its size or of 1 (states near 0),
+    # since this process keeps XLA's FMA contraction, with which the end point's program may
+    # round the law's products differently from the sample's (without it, as the CLI runs,
+    # the same bits). A stale law, at a switch or after an event, moves them by far more.
+    # The landing checks the carry through its FF approach and touchdown laws (each of its
+    # switches falls at the sample after an event, which re-evaluates anyway).
     # (The carried runs are the other tests' compiled programs.)
     if maneuver == "takeoff":
         def run(**kw):
@@ -331,15 +334,13 @@ def test_the_carried_input_is_the_law_evaluated_afresh(maneuver):
     a, b = run(), run(carry_output=False)
     assert int(np.min(np.asarray(a.cstate.switches)[..., -1])) >= (2 if maneuver == "takeoff"
                                                                     else 1)
-    def without_u(tr):
-        return tr._replace(u=None, final=tr.final._replace(u=None))
-
-    for x, y in zip(jax.tree_util.tree_leaves(without_u(a)), jax.tree_util.tree_leaves(
-            without_u(b))):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     tol = 256 * float(jnp.finfo(jnp.float64).eps)
-    for x, y in ((a.u, b.u), (a.final.u, b.final.u)):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=tol, atol=0)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=tol, atol=tol)
+        else:
+            np.testing.assert_array_equal(x, y)
 
 
 def test_engine_reads_the_documented_noise_stream():
