@@ -879,15 +879,9 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                        in_axes=(_CTX_AXES, 0, 0))(c, r, cand)
             # the monitor's reading in the same branch: at t, where the first stage computed
             # its reference; or (the input carried over) at the end point for the next step
-            if monitor is None:
-                look = None
-            elif carry_u:
-                look = per_run(lambda c, r: monitor.observe(law, t_next, c.controller, r,
-                                                            c.params))(
-                    c, r._replace(xi=cand, u=u_end))
-            else:
-                look = per_run(lambda c, r: monitor.observe(law, t, c.controller, r, c.params))(
-                    c, r)
+            at, seen_r = (t_next, r._replace(xi=cand, u=u_end)) if carry_u else (t, r)
+            look = None if monitor is None else per_run(
+                lambda c, r: monitor.observe(law, at, c.controller, r, c.params))(c, seen_r)
             return cand, vm(_surfaces)(r.mode, cand, u_end, c.params), look, (
                 u_end if carry_u else None)
 
