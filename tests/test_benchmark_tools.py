@@ -2,6 +2,7 @@
 formulations (they must compute the same rollout, or their ratio measures nothing)."""
 
 import os
+import re
 import sys
 
 import jax
@@ -340,3 +341,21 @@ def test_the_report_says_when_each_benchmark_wrote_its_lines(tmp_path, monkeypat
     assert make_report.written_line(["b", "a", "missing", "c"]) == (
         "- each benchmark's JSON lines written (UTC, at its end): 2026-12-17: b 21:05, a 18:35; "
         "2026-12-18: c 00:01")
+
+
+def test_the_option_sets_parse_to_the_types_xlas_option_parser_takes():
+    # compare_flags passes each SET to Lowered.compile(compiler_options=...), whose parser
+    # wants a bool for a bool option, an int for an int one and the enum's name as a string;
+    # "-" is the baseline (no options), and a malformed item is refused by name.
+    import compare_flags
+
+    assert compare_flags.parse_set("-") == {}
+    assert compare_flags.parse_set(
+        "xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_RUNTIME, xla_cpu_use_fusion_emitters=False,"
+        "xla_cpu_parallel_codegen_split_count=4") == {
+            "xla_cpu_opt_preset": "CPU_OPT_PRESET_FAST_RUNTIME",
+            "xla_cpu_use_fusion_emitters": False,
+            "xla_cpu_parallel_codegen_split_count": 4}
+    for bad in ("xla_cpu_opt_preset", "opt_preset=FAST", "--xla_cpu_ftz=true"):
+        with pytest.raises(SystemExit, match=re.escape(repr(bad))):
+            compare_flags.parse_set(bad)
