@@ -30,7 +30,7 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from compare_revisions import export  # noqa: E402
+from compare_revisions import add_chunk_arguments, check_chunk_arguments, export  # noqa: E402
 
 
 def parse_set(text):
@@ -70,15 +70,12 @@ def main():
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("sets", nargs="+", metavar="SET",
                     help="XLA options name=value,... ('-': none); the first is the baseline")
-    ap.add_argument("--precision", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--batch", type=int, default=2048, help="runs per chunk")
-    ap.add_argument("--t-final", type=float, default=2.0, help="simulated seconds per run")
-    ap.add_argument("--repeats", type=int, default=8, help="timed calls of each executable")
+    add_chunk_arguments(ap, timed="timed calls of each executable")
     ap.add_argument("--compiles", type=int, default=2, help="timed compiles of each SET")
     args = ap.parse_args()
-    if args.batch < 1 or args.repeats < 1 or args.compiles < 1 or not args.t_final > 0:
-        raise SystemExit("compare_flags.py: --batch, --repeats and --compiles must be >= 1, "
-                         "--t-final > 0")
+    check_chunk_arguments(args, "compare_flags.py")
+    if args.compiles < 1:
+        raise SystemExit(f"compare_flags.py: --compiles must be >= 1 (got {args.compiles})")
     sets = [(text, parse_set(text)) for text in args.sets]
 
     from quadhybrid import devices

@@ -48,6 +48,22 @@ open(sys.argv[2], "wb").write(exp.serialize())
 """
 
 
+def add_chunk_arguments(ap, t_final=2.0, repeats=8, timed="timed calls of each program"):
+    """The take-off chunk's options these side-by-side tools share: --precision, --batch,
+    --t-final [s] and --repeats."""
+    ap.add_argument("--precision", default="float32", choices=["float32", "float64"])
+    ap.add_argument("--batch", type=int, default=2048, help="runs per chunk")
+    ap.add_argument("--t-final", type=float, default=t_final, help="simulated seconds per run")
+    ap.add_argument("--repeats", type=int, default=repeats, help=timed)
+
+
+def check_chunk_arguments(args, script):
+    """Refuse a batch or a repeat count below 1, or a non-positive (or NaN) end time."""
+    if args.batch < 1 or args.repeats < 1 or not args.t_final > 0:
+        raise SystemExit(f"{script}: --batch and --repeats must be >= 1, --t-final > 0 "
+                         f"(got {args.batch}, {args.repeats}, {args.t_final})")
+
+
 def tree_of(rev, root, into):
     """A directory holding revision `rev`'s tracked files (`.`: the working tree itself)."""
     if rev == ".":
@@ -71,14 +87,9 @@ def main():
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("revisions", nargs=2, metavar="REV", help="two revisions (`.`: the tree)")
-    ap.add_argument("--precision", default="float32", choices=["float32", "float64"])
-    ap.add_argument("--batch", type=int, default=2048, help="runs per chunk")
-    ap.add_argument("--t-final", type=float, default=2.0, help="simulated seconds per run")
-    ap.add_argument("--repeats", type=int, default=8, help="timed calls of each program")
+    add_chunk_arguments(ap)
     args = ap.parse_args()
-    if args.batch < 1 or args.repeats < 1 or not args.t_final > 0:
-        raise SystemExit("compare_revisions.py: --batch and --repeats must be >= 1, "
-                         "--t-final > 0")
+    check_chunk_arguments(args, "compare_revisions.py")
 
     from quadhybrid import devices
     devices.configure(1)
