@@ -218,7 +218,15 @@ def law_floor_compiled(cfg, which):
     enters only F̂_Z, which only the supervisor reads: none is drawn), the settle, the guard
     surfaces, the events and the metrics. cfg: a take-off sweep config; its chunk is the
     batch B. Returns (compiled fn, args, steps): fn(*args) -> (final state (B, 6), last
-    input (B, 2)) after `steps` = t_final / dt steps.
+    input (B, 2), initial state (B, 6)) after `steps` = t_final / dt steps.
+
+    Like the engine's chunk program (sweep._make_chunk_fn), the program builds its runs'
+    inputs itself from their indices (args = (indices,)): the leaves the config does not vary
+    (the vehicle, the nominal model, the design) are then constants of the program, which
+    XLA folds, so what depends on them and t alone (the TL references by inversion) is
+    computed once for the batch. Given as arguments instead, every run computes them
+    (`probe_unbatched.py` measures the difference: about 1.2× in float32); before session 24
+    the law floors took them so.
 
     engine / law floor is what the hybrid machinery (the sample and its extra law
     evaluation, the supervisor, the guards, the events, the metrics) and the take-off's other
@@ -234,19 +242,19 @@ def law_floor_compiled(cfg, which):
         raise ValueError(f"law floor {which!r}: expected one of {LAW_FLOORS}")
     B = cfg.chunk
     dtype = jnp.float64 if cfg.precision == "float64" else jnp.float32
-    params, ctrl, sensor, _, xi0, _, _, _ = jax.vmap(
-        lambda i: build_run_inputs(cfg, i))(jnp.arange(B, dtype=jnp.int32))
     mode, law = (FF, FREE_FLIGHT) if which == "ff" else (TL, THETA_ONLY)
-    # the state the law starts from at t = 0: FF 0.3 m up, level (the lift-off's state,
-    # roughly); TL on the foot P2 at θ = 0, at rest (where the tilt starts)
-    if which == "ff":
-        xi0 = xi0.at[:, 2].add(0.3)
-    else:
-        xi0 = jax.vmap(lambda x, p: tl_state(x[0], x[1], x[4], x[5], p))(xi0, params)
     sim = I.make_config(cfg.t_final, cfg.dt, save=False)
     dt = jnp.asarray(cfg.dt, dtype)
 
-    def run(params, ctrl, sensor, xi):
+    def run(indices):
+        params, ctrl, sensor, _, xi0, _, _, _ = jax.vmap(
+            lambda i: build_run_inputs(cfg, i))(indices)
+        # the state the law starts from at t = 0: FF 0.3 m up, level (the lift-off's state,
+        # roughly); TL on the foot P2 at θ = 0, at rest (where the tilt starts)
+        if which == "ff":
+            xi = xi0.at[:, 2].add(0.3)
+        else:
+            xi = jax.vmap(lambda x, p: tl_state(x[0], x[1], x[4], x[5], p))(xi0, params)
         modes = jnp.full((B,), mode, jnp.int32)
         cs = jax.vmap(lambda c, p, m, x: c.init(p, m, to_com(m, x, p)))(ctrl, params, modes, xi)
         cs = cs._replace(phase=jnp.full((B,), law, jnp.int32))
@@ -262,7 +270,8 @@ def law_floor_compiled(cfg, which):
             return (xi, u), None
 
         u0 = jax.vmap(lambda p: jnp.full((2,), 0.5 * p.vehicle.m * p.vehicle.g, dtype))(params)
-        return lax.scan(step, (xi, u0), jnp.arange(sim.n_steps, dtype=jnp.int32))[0]
+        end, u_end = lax.scan(step, (xi, u0), jnp.arange(sim.n_steps, dtype=jnp.int32))[0]
+        return end, u_end, xi
 
-    args = (params, ctrl, sensor, xi0)
+    args = (jnp.arange(B, dtype=jnp.int32),)
     return jax.jit(run).lower(*args).compile(), args, sim.n_steps

@@ -1,21 +1,28 @@
-"""A probe: what the tilt's law costs with the parameters a sweep does not vary held once for
-the batch, instead of once per run.
+"""A probe: what the tilt's law costs with the parameters a sweep does not vary given to the
+program as (B,) arguments, held once for the batch, or built inside the program as the
+engine's chunk builds them.
 
     python benchmarks/probe_unbatched.py [--precision float32] [--batch 2048] [--t-final 1.0]
                                          [--repeats 8]
 
-A sweep holds every leaf of the parameters and of the controller as a (B,) array, also those
-its config does not vary (the vehicle, the nominal model, the controller's design), so that
-under `vmap` everything that depends on them is computed for every run. The take-off's TL
-references by inversion (θ*(t) and what eqs. 9-11 make of it) depend only on t and those
-leaves. This probe builds the tilt's law floor (`_common.law_floor_compiled(cfg, "tl")`'s
-rollout: the θ-only law with the sensor's reading of the state at the four RK4 stages and the
-step's end, TL's flow, the projection onto the contact) twice: with the leaves batched, as
-the engine has them, and with the unvaried ones unbatched (`in_axes=None`), so that XLA
-computes what depends only on t and them once per stage. It checks that the two give the
-same bits, then calls them in turns. Prints JSON lines (machine first): one `unbatched`
-line per form and a `unbatched_ratio` line (batched / unbatched: above 1, unbatched is
-faster). The engine itself is not changed by this probe.
+The take-off's TL references by inversion (θ*(t) and what eqs. 9-11 make of it) depend only on
+t and on leaves of the parameters and of the controller that the nominal take-off sweep does
+not vary (the vehicle, the nominal model, the design). This probe builds the tilt's law floor
+(the θ-only law with the sensor's reading of the state at the four RK4 stages and the step's
+end, TL's flow, the projection onto the contact) in three forms:
+- "batched": every leaf a (B,) argument of the program, so under `vmap` every run computes
+  what depends on those leaves and t (the law floors took their inputs so before session 24);
+- "unbatched": the unvaried leaves given once (`in_axes=None`), so that it is computed once
+  for the batch;
+- "in_program": the program builds its runs' inputs from their indices
+  (`sweep.build_run_inputs`, as `sweep._make_chunk_fn` does): the unvaried leaves are then
+  constants of the program, and XLA folds them.
+It checks that "unbatched" gives "batched"'s bits (the same arithmetic), then calls the three
+in turns. Prints JSON lines (machine first): one `unbatched` line per form and an
+`unbatched_ratio` line (batched / unbatched and batched / in_program: above 1, the other form
+is faster; in_program / unbatched: near 1 when the engine's form already computes the
+references once). "in_program"'s bits may differ in the last places: XLA folds the constants
+with its own arithmetic. The engine is not changed by this probe.
 """
 
 from __future__ import annotations
@@ -69,8 +76,8 @@ def main():
     cs = jax.vmap(lambda c, p, m, x: c.init(p, m, to_com(m, x, p)))(ctrl, params, modes, xi0)
     cs = cs._replace(phase=jnp.full((B,), law, jnp.int32))
 
-    def make(unbatched):
-        if unbatched:  # the unvaried leaves once (run 0's: all runs hold the same)
+    def make(form):  # "batched", "unbatched" or "in_program" (module docstring)
+        if form == "unbatched":  # the unvaried leaves once (run 0's: all runs hold the same)
             p_axes = Params(vehicle=None, env=0, nominal=None)
             ctx_axes = I._Ctx(params=p_axes, controller=None, sensor=0, draw=0)
             first = lambda tree: jax.tree.map(lambda a: a[0], tree)  # noqa: E731
@@ -99,13 +106,20 @@ def main():
             u0 = jnp.full((B, 2), 0.5 * 9.81, dtype)
             return lax.scan(step, (xi, u0), jnp.arange(sim.n_steps, dtype=jnp.int32))[0]
 
-        call_args = (p_in, c_in, sensor, xi0, cs)
+        def built(indices, sens, xi, cs):  # the engine's form: the inputs built in here
+            p, c = jax.vmap(lambda i: build_run_inputs(cfg, i))(indices)[:2]
+            return run(p, c, sens, xi, cs)
+
+        if form == "in_program":
+            target, call_args = built, (jnp.arange(B, dtype=jnp.int32), sensor, xi0, cs)
+        else:
+            target, call_args = run, (p_in, c_in, sensor, xi0, cs)
         t0 = time.perf_counter()
-        fn = jax.jit(run).lower(*call_args).compile()
+        fn = jax.jit(target).lower(*call_args).compile()
         return fn, call_args, time.perf_counter() - t0
 
     _common.emit(_common.machine())
-    forms = {name: make(name == "unbatched") for name in ("batched", "unbatched")}
+    forms = {name: make(name) for name in ("batched", "unbatched", "in_program")}
     outs = {name: jax.block_until_ready(fn(*a)) for name, (fn, a, _) in forms.items()}
     same = all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(
         jax.tree_util.tree_leaves(outs["batched"]), jax.tree_util.tree_leaves(outs["unbatched"])))
@@ -121,10 +135,14 @@ def main():
                       "batch": B, "t_final": args.t_final, "compile_s": compile_s,
                       "min_s": min(t), "median_s": statistics.median(t), "max_s": max(t),
                       "run_steps_per_s_at_min": B * sim.n_steps / min(t)})
-    tb, tu = times["batched"], times["unbatched"]
+    med = {name: statistics.median(t) for name, t in times.items()}
+    low = {name: min(t) for name, t in times.items()}
     _common.emit({"bench": "unbatched_ratio", "precision": args.precision, "batch": B,
-                  "same_bits": same, "min_ratio": min(tb) / min(tu),
-                  "median_ratio": statistics.median(tb) / statistics.median(tu)})
+                  "unbatched_same_bits": same,
+                  "batched_over_unbatched_min": low["batched"] / low["unbatched"],
+                  "batched_over_unbatched_median": med["batched"] / med["unbatched"],
+                  "batched_over_in_program_median": med["batched"] / med["in_program"],
+                  "in_program_over_unbatched_median": med["in_program"] / med["unbatched"]})
 
 
 if __name__ == "__main__":

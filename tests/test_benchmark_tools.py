@@ -163,8 +163,8 @@ def test_the_law_floors_run_the_papers_closed_loop():
     cfg = _common.takeoff_config(4, "float64", t_final=1.6)
     ff, args, steps = _common.law_floor_compiled(cfg, "ff")
     assert steps == 1600
-    z0 = np.asarray(args[3][:, 2])
-    end, u_end = (np.asarray(a) for a in ff(*args))
+    end, u_end, start = (np.asarray(a) for a in ff(*args))
+    z0 = start[:, 2]
     assert u_end.shape == (4, 2) and np.all(u_end > 0)  # the law's last input, both rotors
     # FF: the reference climbs with a_z = 1 m/s² from rest (TakeoffDesign.az_ff), so
     # z*(1.6 s) = z0 + 1.28 m. The law tracks it; what is left is the drag the nominal
