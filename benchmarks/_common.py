@@ -223,10 +223,10 @@ def law_floor_compiled(cfg, which):
     Like the engine's chunk program (sweep._make_chunk_fn), the program builds its runs'
     inputs itself from their indices (args = (indices,)): the leaves the config does not vary
     (the vehicle, the nominal model, the design) are then constants of the program, which
-    XLA folds, so what depends on them and t alone (the TL references by inversion) is
-    computed once for the batch. Given as arguments instead, every run computes them
-    (`probe_unbatched.py` measures the difference: about 1.2× in float32); before session 24
-    the law floors took them so.
+    XLA folds, so that in float32 what depends on them and t alone (the TL references by
+    inversion) is computed once for the batch (in float64 `probe_unbatched.py` did not see
+    the folding). Given as arguments instead, every run computes them; before session 24 the
+    law floors took them so (REPORT_NOTES, session 24, measures the difference).
 
     engine / law floor is what the hybrid machinery (the sample and its extra law
     evaluation, the supervisor, the guards, the events, the metrics) and the take-off's other

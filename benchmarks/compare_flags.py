@@ -77,6 +77,11 @@ def main():
     if args.compiles < 1:
         raise SystemExit(f"compare_flags.py: --compiles must be >= 1 (got {args.compiles})")
     sets = [(text, parse_set(text)) for text in args.sets]
+    seen = [text for text, _ in sets]
+    for text in seen:
+        if seen.count(text) > 1:  # the results are keyed by the SET's text
+            raise SystemExit(f"compare_flags.py: SET {text!r} given twice; a SET against "
+                             "itself would be timed as one executable")
 
     from quadhybrid import devices
     devices.configure(1)

@@ -20,6 +20,7 @@ call) and a
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import statistics
 import subprocess
@@ -57,11 +58,14 @@ def add_chunk_arguments(ap, t_final=2.0, repeats=8, timed="timed calls of each p
     ap.add_argument("--repeats", type=int, default=repeats, help=timed)
 
 
-def check_chunk_arguments(args, script):
-    """Refuse a batch or a repeat count below 1, or a non-positive (or NaN) end time."""
-    if args.batch < 1 or args.repeats < 1 or not args.t_final > 0:
-        raise SystemExit(f"{script}: --batch and --repeats must be >= 1, --t-final > 0 "
-                         f"(got {args.batch}, {args.repeats}, {args.t_final})")
+def check_chunk_arguments(args, script, dt=0.001):
+    """Refuse a batch or a repeat count below 1, or an end time that is not finite or holds
+    no step of dt [s] (NaN and inf included)."""
+    if (args.batch < 1 or args.repeats < 1 or not math.isfinite(args.t_final)
+            or not args.t_final >= dt):
+        raise SystemExit(f"{script}: --batch and --repeats must be >= 1, --t-final finite "
+                         f"and >= dt = {dt} s (got {args.batch}, {args.repeats}, "
+                         f"{args.t_final})")
 
 
 def tree_of(rev, root, into):

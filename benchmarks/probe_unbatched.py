@@ -17,12 +17,16 @@ end, TL's flow, the projection onto the contact) in three forms:
 - "in_program": the program builds its runs' inputs from their indices
   (`sweep.build_run_inputs`, as `sweep._make_chunk_fn` does): the unvaried leaves are then
   constants of the program, and XLA folds them.
-It checks that "unbatched" gives "batched"'s bits (the same arithmetic), then calls the three
-in turns. Prints JSON lines (machine first): one `unbatched` line per form and an
-`unbatched_ratio` line (batched / unbatched and batched / in_program: above 1, the other form
-is faster; in_program / unbatched: near 1 when the engine's form already computes the
-references once). "in_program"'s bits may differ in the last places: XLA folds the constants
-with its own arithmetic. The engine is not changed by this probe.
+The rollout is the law floor's arithmetic, not its program: TL's flow is called directly
+(the law floor's `_flow_by_mode` puts each mode under a batch-level condition, all in TL here)
+and the first input is 0.5 × 9.81 N a rotor (the law floor's 0.5 m g: m = 1 kg). It checks
+that "unbatched" gives "batched"'s bits (the same arithmetic) and reports how far
+"in_program"'s final state is from "batched"'s, then calls the three in turns. Prints JSON
+lines (machine first): one `unbatched` line per form and an `unbatched_ratio` line
+(batched / unbatched and batched / in_program: above 1, the other form is faster;
+in_program / unbatched: near 1 when the engine's form already computes the references once).
+"in_program"'s bits may differ in the last places: XLA folds the constants with its own
+arithmetic. The engine is not changed by this probe.
 """
 
 from __future__ import annotations
@@ -123,6 +127,11 @@ def main():
     outs = {name: jax.block_until_ready(fn(*a)) for name, (fn, a, _) in forms.items()}
     same = all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(
         jax.tree_util.tree_leaves(outs["batched"]), jax.tree_util.tree_leaves(outs["unbatched"])))
+    # in_program folds the constants with XLA's own arithmetic: the same rollout to rounding
+    # (a wrong form would be off by the law's whole effect, θ of order 0.1 rad)
+    dev = max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in zip(
+        jax.tree_util.tree_leaves(outs["batched"]),
+        jax.tree_util.tree_leaves(outs["in_program"])))
     times = {name: [] for name in forms}
     for _ in range(args.repeats):
         for name, (fn, a, _) in forms.items():
@@ -138,7 +147,7 @@ def main():
     med = {name: statistics.median(t) for name, t in times.items()}
     low = {name: min(t) for name, t in times.items()}
     _common.emit({"bench": "unbatched_ratio", "precision": args.precision, "batch": B,
-                  "unbatched_same_bits": same,
+                  "unbatched_same_bits": same, "in_program_max_abs_dev": dev,
                   "batched_over_unbatched_min": low["batched"] / low["unbatched"],
                   "batched_over_unbatched_median": med["batched"] / med["unbatched"],
                   "batched_over_in_program_median": med["batched"] / med["in_program"],
