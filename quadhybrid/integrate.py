@@ -38,14 +38,15 @@ The controller's laws get the same treatment (`by_law`): a hybrid controller's o
 among its phases' laws, and the main path evaluates, law by law under batch-level conditions,
 only the laws some run of the batch is in: one law on most steps, where the whole batch is in
 the same phase (the take-off's three laws, all evaluated per run, were half the step's cost).
-The flow of the main path goes mode by mode the same way (`_by_mode`: TL's flow costs six
-times FF's), and the monitor's reading is taken in the flow's law branch, where its reference
-is the first stage's. The every-step guard check is screened: it leaves out the accelerations,
-which decide only at the ground's rounding scale, and runs the full check only on the steps
-where some run is there. The sensor's randomness is drawn `DRAW_BLOCK` samples at a time per
-run (`draw_batch`: knowing the batch, a noise source that no run uses is not drawn), and the
-controller's update goes through its `update_batch` (the take-off's anchors and the landing's
-touchdown record, most of an update's cost, computed only on the steps where some run
+The flow of the main path goes mode by mode the same way (`_by_mode`: TL's flow costs six times
+FF's), as do the projection onto the contact, the guard surfaces at the step's end and the
+guard screen below; the monitor's reading is taken in the flow's law branch, where its
+reference is the first stage's. The every-step guard check is screened: it leaves out the
+accelerations, which decide only at the ground's rounding scale, and runs the full check only
+on the steps where some run is there. The sensor's randomness is drawn `DRAW_BLOCK` samples at
+a time per run (`draw_batch`: knowing the batch, a noise source that no run uses is not drawn),
+and the controller's update goes through its `update_batch` (the take-off's anchors and the
+landing's touchdown record, most of an update's cost, computed only on the steps where some run
 switches).
 
 Guard surfaces used for localisation, per mode (the event when a value becomes >= 0):
@@ -66,6 +67,7 @@ the slowest, and a hybrid restart loop re-enters `diffeqsolve` per event; the ba
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -256,12 +258,45 @@ def by_law(controller, cstate, live, fn, *args):
 
 # --- Flow -------------------------------------------------------------------------------------
 
+def _project_ll(xi, params):
+    return ll_state(xi[0], xi[1], params)
+
+
+def _project_tl(xi, params):
+    return tl_state(xi[0], xi[1], xi[4], xi[5], params)
+
+
 def _project(mode, xi, params):
     """Put (z, ż) back on the contact constraint in TL and LL (removes RK4 drift)."""
-    th, thd = xi[4], xi[5]
-    tl = tl_state(xi[0], xi[1], th, thd, params)
-    ll = ll_state(xi[0], xi[1], params)
-    return jnp.where(mode == TL, tl, jnp.where(mode == LL, ll, xi))
+    return jnp.where(mode == TL, _project_tl(xi, params),
+                     jnp.where(mode == LL, _project_ll(xi, params), xi))
+
+
+def _by_mode(modes, live, fns, args, fill):
+    """Per-run functions of a batch, mode by mode under batch-level conditions (as `by_law`
+    goes law by law): fns[m] (or None: the run keeps `fill`) vmapped over args (a tuple of
+    batched PyTrees) for the runs in mode m, only on a step where some live run is in m.
+
+    modes, live (B,); fill: the batched result of the runs in a mode with no function, and of
+    non-live runs in an absent mode. Each mode's function always runs through the same branch,
+    so a run's result does not depend on its batch-mates' modes; a mode no live run is in
+    costs nothing (where the per-run form computes every mode's value for every run)."""
+    out = fill
+    for m, fm in enumerate(fns):
+        if fm is None:
+            continue
+        sel = modes == m
+
+        def run(out, sel=sel, fm=fm):
+            return _select_runs(sel, jax.vmap(fm)(*args), out)
+
+        out = lax.cond(jnp.any(sel & live), run, lambda out: out, out)
+    return out
+
+
+def _project_batch(modes, live, xi, params):
+    """`_project` of a batch (xi (B, 6)), mode by mode (`_by_mode`): FF states are kept."""
+    return _by_mode(modes, live, (_project_ll, _project_tl, None), (xi, params), xi)
 
 
 def _rk4_dense(cfg, ctx, mode, t, xi, h, u, cstate, start=False):
@@ -303,20 +338,10 @@ def _rk4_stages(f, t, xi, h, k1=None):
 
 
 def _flow_by_mode(modes, live, xi, u, params):
-    """The flow of a batch (xi (B, 6), u (B, 2), modes and live (B,)), mode by mode under
-    batch-level conditions, like `by_law`: a mode no live run is in costs nothing (the fused
-    flow computes all three for every run, and TL's is six times FF's). Each mode's flow
-    always runs through the same branch, so a run's ξ̇ does not depend on its batch-mates'
-    modes. Non-live runs in an absent mode get zeros."""
-    out = jnp.zeros_like(xi)
-    for m, fm in enumerate(model.FLOWS):
-        sel = modes == m
-
-        def run(out, sel=sel, fm=fm):
-            return jnp.where(sel[:, None], jax.vmap(fm)(xi, u, params), out)
-
-        out = lax.cond(jnp.any(sel & live), run, lambda out: out, out)
-    return out
+    """The flow of a batch (xi (B, 6), u (B, 2), modes and live (B,)), mode by mode
+    (`_by_mode`; the fused flow computes all three for every run, and TL's is six times
+    FF's). Non-live runs in an absent mode get zeros."""
+    return _by_mode(modes, live, model.FLOWS, (xi, u, params), jnp.zeros_like(xi))
 
 
 def _rk4_batch(cfg, ctx, modes, live, t, xi, h, u, cstate, law, u1=None):
@@ -330,7 +355,7 @@ def _rk4_batch(cfg, ctx, modes, live, t, xi, h, u, cstate, law, u1=None):
         return _flow_by_mode(modes, live, x, uu, ctx.params)
 
     k1 = None if u1 is None else _flow_by_mode(modes, live, xi, u1, ctx.params)
-    return jax.vmap(_project)(modes, _rk4_stages(f, t, xi, h, k1), ctx.params)
+    return _project_batch(modes, live, _rk4_stages(f, t, xi, h, k1), ctx.params)
 
 
 def _input_at(cfg, ctx, t, mode, xi, u, cstate, law=None):
@@ -352,17 +377,38 @@ def _torque_tol(xi, params):
     return 64 * jnp.finfo(xi.dtype).eps * v.m * v.g * v.ell
 
 
-def _surfaces(mode, xi, u, params):
-    """Guard surface values (3,) of `mode`; the event is a value becoming >= 0."""
+def _surfaces_ll(xi, u, params):  # F_Z (-> FF), F_τ beyond rounding (-> TL)
     th = xi[4]
     fz = force_z(th, u, params)
     ft = torque_contact(th, u, params) - _torque_tol(xi, params)
+    return jnp.stack([fz, ft, -jnp.ones_like(fz)])
+
+
+def _surfaces_tl(xi, u, params):  # F_Z (-> FF), −θ (-> LL), θ − θ_max (overturn)
+    th = xi[4]
+    return jnp.stack([force_z(th, u, params), -th, th - theta_max(params.vehicle)])
+
+
+def _surfaces_ff(xi, u, params):  # −(height of the lowest foot) (contact)
     low, _, _ = _lowest_foot(xi, params)
-    none = -jnp.ones_like(fz)
-    ll = jnp.stack([fz, ft, none])
-    tl = jnp.stack([fz, -th, th - theta_max(params.vehicle)])
-    ff = jnp.stack([-low, none, none])
+    none = -jnp.ones_like(low)
+    return jnp.stack([-low, none, none])
+
+
+_SURFACES = (_surfaces_ll, _surfaces_tl, _surfaces_ff)  #: by mode (LL, TL, FF)
+
+
+def _surfaces(mode, xi, u, params):
+    """Guard surface values (3,) of `mode`; the event is a value becoming >= 0."""
+    ll, tl, ff = (f(xi, u, params) for f in _SURFACES)
     return jnp.where(mode == LL, ll, jnp.where(mode == TL, tl, ff))
+
+
+def _surfaces_batch(modes, live, xi, u, params):
+    """`_surfaces` of a batch (xi (B, 6), u (B, 2)), mode by mode (`_by_mode`); −1 (no event)
+    for the non-live runs of an absent mode."""
+    fill = -jnp.ones(xi.shape[:1] + (3,), xi.dtype)
+    return _by_mode(modes, live, _SURFACES, (xi, u, params), fill)
 
 
 def _ff_contact_target(xi, params):
@@ -390,25 +436,44 @@ def _instant(mode, xi, u, params, screen=False):
     the ground's rounding scale, and the result has a third entry, `undecided`, that says so:
     where it is False the (target, status) are those of the full check.
     """
-    v = params.vehicle
-    i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
-    ok = i32(Status.FINISHED)
+    parts = [f(xi, u, params, screen) for f in _INSTANT]
+    target, status, undecided = (
+        jnp.where(mode == LL, ll, jnp.where(mode == TL, tl, ff)) for ll, tl, ff in zip(*parts))
+    return (target, status, undecided) if screen else (target, status)
+
+
+def _instant_ll(xi, u, params, screen=False):
+    """LL's rules of `_instant`: (target, status, undecided)."""
     th = xi[4]
-    # LL: FF before TL.
-    # LL -> TL as G(LL, TL), with F_τ >= 0 read beyond rounding (a held zero torque, e.g. a
-    # sampled law at t = 0, must not chatter LL <-> TL on round-off).
+    # FF before TL. LL -> TL as G(LL, TL), with F_τ >= 0 read beyond rounding (a held zero
+    # torque, e.g. a sampled law at t = 0, must not chatter LL <-> TL on round-off).
     ll_tl = (torque_contact(th, u, params) > _torque_tol(xi, params)) | (th > 0)
-    ll_target = jnp.where(model._g_ll_ff(xi, u, params), FF, jnp.where(ll_tl, TL, LL))
-    # TL: FF before LL; the impact of P1 also when F_τ >= 0 (then LL -> TL follows).
+    target = jnp.where(model._g_ll_ff(xi, u, params), FF, jnp.where(ll_tl, TL, LL))
+    return (target.astype(jnp.int32), jnp.zeros(th.shape, jnp.int32),
+            jnp.zeros(th.shape, bool))
+
+
+def _instant_tl(xi, u, params, screen=False):
+    """TL's rules of `_instant`: (target, status, undecided)."""
+    th = xi[4]
+    # FF before LL; the impact of P1 also when F_τ >= 0 (then LL -> TL follows).
     thdd = jnp.zeros_like(th) if screen else tl_accelerations(xi, u, params)[1]
     p1_down = (xi[5] < 0) | ((xi[5] <= 0) & (thdd < 0))
     tl_to_ll = model._g_tl_ll(xi, u, params) | ((th <= 0) & p1_down)
-    tl_target = jnp.where(model._g_tl_ff(xi, u, params), FF, jnp.where(tl_to_ll, LL, TL))
-    tl_status = jnp.where((tl_target == TL) & (th >= theta_max(v)), Status.OVERTURNED, ok)
-    # FF: contact of the lower foot moving into the ground (LL before TL by the level test).
+    target = jnp.where(model._g_tl_ff(xi, u, params), FF, jnp.where(tl_to_ll, LL, TL))
+    status = jnp.where((target == TL) & (th >= theta_max(params.vehicle)), Status.OVERTURNED,
+                       Status.FINISHED)
+    # θ̈ decides where θ <= 0 with θ̇ = 0
+    return target.astype(jnp.int32), status.astype(jnp.int32), (th <= 0) & (xi[5] == 0)
+
+
+def _instant_ff(xi, u, params, screen=False):
+    """FF's rules of `_instant`: (target, status, undecided)."""
+    v = params.vehicle
+    # Contact of the lower foot moving into the ground (LL before TL by the level test).
     low, low_d, p2 = _lowest_foot(xi, params)
     if screen:
-        low_dd = jnp.zeros_like(th)
+        low_dd = jnp.zeros_like(low)
     else:
         (_, _, h1dd), (_, _, h2dd) = foot_heights(xi, params, flow_ff(xi, u, params))
         low_dd = jnp.where(p2, h2dd, h1dd)
@@ -419,17 +484,14 @@ def _instant(mode, xi, u, params, screen=False):
     v_tol = eps * (1 + jnp.abs(xi[3]) + v.ell * jnp.abs(xi[5]))
     into = (low <= tol) & ((low_d < -v_tol) | ((low_d <= v_tol) & (low_dd < 0)))
     c_target, c_status = _ff_contact_target(xi, params)
-    ff_target = jnp.where(into & (c_status == ok), c_target, FF)
-    ff_status = jnp.where(into, c_status, ok)
-    target = jnp.where(mode == LL, ll_target, jnp.where(mode == TL, tl_target, ff_target))
-    status = jnp.where(mode == TL, tl_status, jnp.where(mode == FF, ff_status, ok))
-    if not screen:
-        return i32(target), i32(status)
-    # where the zeroed accelerations could change the answer: θ̈ when θ <= 0 and θ̇ = 0 in TL;
-    # the foot's acceleration when it is at the ground with |ḣ| within v_tol in FF
-    undecided = jnp.where(mode == TL, (th <= 0) & (xi[5] == 0),
-                          (mode == FF) & (low <= tol) & (jnp.abs(low_d) <= v_tol))
-    return i32(target), i32(status), undecided
+    target = jnp.where(into & (c_status == Status.FINISHED), c_target, FF)
+    status = jnp.where(into, c_status, Status.FINISHED)
+    # the foot's acceleration decides where it is at the ground with |ḣ| within v_tol
+    return (target.astype(jnp.int32), status.astype(jnp.int32),
+            (low <= tol) & (jnp.abs(low_d) <= v_tol))
+
+
+_INSTANT = (_instant_ll, _instant_tl, _instant_ff)  #: `_instant`'s rules by mode (LL, TL, FF)
 
 
 def _event_target(mode, idx, xi, params):
@@ -507,6 +569,22 @@ def _settle(cfg, ctx, run: RunState, t, xi, first=None):
     run = run._replace(status=jnp.where(pending, Status.JUMP_CAP, run.status),
                        t_stop=jnp.where(pending, t, run.t_stop))
     return run, xi
+
+
+def _screen_batch(runs: RunState, params):
+    """`_needs_settle(run, run.xi, params, screen=True)` of a batch, mode by mode (`_by_mode`):
+    (need, undecided) (B,) bool."""
+    def rule(m, f):
+        def screen(xi, u, p):
+            target, status, undecided = f(xi, u, p, True)
+            return (target != m) | (status != Status.FINISHED), undecided
+        return screen
+
+    live = runs.status == Status.FINISHED
+    no = jnp.zeros(live.shape, bool)
+    need, undecided = _by_mode(runs.mode, live, tuple(rule(m, f) for m, f in enumerate(_INSTANT)),
+                               (runs.xi, runs.u, params), (no, no))
+    return live & need, live & undecided
 
 
 def _needs_settle(run: RunState, xi, params, screen=False):
@@ -711,9 +789,23 @@ def _output_changed(controller, old, new, n):
         return x
 
     pair = [jax.vmap(lambda c, s: c.output_state(s))(controller, cs) for cs in (old, new)]
-    diff = [jnp.any(bits(a) != bits(b), axis=1)
+    diff = [any_last(bits(a) != bits(b))
             for a, b in zip(*(jax.tree_util.tree_leaves(p) for p in pair))]
     return functools.reduce(jnp.logical_or, diff, jnp.zeros((n,), bool))
+
+
+def any_last(x):
+    """jnp.any(x, axis=-1) for a short, static last axis, as elementwise ors of its entries:
+    XLA's CPU backend runs a reduction over a short minor axis as a kernel of its own (tens of
+    µs a step at 2048 runs), where the ors fuse into the loop that computes x."""
+    return functools.reduce(jnp.logical_or, [x[..., i] for i in range(x.shape[-1])],
+                            jnp.zeros(x.shape[:-1], bool))
+
+
+def max_last(x):
+    """jnp.max(x, axis=-1) for a short, static, non-empty last axis, as elementwise maxima (as
+    `any_last`; the same value, NaN included)."""
+    return functools.reduce(jnp.maximum, [x[..., i] for i in range(x.shape[-1])])
 
 
 def _select_runs(pred_b, a, b):
@@ -736,18 +828,23 @@ def _on_runs(pred_b, fn, args, out, group):
     G rows of out, a row's result not depending on the other rows (a vmapped per-run
     function, or one whose batch-level conditions only skip work that would leave the rows
     unchanged). Each group runs under a batch-level condition (no group runs on a step where
-    pred_b holds nowhere), in a scan of fixed length, so reverse mode still differentiates
+    pred_b holds nowhere), in scans of fixed length, so reverse mode still differentiates
     through it. Filler rows repeat the last row and are dropped by the scatter that writes
     the results back.
     """
     B = pred_b.shape[0]
     G = min(group, B)
     n_groups = -(-B // G)
+    # The groups in a scan of scans, S groups to an outer iteration, each level under its own
+    # condition: a step where one group holds all its rows runs n_groups / S + S conditions,
+    # not n_groups (128 for the settle's groups of 16 in a chunk of 2048; about 1.7 µs each).
+    S = math.isqrt(n_groups - 1) + 1 if n_groups > 1 else 1  # ⌈√n_groups⌉
+    n_outer = -(-n_groups // S)
     count = jnp.sum(pred_b, dtype=jnp.int32)
     tmap = jax.tree_util.tree_map
 
     def groups(out):
-        order = jnp.nonzero(pred_b, size=n_groups * G, fill_value=B)[0]  # rows first, then B
+        order = jnp.nonzero(pred_b, size=n_outer * S * G, fill_value=B)[0]  # rows, then B
 
         def body(out, g):
             def run(out):
@@ -758,7 +855,13 @@ def _on_runs(pred_b, fn, args, out, group):
 
             return lax.cond(g * G < count, run, lambda o: o, out), None
 
-        return lax.scan(body, out, jnp.arange(n_groups, dtype=jnp.int32))[0]
+        def outer(out, j):
+            def run(out):
+                return lax.scan(body, out, j * S + jnp.arange(S, dtype=jnp.int32))[0]
+
+            return lax.cond(j * (S * G) < count, run, lambda o: o, out), None
+
+        return lax.scan(outer, out, jnp.arange(n_outer, dtype=jnp.int32))[0]
 
     return lax.cond(count > 0, groups, lambda o: o, out)
 
@@ -850,7 +953,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                              cstate=_select_runs(live, cs, runs.cstate))
         # 2. settle the jumps of this instant
         with jax.named_scope("settle"):
-            need, undecided = vm(lambda r, p: _needs_settle(r, r.xi, p, True))(runs, params)
+            need, undecided = _screen_batch(runs, params)
             need = _batch_cond(undecided, lambda r: vm(_needs_settle)(r, r.xi, params),
                                lambda r: need, runs)
             runs, xi = _on_runs(need, vm(lambda c, r: _settle(cfg, c, r, t, r.xi)),
@@ -882,7 +985,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
             at, seen_r = (t_next, r._replace(xi=cand, u=u_end)) if carry_u else (t, r)
             look = None if monitor is None else per_run(
                 lambda c, r: monitor.observe(law, at, c.controller, r, c.params))(c, seen_r)
-            return cand, vm(_surfaces)(r.mode, cand, u_end, c.params), look, (
+            return cand, _surfaces_batch(r.mode, mine, cand, u_end, c.params), look, (
                 u_end if carry_u else None)
 
         with jax.named_scope("flow"):
@@ -890,7 +993,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
                 controller, runs.cstate)
             cand, s, look, u_end = by_law(controller, runs.cstate, live, flow_all, ctx, runs)
         seen = look if not carry_u else seen
-        event = jnp.any(s >= 0, axis=-1) & (runs.status == fin)
+        event = any_last(s >= 0) & (runs.status == fin)
         # 4. events
         # Runs without an event keep exactly the main path's result (bit for bit), so a run
         # never depends on whether another run of its chunk crossed a guard.
@@ -898,7 +1001,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
             new_runs, xi_new = _on_runs(event, lambda c, r: _event_steps(cfg, c, r, t, r.xi),
                                         (ctx, runs), (runs, cand), cfg.event_group)
         xi_new = jnp.where(live[:, None], xi_new, runs.xi)
-        finite = jnp.all(jnp.isfinite(xi_new), axis=-1)
+        finite = ~any_last(~jnp.isfinite(xi_new))
         bad = (~finite) & (new_runs.status == fin)
         new_runs = new_runs._replace(
             xi=jnp.where(finite[:, None], xi_new, runs.xi),

@@ -32,7 +32,8 @@ from jax.scipy.special import ndtr, ndtri
 from .config import AXES, SweepConfig
 from .control import (ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff,
                       TakeoffDesign, TLGains, tracking_errors)
-from .integrate import RunState, SimConfig, Status, Transitions, _run, by_law, simulate
+from .integrate import (RunState, SimConfig, Status, Transitions, _run, any_last, by_law, max_last,
+                        simulate)
 from . import program_cache, trig
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
 from .params import paper_params
@@ -183,11 +184,11 @@ class Metrics:
         x_com = to_com(run.mode, run.xi, params)
         ref, _, tracked = (ctrl.reference(t, run.cstate, x_com, params) if law is None else
                            ctrl.reference(t, run.cstate, x_com, params, law=law))
-        e = jnp.where(tracked, x_com - ref, 0.0)[jnp.asarray([0, 2, 4])]
+        e = jnp.where(tracked, x_com - ref, 0.0)[0:5:2]  # (x, z, θ): a slice, not a gather
         fz = force_z(x_com[4], run.u, params)
         (h1, _), (h2, _) = foot_heights(x_com, params)
         v = params.vehicle
-        sat = jnp.any((run.u <= v.f_min) | (run.u >= v.f_max))
+        sat = any_last((run.u <= v.f_min) | (run.u >= v.f_max))
         return e, fz, jnp.minimum(h1, h2), sat, x_com[4]
 
     def update(self, acc: _Acc, k, t, before, after, params, observed=None):
@@ -206,7 +207,7 @@ class Metrics:
         check = live & (t_new >= self.t_start)
         ae = jnp.abs(e)
         err_max = jnp.where(check[:, None], jnp.maximum(acc.err_max, ae), acc.err_max)
-        out = jnp.max(ae / tol, axis=-1) > 1
+        out = max_last(ae / tol) > 1
         t_violate = jnp.where(check & out & ~jnp.isfinite(acc.t_violate), t_new, acc.t_violate)
         ground = (before.mode != FF) & live
         air = (before.mode == FF) & live

@@ -395,3 +395,50 @@ def test_the_rare_paths_compute_exactly_the_selected_runs_group_by_group():
     g = jax.grad(lambda x: jnp.sum(_on_runs(pred, jax.vmap(fn), (x, y), out, G)[0]))(x)
     np.testing.assert_allclose(np.asarray(g), np.where(np.asarray(pred), 2 * np.asarray(x), 0.0),
                                rtol=1e-15)
+
+
+def test_the_mode_by_mode_batch_forms_give_each_live_run_its_own_modes_values():
+    # The main path's guard surfaces, projection onto the contact and every-step guard screen
+    # go mode by mode under batch-level conditions (integrate._by_mode), where the per-run
+    # form (the event path's, the peers') computes all three modes and selects. Each live run
+    # must get its own mode's values, whichever modes its batch-mates are in: batches with
+    # one, two and three modes present, against the per-run form.
+    from quadhybrid import integrate as I
+
+    B = 48
+    rng = np.random.default_rng(3)
+    Pb = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + jnp.shape(a)), P)
+    xi = np.stack([rng.uniform(-1, 1, B), rng.uniform(-1, 1, B),
+                   Z_LANDED + rng.choice([0.0, 0.02, -0.02, 0.5], B), rng.uniform(-1, 1, B),
+                   rng.uniform(-0.2, 1.2, B), rng.uniform(-2, 2, B)], 1)
+    u = rng.uniform(0.0, 0.8 * M * G, (B, 2))
+
+    @jax.jit
+    def both(modes, live, xi, u):
+        xi = jax.vmap(I._project)(modes, xi, Pb)  # contact states on their constraint
+        runs = I.RunState(mode=modes, xi=xi, u=u, cstate=None,
+                          status=jnp.where(live, 0, int(I.Status.OVERTURNED)), t_stop=None,
+                          transitions=None)
+        xi2 = xi + 1e-3  # off the constraint, to project
+        batch = (I._surfaces_batch(modes, live, xi, u, Pb), I._project_batch(modes, live, xi2, Pb),
+                 *I._screen_batch(runs, Pb))
+        per_run = (jax.vmap(I._surfaces)(modes, xi, u, Pb), jax.vmap(I._project)(modes, xi2, Pb),
+                   *jax.vmap(lambda r, p: I._needs_settle(r, r.xi, p, True))(runs, Pb))
+        return batch, per_run
+
+    needs = []
+    for present in ((qh.FF,), (qh.LL, qh.TL), (qh.LL, qh.TL, qh.FF)):
+        modes = rng.choice(present, B).astype(np.int32)
+        live = rng.random(B) < 0.8
+        batch, per_run = both(jnp.asarray(modes), jnp.asarray(live), jnp.asarray(xi),
+                              jnp.asarray(u))
+        for got, want in zip(batch[:2], per_run[:2]):
+            # the same arithmetic, in other fusions: FMA contraction (on in this process, off
+            # in the CLI's) may round an a·b + c apart, by an ulp of the terms (forces ~ m g)
+            np.testing.assert_allclose(np.asarray(got)[live], np.asarray(want)[live],
+                                       rtol=1e-14, atol=1e-14 * M * G)
+        for got, want in zip(batch[2:], per_run[2:]):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+        needs.append(np.asarray(batch[2])[live])
+    # the screen decided both ways in the batches, so the comparison is not of all-False
+    assert all(n.any() and not n.all() for n in needs), needs
