@@ -2,12 +2,14 @@
 program of each (as throughput.py builds it, one device), called in turns.
 
     python benchmarks/compare_revisions.py REV_A REV_B [--precision float32] [--batch 2048]
-                                           [--t-final 2.0] [--repeats 8]
+                                           [--t-final 2.0] [--repeats 8] [--config FILE]
 
 A revision is anything `git archive` takes (a commit, a tag, HEAD~1), or `.` for the working
 tree as it is. This machine's speed drifts by tens of per cent within minutes, so two rates
 measured one after the other can mislead; called in turns, the two programs meet the same
-drift, and their fastest calls are compared. Each revision's program is traced and exported
+drift, and their fastest calls are compared. `--config FILE` times the chunk program of a sweep
+config instead (a landing, say), with runs = chunk = --batch and the file's precision and end
+time. Each revision's program is traced and exported
 (`jax.export`) in a subprocess that imports that revision's quadhybrid (from `git archive`
 into a temporary directory), with the same config text, so only the programs differ; this
 process compiles and runs both. Prints JSON lines (machine first): one `revision` line per
@@ -40,7 +42,10 @@ import jax, jax.numpy as jnp
 jax.config.update("jax_enable_x64", True)
 from quadhybrid.config import parse_config
 from quadhybrid.sweep import make_chunk_fn
+import dataclasses
 cfg = parse_config(open(sys.argv[1]).read())
+if len(sys.argv) > 3:  # the batch: runs = chunk
+    cfg = dataclasses.replace(cfg, runs=int(sys.argv[3]), chunk=int(sys.argv[3]))
 fn, _ = make_chunk_fn(cfg, 1)
 dt = jnp.float64 if cfg.precision == "float64" else jnp.float32
 exp = jax.export.export(fn)(jax.ShapeDtypeStruct((cfg.chunk,), jnp.int32),
@@ -79,10 +84,13 @@ def tree_of(rev, root, into):
     return into
 
 
-def export(tree, config_path, out_path):
+def export(tree, config_path, out_path, batch=None):
+    """Trace and export the chunk program of the config at config_path with the quadhybrid of
+    `tree`, into out_path (runs = chunk = batch, when given)."""
     env = dict(os.environ, PYTHONPATH=tree)
-    r = subprocess.run([sys.executable, "-c", EXPORT, config_path, out_path], cwd=tree, env=env,
-                       capture_output=True, text=True)
+    extra = [] if batch is None else [str(batch)]
+    r = subprocess.run([sys.executable, "-c", EXPORT, config_path, out_path, *extra], cwd=tree,
+                       env=env, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"compare_revisions.py: exporting from {tree} failed:\n{r.stderr}")
 
@@ -92,7 +100,21 @@ def main():
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("revisions", nargs=2, metavar="REV", help="two revisions (`.`: the tree)")
     add_chunk_arguments(ap)
+    ap.add_argument("--config", metavar="FILE",
+                    help="a sweep config (TOML) instead of the nominal take-off: its chunk "
+                         "program with runs = chunk = --batch, its own precision and t_final")
     args = ap.parse_args()
+    if args.config is not None:
+        given = [a for a in sys.argv[1:] if a.split("=")[0] in ("--precision", "--t-final")]
+        if given:
+            raise SystemExit(f"compare_revisions.py: --config takes the precision and the end "
+                             f"time from its file; drop {', '.join(given)}")
+        from quadhybrid.config import ConfigError, load_config
+        try:
+            file_cfg = load_config(args.config)
+        except (ConfigError, OSError) as e:
+            raise SystemExit(f"compare_revisions.py: --config {args.config}: {e}")
+        args.precision, args.t_final = file_cfg.precision, file_cfg.t_final
     check_chunk_arguments(args, "compare_revisions.py")
 
     from quadhybrid import devices
@@ -104,8 +126,14 @@ def main():
     root = subprocess.run(["git", "-C", os.path.dirname(os.path.abspath(__file__)),
                            "rev-parse", "--show-toplevel"], check=True, capture_output=True,
                           text=True).stdout.strip()
-    text = _common.TAKEOFF.format(runs=args.batch, chunk=args.batch, seed=0,
-                                  precision=args.precision, t_final=args.t_final, dt=0.001)
+    if args.config is None:
+        text = _common.TAKEOFF.format(runs=args.batch, chunk=args.batch, seed=0,
+                                      precision=args.precision, t_final=args.t_final, dt=0.001)
+        dt_s = 0.001
+    else:
+        with open(args.config) as f:
+            text = f.read()
+        dt_s = file_cfg.dt
     _common.emit(_common.machine())
     progs = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -116,7 +144,7 @@ def main():
             tree = tree_of(rev, root, os.path.join(tmp, f"tree{i}"))
             path = os.path.join(tmp, f"program{i}.bin")
             t0 = time.perf_counter()
-            export(tree, config_path, path)
+            export(tree, config_path, path, args.batch)
             export_s = time.perf_counter() - t0
             with open(path, "rb") as f:
                 exp = jax.export.deserialize(bytearray(f.read()))
@@ -132,15 +160,16 @@ def main():
             t0 = time.perf_counter()
             jax.block_until_ready(compiled(*call_args))
             times.append(time.perf_counter() - t0)
-    steps = int(round(args.t_final / 0.001))
+    steps = int(round(args.t_final / dt_s))
+    what = {} if args.config is None else {"config": args.config}
     for rev, (export_s, compile_s), _, _, times in progs:
-        _common.emit({"bench": "revision", "revision": rev, "precision": args.precision,
+        _common.emit({"bench": "revision", **what, "revision": rev, "precision": args.precision,
                       "batch": args.batch, "t_final": args.t_final, "export_s": export_s,
                       "compile_s": compile_s, "min_s": min(times),
                       "median_s": statistics.median(times), "max_s": max(times),
                       "run_steps_per_s_at_min": args.batch * steps / min(times)})
     (a, *_, ta), (b, *_, tb) = progs
-    _common.emit({"bench": "revision_ratio", "a": a, "b": b, "precision": args.precision,
+    _common.emit({"bench": "revision_ratio", **what, "a": a, "b": b, "precision": args.precision,
                   "batch": args.batch, "a_min_over_b_min": min(ta) / min(tb),
                   "a_median_over_b_median": statistics.median(ta) / statistics.median(tb)})
 

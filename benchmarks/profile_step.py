@@ -1,13 +1,17 @@
 """Where a step of the sweep engine spends its time: XLA's own per-kernel timings of one chunk.
 
     python benchmarks/profile_step.py [--precision float32] [--batch 2048] [--t-final 0.5]
-                                      [--devices 1] [--top 12]
+                                      [--devices 1] [--top 12] [--from-share 0]
 
 Compiles the nominal take-off chunk (as throughput.py), runs it once warm, then once under
 `jax.profiler` with a Perfetto trace, and reads the trace's events: each is one kernel ("thunk")
 XLA's CPU runtime executed, a fused loop over the batch, a copy, a condition or a loop.
-Self time is an event's duration less that of the events nested inside it. Prints JSON lines
-(machine first):
+Self time is an event's duration less that of the events nested inside it. The profiler keeps
+about a thousand steps' events, so a trace from the start never reaches a 2 s chunk's free
+flight: `--from-share S` starts the trace once S of the plain call's wall time has passed (the
+call already running), so that the profile is of the chunk's later steps (`--t-final 2.0
+--from-share 0.7`: about its last 850 steps, the FF law's), and the per-step figures are over
+the steps the trace holds (estimated as below). Prints JSON lines (machine first):
 
 - `profile`: run-steps, kernels per step (instructions of the compiled program; the
   runtime's "end: X" completion markers are timed apart) and how many of them are fused
@@ -153,15 +157,25 @@ def takeoff_chunk(precision, batch, devices, t_final=2.0):
     return c, fn, sim, jnp.arange(B, dtype=jnp.int32), jnp.zeros((B, 0), dtype)
 
 
-def profiled(call, who):
+def profiled(call, who, after_s=0.0, wait=None):
     """Run call() under `jax.profiler` with a Perfetto trace: (its wall time [s], the trace's
-    events); `who` names the script in the error if this JAX build writes no such trace."""
+    events); `who` names the script in the error if this JAX build writes no such trace.
+
+    after_s > 0: call() only dispatches (JAX runs it asynchronously) and wait(its result)
+    blocks; the trace starts after_s seconds into the call, and the wall time is the call's."""
     import jax
 
     with tempfile.TemporaryDirectory() as tmp:
-        jax.profiler.start_trace(tmp, create_perfetto_trace=True)
-        t0 = time.perf_counter()
-        call()
+        if after_s > 0:
+            t0 = time.perf_counter()
+            out = call()
+            time.sleep(max(0.0, after_s - (time.perf_counter() - t0)))
+            jax.profiler.start_trace(tmp, create_perfetto_trace=True)
+            wait(out)
+        else:
+            jax.profiler.start_trace(tmp, create_perfetto_trace=True)
+            t0 = time.perf_counter()
+            call()
         wall = time.perf_counter() - t0
         jax.profiler.stop_trace()
         files = glob.glob(os.path.join(tmp, "**", "*perfetto_trace.json.gz"), recursive=True)
@@ -194,10 +208,15 @@ def main():
                     help="simulated seconds of the profiled chunk")
     ap.add_argument("--top", type=int, default=12,
                     help="how many of the costliest kernels to list")
+    ap.add_argument("--from-share", type=float, default=0.0,
+                    help="start the trace once this share of the plain call's wall time has "
+                         "passed (0: from the start)")
     args = ap.parse_args()
     if args.batch <= 0 or args.t_final <= 0 or args.devices <= 0:
         raise SystemExit("profile_step.py: --batch, --t-final and --devices must be positive, "
                          f"got {args.batch}, {args.t_final}, {args.devices}")
+    if not 0 <= args.from_share < 1:  # NaN included
+        raise SystemExit(f"profile_step.py: --from-share must be in [0, 1), got {args.from_share}")
     import jax
 
     c, fn, sim, idx, u = takeoff_chunk(args.precision, args.batch, args.devices, args.t_final)
@@ -209,7 +228,12 @@ def main():
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(idx, u))
     plain = time.perf_counter() - t0
-    traced, events = profiled(lambda: jax.block_until_ready(compiled(idx, u)), "profile_step.py")
+    if args.from_share > 0:
+        traced, events = profiled(lambda: compiled(idx, u), "profile_step.py",
+                                  args.from_share * plain, jax.block_until_ready)
+    else:
+        traced, events = profiled(lambda: jax.block_until_ready(compiled(idx, u)),
+                                  "profile_step.py")
     # kernels only: the runtime's own spans and Python frames (names with '$') are containers
     # Python frames ('$…'), the client's and the executor's spans contain the kernels;
     # "end: X" marks the runtime's completion of kernel X (counted apart)
@@ -217,7 +241,6 @@ def main():
                and not e["name"].startswith(("$", "ThunkExecutor", "CommonPjRt", "Pjit"))]
     st = self_times(kernels)
     total = sum(v for v, _ in st.values())
-    n = sim.n_steps
     B_dev = B // n_dev
     # kernels: the events that are instructions of the compiled program (not the runtime's
     # completion markers, nor spans the HLO does not name)
@@ -231,15 +254,21 @@ def main():
     # their counts per step is the share of the steps the trace holds: 1.0, unless the
     # profiler dropped events (its buffer holds a few hundred thousand; then the numbers are
     # not to be read). (The median was used until the FF law's fusions outnumbered them.)
-    per = sorted(k / (n * n_dev) for k in batched_k)
+    # A trace from a later point holds the chunk's last steps: as many as that decile's count.
+    per = sorted(k / (sim.n_steps * n_dev) for k in batched_k)
     recorded = round(per[(9 * len(per)) // 10], 3) if per else None
     print("profile_step.py: batched fusions' runs per step, deciles:",
           [round(per[(i * len(per)) // 10], 2) for i in range(10)], file=sys.stderr)
-    if recorded is not None and recorded < 0.95:
+    n = sim.n_steps if args.from_share == 0 or not recorded else recorded * sim.n_steps
+    if args.from_share > 0:
+        print(f"profile_step.py: the trace holds about the last {n:.0f} of "
+              f"{sim.n_steps} steps", file=sys.stderr)
+    elif recorded is not None and recorded < 0.95:
         print(f"profile_step.py: the trace holds only {recorded:.0%} of the steps (the "
               "profiler dropped events); use a shorter --t-final", file=sys.stderr)
     c.emit({"bench": "profile", "precision": args.precision, "batch": B, "devices": n_dev,
-            "steps": n, "wall_s_plain": round(plain, 4), "wall_s_traced": round(traced, 4),
+            "steps": sim.n_steps, "from_share": args.from_share, "steps_traced": round(n),
+            "wall_s_plain": round(plain, 4), "wall_s_traced": round(traced, 4),
             "kernels_per_step": round(sum(k for _, k in prog.values()) / n / n_dev, 1),
             "batched_fusions_per_step": round(batched / n / n_dev, 1),
             "us_per_step": round(total / n / n_dev, 1),

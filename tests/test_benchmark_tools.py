@@ -359,3 +359,36 @@ def test_the_option_sets_parse_to_the_types_xlas_option_parser_takes():
     for bad in ("xla_cpu_opt_preset", "opt_preset=FAST", "--xla_cpu_ftz=true"):
         with pytest.raises(SystemExit, match=re.escape(repr(bad))):
             compare_flags.parse_set(bad)
+
+
+def test_compare_revisions_refuses_a_bad_config_before_it_exports(tmp_path):
+    # A missing or invalid --config, or one given with the precision or end time it fixes,
+    # is an error that names it, before any revision is traced.
+    import subprocess
+
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                          "benchmarks", "compare_revisions.py")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[sweep]\nmaneuver = "takeoff"\nruns = 4\nbogus = 1\n')
+    good = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "sweeps",
+                        "landing_ground_height.toml")
+    cases = ((["--config", str(tmp_path / "none.toml")], "none.toml"),
+             (["--config", str(bad)], "bogus"),
+             (["--config", good, "--precision", "float64"], "--precision"))
+    for extra, named in cases:
+        r = subprocess.run([sys.executable, script, "HEAD", ".", *extra], capture_output=True,
+                           text=True, timeout=120)
+        assert r.returncode != 0 and named in r.stderr, (extra, r.stderr)
+        assert '"bench": "revision"' not in r.stdout
+
+
+def test_profile_step_refuses_a_trace_start_outside_the_call():
+    import subprocess
+
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                          "benchmarks", "profile_step.py")
+    for share in ("1", "-0.1", "nan"):
+        r = subprocess.run([sys.executable, script, "--from-share", share], capture_output=True,
+                           text=True, timeout=120)
+        assert r.returncode != 0 and "--from-share" in r.stderr and share in r.stderr, r.stderr
+        assert '"bench"' not in r.stdout
