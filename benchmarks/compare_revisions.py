@@ -43,7 +43,7 @@ jax.config.update("jax_enable_x64", True)
 from quadhybrid.config import parse_config
 from quadhybrid.sweep import make_chunk_fn
 import dataclasses
-cfg = parse_config(open(sys.argv[1]).read())
+cfg = parse_config(open(sys.argv[1], encoding="utf-8").read())
 if len(sys.argv) > 3:  # the batch: runs = chunk
     cfg = dataclasses.replace(cfg, runs=int(sys.argv[3]), chunk=int(sys.argv[3]))
 fn, _ = make_chunk_fn(cfg, 1)
@@ -96,13 +96,15 @@ def export(tree, config_path, out_path, batch=None):
 
 
 def main():
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(  # no abbreviations: --config checks the options' full names
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False)
     ap.add_argument("revisions", nargs=2, metavar="REV", help="two revisions (`.`: the tree)")
     add_chunk_arguments(ap)
     ap.add_argument("--config", metavar="FILE",
-                    help="a sweep config (TOML) instead of the nominal take-off: its chunk "
-                         "program with runs = chunk = --batch, its own precision and t_final")
+                    help="a sweep config (TOML, random sampling) instead of the nominal "
+                         "take-off: its chunk program with runs = chunk = --batch, its own "
+                         "precision and t_final")
     args = ap.parse_args()
     if args.config is not None:
         given = [a for a in sys.argv[1:] if a.split("=")[0] in ("--precision", "--t-final")]
@@ -114,8 +116,12 @@ def main():
             file_cfg = load_config(args.config)
         except (ConfigError, OSError) as e:
             raise SystemExit(f"compare_revisions.py: --config {args.config}: {e}")
+        if file_cfg.sampling != "random":  # the programs take no quasi-random points here
+            raise SystemExit(f"compare_revisions.py: --config {args.config}: sampling = "
+                             f"{file_cfg.sampling!r}; only random sampling is supported")
         args.precision, args.t_final = file_cfg.precision, file_cfg.t_final
-    check_chunk_arguments(args, "compare_revisions.py")
+    check_chunk_arguments(args, "compare_revisions.py",
+                          0.001 if args.config is None else file_cfg.dt)
 
     from quadhybrid import devices
     devices.configure(1)
@@ -131,14 +137,12 @@ def main():
                                       precision=args.precision, t_final=args.t_final, dt=0.001)
         dt_s = 0.001
     else:
-        with open(args.config) as f:
-            text = f.read()
-        dt_s = file_cfg.dt
+        text, dt_s = file_cfg.source, file_cfg.dt  # the file's TOML text, as load_config read it
     _common.emit(_common.machine())
     progs = []
     with tempfile.TemporaryDirectory() as tmp:
         config_path = os.path.join(tmp, "config.toml")
-        with open(config_path, "w") as f:
+        with open(config_path, "w", encoding="utf-8") as f:
             f.write(text)
         for i, rev in enumerate(args.revisions):
             tree = tree_of(rev, root, os.path.join(tmp, f"tree{i}"))

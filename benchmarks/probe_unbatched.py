@@ -17,14 +17,15 @@ end, TL's flow, the projection onto the contact) in three forms:
 - "in_program": the program builds its runs' inputs from their indices
   (`sweep.build_run_inputs`, as `sweep._make_chunk_fn` does): the unvaried leaves are then
   constants of the program, and XLA folds them.
-The rollout is the law floor's arithmetic, not its program: TL's flow is called directly
-(the law floor's `_flow_by_mode` puts each mode under a batch-level condition, all in TL here)
-and the first input is 0.5 × 9.81 N a rotor (the law floor's 0.5 m g: m = 1 kg). It checks
-that "unbatched" gives "batched"'s bits (the same arithmetic) and reports how far
-"in_program"'s final state is from "batched"'s, then calls the three in turns. Prints JSON
-lines (machine first): one `unbatched` line per form and an `unbatched_ratio` line
-(batched / unbatched and batched / in_program: above 1, the other form is faster;
-in_program / unbatched: near 1 when the engine's form already computes the references once).
+The rollout is the law floor's arithmetic, not its program: TL's flow and the projection are
+called directly (the law floor's `_flow_by_mode` and `_project_batch` put each mode under a
+batch-level condition, all in TL here) and the first input is 0.5 × 9.81 N a rotor (the law
+floor's 0.5 m g: m = 1 kg). It checks that "unbatched" gives "batched"'s bits (the same
+arithmetic) and reports how far "in_program"'s final state is from "batched"'s, then calls the
+three in turns. Prints JSON lines (machine first): one `unbatched` line per form and an
+`unbatched_ratio` line (batched / unbatched and batched / in_program: above 1, the other form
+is faster; in_program / unbatched: near 1 when the engine's form already computes the
+references once).
 "in_program"'s bits may differ in the last places: XLA folds the constants with its own
 arithmetic. The engine is not changed by this probe.
 """

@@ -362,22 +362,29 @@ def test_the_option_sets_parse_to_the_types_xlas_option_parser_takes():
 
 
 def test_compare_revisions_refuses_a_bad_config_before_it_exports(tmp_path):
-    # A missing or invalid --config, or one given with the precision or end time it fixes,
-    # is an error that names it, before any revision is traced.
+    # A missing or invalid --config, one it cannot time (quasi-random sampling), or one given
+    # with the precision or end time it fixes (abbreviated too), is an error that names it,
+    # before any revision is traced.
     import subprocess
 
-    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                          "benchmarks", "compare_revisions.py")
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    script = os.path.join(repo, "benchmarks", "compare_revisions.py")
+    good = os.path.join(repo, "sweeps", "landing_ground_height.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text('[sweep]\nmaneuver = "takeoff"\nruns = 4\nbogus = 1\n')
-    good = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "sweeps",
-                        "landing_ground_height.toml")
+    sobol = tmp_path / "sobol.toml"
+    with open(good, encoding="utf-8") as f:
+        sobol.write_text(f.read().replace("worst = 2", 'worst = 2\nsampling = "sobol"'),
+                         encoding="utf-8")
     cases = ((["--config", str(tmp_path / "none.toml")], "none.toml"),
              (["--config", str(bad)], "bogus"),
-             (["--config", good, "--precision", "float64"], "--precision"))
+             (["--config", str(sobol)], "sobol"),
+             (["--config", good, "--precision", "float64"], "--precision"),
+             (["--config", good, "--prec", "float64"], "--prec"))
+    env = dict(os.environ, PYTHONPATH=repo)  # the checkout's quadhybrid, installed or not
     for extra, named in cases:
         r = subprocess.run([sys.executable, script, "HEAD", ".", *extra], capture_output=True,
-                           text=True, timeout=120)
+                           text=True, timeout=120, env=env)
         assert r.returncode != 0 and named in r.stderr, (extra, r.stderr)
         assert '"bench": "revision"' not in r.stdout
 
@@ -385,10 +392,10 @@ def test_compare_revisions_refuses_a_bad_config_before_it_exports(tmp_path):
 def test_profile_step_refuses_a_trace_start_outside_the_call():
     import subprocess
 
-    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                          "benchmarks", "profile_step.py")
-    for share in ("1", "-0.1", "nan"):
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    script = os.path.join(repo, "benchmarks", "profile_step.py")
+    for share in ("1.5", "-0.1", "nan"):
         r = subprocess.run([sys.executable, script, "--from-share", share], capture_output=True,
-                           text=True, timeout=120)
-        assert r.returncode != 0 and "--from-share" in r.stderr and share in r.stderr, r.stderr
+                           text=True, timeout=120, env=dict(os.environ, PYTHONPATH=repo))
+        assert r.returncode != 0 and f"got {share}" in r.stderr, r.stderr
         assert '"bench"' not in r.stdout

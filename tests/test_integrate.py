@@ -411,6 +411,11 @@ def test_the_mode_by_mode_batch_forms_give_each_live_run_its_own_modes_values():
     xi = np.stack([rng.uniform(-1, 1, B), rng.uniform(-1, 1, B),
                    Z_LANDED + rng.choice([0.0, 0.02, -0.02, 0.5], B), rng.uniform(-1, 1, B),
                    rng.uniform(-0.2, 1.2, B), rng.uniform(-2, 2, B)], 1)
+    # A quarter of the rows at rest on a foot (θ̇ = ż = 0, z on the contact height of θ): in
+    # TL with θ <= 0, or in FF at the ground, the screen cannot decide without accelerations
+    rest = rng.random(B) < 0.25
+    xi[rest, 3], xi[rest, 4], xi[rest, 5] = 0.0, rng.uniform(-0.2, 0.05, rest.sum()), 0.0
+    xi[rest, 2] = float(E.beta) + ELL * np.sin(xi[rest, 4] + GAM)
     u = rng.uniform(0.0, 0.8 * M * G, (B, 2))
 
     @jax.jit
@@ -426,7 +431,7 @@ def test_the_mode_by_mode_batch_forms_give_each_live_run_its_own_modes_values():
                    *jax.vmap(lambda r, p: I._needs_settle(r, r.xi, p, True))(runs, Pb))
         return batch, per_run
 
-    needs = []
+    needs, undecided = [], []
     for present in ((qh.FF,), (qh.LL, qh.TL), (qh.LL, qh.TL, qh.FF)):
         modes = rng.choice(present, B).astype(np.int32)
         live = rng.random(B) < 0.8
@@ -439,6 +444,12 @@ def test_the_mode_by_mode_batch_forms_give_each_live_run_its_own_modes_values():
                                        rtol=1e-14, atol=1e-14 * M * G)
         for got, want in zip(batch[2:], per_run[2:]):
             np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+        # a non-live run in a mode no live run is in: no event (the surfaces' fill, -1)
+        absent = ~live & ~np.isin(modes, modes[live])
+        assert np.all(np.asarray(batch[0])[absent] == -1.0)
         needs.append(np.asarray(batch[2])[live])
-    # the screen decided both ways in the batches, so the comparison is not of all-False
+        undecided.append(np.asarray(batch[3])[live])
+    # the screen decided both ways, and left some runs undecided, so that neither comparison
+    # is of all-False arrays
     assert all(n.any() and not n.all() for n in needs), needs
+    assert all(d.any() and not d.all() for d in undecided), undecided
