@@ -170,6 +170,9 @@ def profiled(call, who, after_s=0.0, wait=None):
             t0 = time.perf_counter()
             out = call()
             time.sleep(max(0.0, after_s - (time.perf_counter() - t0)))
+            if all(x.is_ready() for x in jax.tree_util.tree_leaves(out)):
+                raise SystemExit(f"{who}: the call ended before the trace was to start "
+                                 f"({after_s:.2f} s into it); use a smaller --from-share")
             jax.profiler.start_trace(tmp, create_perfetto_trace=True)
             wait(out)
         else:
@@ -239,6 +242,8 @@ def main():
     # "end: X" marks the runtime's completion of kernel X (counted apart)
     kernels = [e for e in events if e.get("ph") == "X" and "dur" in e
                and not e["name"].startswith(("$", "ThunkExecutor", "CommonPjRt", "Pjit"))]
+    if not kernels:
+        raise SystemExit("profile_step.py: the trace holds no kernel of the program")
     st = self_times(kernels)
     total = sum(v for v, _ in st.values())
     B_dev = B // n_dev
@@ -260,9 +265,14 @@ def main():
     print("profile_step.py: batched fusions' runs per step, deciles:",
           [round(per[(i * len(per)) // 10], 2) for i in range(10)], file=sys.stderr)
     n = sim.n_steps if args.from_share == 0 or not recorded else recorded * sim.n_steps
+    span_s = (max(e["ts"] + e["dur"] for e in kernels) - min(e["ts"] for e in kernels)) / 1e6
     if args.from_share > 0:
         print(f"profile_step.py: the trace holds about the last {n:.0f} of "
               f"{sim.n_steps} steps", file=sys.stderr)
+        if span_s < 0.9 * (traced - args.from_share * plain):  # events missing at its end
+            print(f"profile_step.py: the trace's kernels span {span_s:.2f} s of the "
+                  f"{traced - args.from_share * plain:.2f} s traced (the profiler dropped "
+                  "events); use a larger --from-share", file=sys.stderr)
     elif recorded is not None and recorded < 0.95:
         print(f"profile_step.py: the trace holds only {recorded:.0%} of the steps (the "
               "profiler dropped events); use a shorter --t-final", file=sys.stderr)

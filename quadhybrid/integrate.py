@@ -794,17 +794,26 @@ def _output_changed(controller, old, new, n):
     return functools.reduce(jnp.logical_or, diff, jnp.zeros((n,), bool))
 
 
+#: The longest last axis `any_last` and `max_last` unroll (the engine's are 2 to 9 long).
+_UNROLLED = 16
+
+
 def any_last(x):
-    """jnp.any(x, axis=-1) for a short, static last axis, as elementwise ors of its entries:
-    XLA's CPU backend runs a reduction over a short minor axis as a kernel of its own (tens of
-    µs a step at 2048 runs), where the ors fuse into the loop that computes x."""
+    """jnp.any(x, axis=-1), for a short last axis as elementwise ors of its entries: XLA's CPU
+    backend runs a reduction over a short minor axis as a kernel of its own (tens of µs a step
+    at 2048 runs), where the ors fuse into the loop that computes x. A last axis longer than
+    `_UNROLLED` keeps the reduction (the program would grow with it)."""
+    if x.shape[-1] > _UNROLLED:
+        return jnp.any(x, axis=-1)
     return functools.reduce(jnp.logical_or, [x[..., i] for i in range(x.shape[-1])],
                             jnp.zeros(x.shape[:-1], bool))
 
 
 def max_last(x):
-    """jnp.max(x, axis=-1) for a short, static, non-empty last axis, as elementwise maxima (as
-    `any_last`; the same value, NaN included)."""
+    """jnp.max(x, axis=-1) of a non-empty last axis, as elementwise maxima where it is short
+    (as `any_last`; the same value, NaN included)."""
+    if x.shape[-1] > _UNROLLED:
+        return jnp.max(x, axis=-1)
     return functools.reduce(jnp.maximum, [x[..., i] for i in range(x.shape[-1])])
 
 

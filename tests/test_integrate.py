@@ -453,3 +453,18 @@ def test_the_mode_by_mode_batch_forms_give_each_live_run_its_own_modes_values():
     # is of all-False arrays
     assert all(n.any() and not n.all() for n in needs), needs
     assert all(d.any() and not d.all() for d in undecided), undecided
+
+
+def test_the_short_axis_reductions_equal_numpys():
+    # any_last / max_last unroll a short last axis into elementwise ors and maxima (and keep
+    # the reduction past integrate._UNROLLED): the same values as numpy's, NaN included.
+    from quadhybrid.integrate import _UNROLLED, any_last, max_last
+
+    rng = np.random.default_rng(5)
+    for k in (0, 1, 2, 3, 9, _UNROLLED, _UNROLLED + 1, 40):
+        x = rng.random((7, k)) < 0.15
+        np.testing.assert_array_equal(np.asarray(any_last(jnp.asarray(x))), x.any(-1))
+        if k:
+            y = rng.standard_normal((7, k))
+            y[0, rng.integers(k)] = np.nan
+            np.testing.assert_array_equal(np.asarray(max_last(jnp.asarray(y))), np.max(y, -1))
