@@ -10,8 +10,9 @@ Self time is an event's duration less that of the events nested inside it. The p
 about a thousand steps' events, so a trace from the start never reaches a 2 s chunk's free
 flight: `--from-share S` starts the trace once S of the plain call's wall time has passed (the
 call already running), so that the profile is of the chunk's later steps (`--t-final 2.0
---from-share 0.7`: about its last 850 steps, the FF law's), and the per-step figures are over
-the steps the trace holds (estimated as below). Prints JSON lines (machine first):
+--from-share 0.7`: about its last 850 steps, the end of the lift-offs and the FF law's
+flight), and the per-step figures are over the steps the trace holds (estimated as below).
+Prints JSON lines (machine first):
 
 - `profile`: run-steps, kernels per step (instructions of the compiled program; the
   runtime's "end: X" completion markers are timed apart) and how many of them are fused

@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
-                                "benchmarks"))
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 
 import _common  # noqa: E402
 import profile_compile  # noqa: E402
@@ -367,7 +367,7 @@ def test_compare_revisions_refuses_a_bad_config_before_it_exports(tmp_path):
     # before any revision is traced.
     import subprocess
 
-    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    repo = REPO
     script = os.path.join(repo, "benchmarks", "compare_revisions.py")
     good = os.path.join(repo, "sweeps", "landing_ground_height.toml")
     bad = tmp_path / "bad.toml"
@@ -392,7 +392,7 @@ def test_compare_revisions_refuses_a_bad_config_before_it_exports(tmp_path):
 def test_profile_step_refuses_a_trace_start_outside_the_call():
     import subprocess
 
-    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    repo = REPO
     script = os.path.join(repo, "benchmarks", "profile_step.py")
     for share in ("1.5", "-0.1", "nan"):
         r = subprocess.run([sys.executable, script, "--from-share", share], capture_output=True,
