@@ -191,6 +191,12 @@ def _clip(u, params):
     return jnp.clip(u, v.f_min, v.f_max)
 
 
+# The functions the engine calls at many sites (every RK4 stage, every law branch, every mode)
+# are jitted, so that JAX traces each once per signature and the calls share it; XLA inlines
+# the calls, so the compiled program is the same (the same bits) and only tracing is shorter
+# (about a third of the take-off chunk's).
+
+@jax.jit
 def _sense(ctx, t, mode, xi, u_prev):
     return ctx.sensor(ctx.draw, t, mode, xi, u_prev, ctx.params)
 
@@ -200,6 +206,7 @@ def _laws(controller) -> int:
     return int(getattr(type(controller), "laws", 1))
 
 
+@functools.partial(jax.jit, static_argnames="law")
 def _control(ctx, t, md, meas, cstate, law=None):
     """The controller's output, clipped; law (a static int) evaluates that law alone."""
     c = ctx.controller
@@ -218,6 +225,12 @@ def _sample(ctx, t, mode, xi, u_prev, cstate):
     md, meas = _sense(ctx, t, mode, xi, u_prev)
     cstate = ctx.controller.update(t, md, meas, cstate, ctx.params)
     return _control(ctx, t, md, meas, cstate), cstate
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1))
+def _observe(monitor, law, t, ctrl, run, params):
+    """monitor.observe(law, t, ctrl, run, params) (sweep.Metrics), traced once per law."""
+    return monitor.observe(law, t, ctrl, run, params)
 
 
 def _update_batch(controller, t, mode, meas, cstate, params):
@@ -258,10 +271,12 @@ def by_law(controller, cstate, live, fn, *args):
 
 # --- Flow -------------------------------------------------------------------------------------
 
+@jax.jit
 def _project_ll(xi, params):
     return ll_state(xi[0], xi[1], params)
 
 
+@jax.jit
 def _project_tl(xi, params):
     return tl_state(xi[0], xi[1], xi[4], xi[5], params)
 
@@ -337,11 +352,14 @@ def _rk4_stages(f, t, xi, h, k1=None):
     return xi + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
+_FLOWS = tuple(map(jax.jit, model.FLOWS))  #: model.FLOWS, each traced once (see `_sense`)
+
+
 def _flow_by_mode(modes, live, xi, u, params):
     """The flow of a batch (xi (B, 6), u (B, 2), modes and live (B,)), mode by mode
     (`_by_mode`; the fused flow computes all three for every run, and TL's is six times
     FF's). Non-live runs in an absent mode get zeros."""
-    return _by_mode(modes, live, model.FLOWS, (xi, u, params), jnp.zeros_like(xi))
+    return _by_mode(modes, live, _FLOWS, (xi, u, params), jnp.zeros_like(xi))
 
 
 def _rk4_batch(cfg, ctx, modes, live, t, xi, h, u, cstate, law, u1=None):
@@ -377,6 +395,7 @@ def _torque_tol(xi, params):
     return 64 * jnp.finfo(xi.dtype).eps * v.m * v.g * v.ell
 
 
+@jax.jit
 def _surfaces_ll(xi, u, params):  # F_Z (-> FF), F_τ beyond rounding (-> TL)
     th = xi[4]
     fz = force_z(th, u, params)
@@ -384,11 +403,13 @@ def _surfaces_ll(xi, u, params):  # F_Z (-> FF), F_τ beyond rounding (-> TL)
     return jnp.stack([fz, ft, -jnp.ones_like(fz)])
 
 
+@jax.jit
 def _surfaces_tl(xi, u, params):  # F_Z (-> FF), −θ (-> LL), θ − θ_max (overturn)
     th = xi[4]
     return jnp.stack([force_z(th, u, params), -th, th - theta_max(params.vehicle)])
 
 
+@jax.jit
 def _surfaces_ff(xi, u, params):  # −(height of the lowest foot) (contact)
     low, _, _ = _lowest_foot(xi, params)
     none = -jnp.ones_like(low)
@@ -923,7 +944,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
             u = vm(lambda c, md, m, cs: _control(c, t, md, m, cs, law),
                    in_axes=(_CTX_AXES, 0, 0, 0))(c, md, m, cs)
             seen = None if not with_seen or monitor is None else vm(
-                lambda c, r: monitor.observe(law, t, c.controller, r, c.params),
+                lambda c, r: _observe(monitor, law, t, c.controller, r, c.params),
                 in_axes=(_CTX_AXES, 0))(c, r)
             return u, seen
 
@@ -993,7 +1014,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
             # its reference; or (the input carried over) at the end point for the next step
             at, seen_r = (t_next, r._replace(xi=cand, u=u_end)) if carry_u else (t, r)
             look = None if monitor is None else per_run(
-                lambda c, r: monitor.observe(law, at, c.controller, r, c.params))(c, seen_r)
+                lambda c, r: _observe(monitor, law, at, c.controller, r, c.params))(c, seen_r)
             return cand, _surfaces_batch(r.mode, mine, cand, u_end, c.params), look, (
                 u_end if carry_u else None)
 
@@ -1050,7 +1071,7 @@ def _run(cfg: SimConfig, params, mode0, xi0, controller, sensor, keys, monitor=N
     if carry_u:  # nothing carried into step 0: its sample evaluates the law
         zeros = lambda sd: jnp.zeros(sd.shape, sd.dtype)  # noqa: E731
         look0 = None if monitor is None else jax.tree_util.tree_map(zeros, jax.eval_shape(
-            lambda r: vm(lambda c, r, p: monitor.observe(None, jnp.zeros((), dtype), c, r, p))(
+            lambda r: vm(lambda c, r, p: _observe(monitor, None, jnp.zeros((), dtype), c, r, p))(
                 controller, r, params), runs))
         ahead0 = (jnp.zeros_like(runs.u), look0, jnp.zeros(runs.status.shape, bool))
     n_blocks = -(-cfg.n_steps // DRAW_BLOCK)
