@@ -61,6 +61,17 @@ def test_the_step_names_the_phases_the_profile_reads():
     assert set(profile_step.PHASES) - {"monitor"} <= found, found
 
 
+def test_the_sweep_program_names_the_monitor_phase_too():
+    # the sweep's chunk program (the one profile_step.py profiles) runs the metrics monitor:
+    # traced, not compiled, all six phases appear, the monitor's among them
+    cfg = _common.takeoff_config(8, t_final=0.004)
+    fn, _ = qh.sweep.make_chunk_fn(cfg)
+    idx = jnp.arange(8, dtype=jnp.int32)
+    found = {profile_step.phase_of(str(e.source_info.name_stack))
+             for e in equations(fn, idx, jnp.zeros((8, 0), jnp.float32))}
+    assert set(profile_step.PHASES) <= found, found
+
+
 def test_compile_phases_sum_the_spans_xla_names():
     # XLA's spans carry the module's name after the pass's ("... (jit_local)"); a phase is
     # the sum of its spans' wall times, fused-kernel compiles counted one by one, and a
