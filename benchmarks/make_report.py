@@ -239,6 +239,16 @@ def scipy_own_bound(peer_rows):
     return eng["runs_per_s"] * sc["solve_ivp_own_s"] / sc["runs"]
 
 
+def as_accurate(engine, peer):
+    """Whether the engine is at least as accurate as a peer against the float64 solution of
+    the same runs (their `accuracy_f64` rows): no more runs beyond the tolerance, and no
+    larger tube-error difference. Then a speed-up over that peer is one at matched accuracy
+    even where the two float32 runners differ from each other beyond the tolerance."""
+    return (engine["runs"] == peer["runs"]
+            and engine["runs_beyond_tol"] <= peer["runs_beyond_tol"]
+            and max(engine["max_derr"].values()) <= max(peer["max_derr"].values()))
+
+
 def _times(x):
     """A speed-up for a table: 4260 → '4.26e+03×', 6.3 → '6.3×'."""
     return f"{fmt(float(x))}×" if x >= 100 else f"{x:.1f}×"
@@ -286,9 +296,27 @@ def targets(get=None):
         if ok is None:
             return (target, measured, "not settled: the agreement check is not recorded")
         if not ok:
-            return (target, measured, f"not settled: {runner}'s metrics differ from the "
-                    "engine's beyond the tolerance (the notes say why)")
+            truth = against_f64(name, runner)
+            if truth is None:
+                return (target, measured, f"not settled: {runner}'s metrics differ from the "
+                        "engine's beyond the tolerance (the notes say why)")
+            (e, p), tol = truth, truth[0]["tolerance"]
+            measured += (f"; the two differ beyond {tol:g}, and against the float64 solution "
+                         f"of the same runs the engine has {e['runs_beyond_tol']} of "
+                         f"{e['runs']} runs beyond it (max Δ {max(e['max_derr'].values()):.1e})"
+                         f", {runner} {p['runs_beyond_tol']} (max Δ "
+                         f"{max(p['max_derr'].values()):.1e})")
+            if not as_accurate(e, p):
+                return (target, measured, f"not settled: the engine is less accurate than "
+                        f"{runner} against the float64 solution")
         return (target, measured, _verdict(ratio, goal))
+
+    def against_f64(name, runner):
+        """(the engine's, the runner's) `accuracy_f64` rows on the same runs, or None."""
+        acc = get(name, "accuracy_f64")
+        p = [r for r in acc if r["runner"] == runner]
+        e = [r for r in acc if r["runner"] == "engine" and p and r["runs"] == p[0]["runs"]]
+        return (e[0], p[0]) if e and p else None
 
     row = peer_row("≥ 1000× the per-run scipy loop (runs/s)", "peers_f64", "scipy", 1000,
                    "float64")
@@ -651,6 +679,24 @@ def render(profile):
             cells = (f"| {r['runner']} | {r['runs']} | {_run_spread(r)} | {r['runs_per_s']} | "
                      f"{fmt(r.get('run_steps_per_s'))} | {agree} |")
             out.append(f"{cells} {_times(sp) if sp else '—'} |")
+        acc = rows(name, "accuracy_f64")
+        if acc:
+            out += ["", "Each float32 runner against the float64 solution of the same runs (the "
+                    "numpy port in float64 on the same inputs, exactly widened; it agrees with "
+                    "the float64 engine to ~1e-15), at the float32 tolerance: two float32 "
+                    "runners can differ from each other by more than either differs from this "
+                    "(a supervisor's latch on a slowly rising, noisy F̂_Z a few samples apart)."
+                    " A speed-up over a peer that differs from the engine beyond the tolerance "
+                    "counts as one at matched accuracy where the engine is at least as "
+                    "accurate as the peer here (no more runs beyond the tolerance, no larger "
+                    "Δ):", "",
+                    "| runner | runs | same sequences | runs beyond the tolerance | max Δ tube "
+                    "error (x, z, θ) | max Δ transition time [s] |", "|---|---|---|---|---|---|"]
+            for a in acc:
+                d = ", ".join(f"{v:.1e}" for v in a["max_derr"].values())
+                dt_tr = "—" if a["max_dt_transition"] is None else f"{a['max_dt_transition']:.1e}"
+                out.append(f"| {a['runner']} | {a['runs']} | {a['same_sequence']:.0%} | "
+                           f"{a['runs_beyond_tol']} (tol {a['tolerance']:g}) | {d} | {dt_tr} |")
         sc = [r for r in pr if r["runner"] == "scipy"]
         if sc and sc[0].get("solve_ivp_own_s") is not None:
             r, bound = sc[0], scipy_own_bound(pr)

@@ -1047,9 +1047,11 @@ def _emit(obj):
     print(json.dumps(obj), flush=True)
 
 
-def compare(ref, peer, idx=None):
+def compare(ref, peer, idx=None, tol=None):
     """Agreement of a peer's metrics with the engine's (`_common.engine_metrics`) on the runs
-    idx of ref (default: the first len(peer['seq']))."""
+    idx of ref (default: the first len(peer['seq'])). tol: also count the runs whose tube
+    error differs by more than tol in some component, or whose mode sequence differs
+    (`runs_beyond_tol`)."""
     n = len(peer["seq"])
     idx = list(range(n)) if idx is None else list(idx)
     same = [peer["seq"][j] == ref["seq"][i] for j, i in enumerate(idx)]
@@ -1062,7 +1064,9 @@ def compare(ref, peer, idx=None):
                 key = f"{MODE_NAMES[a]}>{MODE_NAMES[b]}"
                 dts_kind[key] = max(dts_kind.get(key, 0.0), d)
     derr = np.abs(np.asarray(peer["err_max"]) - np.asarray(ref["err_max"])[idx])
-    return {"runs": n, "same_sequence": sum(same) / n,
+    extra = {} if tol is None else {"runs_beyond_tol": int(np.sum(
+        (derr.max(axis=1) > tol) | ~np.asarray(same, bool)))}
+    return {"runs": n, "same_sequence": sum(same) / n, **extra,
             "max_dt_transition": max(dts) if dts else None,
             "max_dt_by_kind": dts_kind,
             "max_derr": dict(zip(("x", "z", "theta"), derr.max(axis=0).tolist())),

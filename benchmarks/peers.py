@@ -10,6 +10,14 @@ equal, tube errors within tolerance), then runs/s are compared.
 
 Prints JSON lines: the machine, one agreement line per peer, one timing line per runner, and
 the ratios engine runs/s / peer runs/s.
+
+In float32 the peers' agreement with the engine is not the whole question: a run whose
+supervisor latches on a slowly rising, noisy F̂_Z can latch a few samples apart under two
+float32 roundings of the same loop (the report's notes), so two float32 runners can differ by
+more than either differs from the truth on most runs. So float32 also measures each runner
+against the float64 solution of the same runs (the numpy port in float64 on the same inputs,
+which agrees with the float64 engine to ~1e-15): one `accuracy_f64` line per runner, the
+numbers "matched accuracy" is judged by (`--no-f64-reference` skips it).
 """
 
 from __future__ import annotations
@@ -44,6 +52,8 @@ def main():
                     help="simulated seconds per run")
     ap.add_argument("--skip", nargs="*", default=[], choices=["scipy", "numpy", "diffrax"],
                     help="peers not to run")
+    ap.add_argument("--no-f64-reference", action="store_true",
+                    help="float32: skip measuring each runner against the float64 solution")
     args = ap.parse_args()
     import jax
 
@@ -85,8 +95,11 @@ def main():
            "diffrax": 1e-6 if args.precision == "float64" else 1e-4}
     np_dtype = np.float64 if args.precision == "float64" else np.float32
 
+    metrics = {"engine": (ref, range(B))}  # each runner's metrics, for the float64 check
+
     def agree(name, peer, idx_runs):
-        a = peer_numpy.compare(ref, peer, idx_runs)
+        metrics[name] = (peer, idx_runs)
+        a = peer_numpy.compare(ref, peer, idx_runs, tol[name])
         a["ok"] = bool(a["same_sequence"] == 1.0 and max(a["max_derr"].values()) <= tol[name])
         a["tolerance"] = tol[name]
         c.emit({"bench": "agreement", "runner": name, **a})
@@ -144,6 +157,20 @@ def main():
                 "run_s_min": round(lo_d, 3), "run_s_max": round(hi_d, 3),
                 "runs_per_s": round(Bd / med_d, 2),
                 "run_steps_per_s": round(Bd * n_steps / med_d), "agrees": ok})
+    if args.precision == "float32" and not args.no_f64_reference:
+        # The float64 solution of the same runs (their float32 inputs, exactly widened), by the
+        # numpy port; every float32 runner against it, at the float32 tolerance.
+        # The engine is measured on each peer's runs too (a peer may run the first few only).
+        truth = peer_numpy.run_numpy(inp, cfg.dt, n_steps, dtype=np.float64)
+        sizes = sorted({len(i) for name, (_, i) in metrics.items() if name != "scipy"})
+        rows = [("engine", ref, range(n)) for n in sizes] + [
+            (name, m, i) for name, (m, i) in metrics.items() if name not in ("engine", "scipy")]
+        for name, m, idx_runs in rows:  # scipy: a float64 runner, not measured here
+            m = m if len(m["seq"]) == len(idx_runs) else {
+                "seq": m["seq"][:len(idx_runs)], "t": m["t"][:len(idx_runs)],
+                "err_max": m["err_max"][:len(idx_runs)], "status": m["status"][:len(idx_runs)]}
+            a = peer_numpy.compare(truth, m, idx_runs, tol["numpy"])
+            c.emit({"bench": "accuracy_f64", "runner": name, "tolerance": tol["numpy"], **a})
     c.emit({"bench": "ratios", "precision": args.precision,
             **{f"engine_over_{k}": round(rates["engine"] / v, 3)
                for k, v in rates.items() if k != "engine"}})

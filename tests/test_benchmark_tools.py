@@ -229,6 +229,37 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     assert "ns per run-step: float64 TL tilt law 317.0." in text
 
 
+def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_path,
+                                                                             monkeypatch):
+    import make_report
+
+    def peers(runner, runs_per_s):
+        return {"bench": "peers", "runner": runner, "precision": "float32", "runs": 64,
+                "run_s_median": 1.0, "run_s_min": 0.9, "run_s_max": 1.1,
+                "runs_per_s": runs_per_s, "run_steps_per_s": 128000}
+
+    def truth(runner, beyond, dt_tr):
+        return {"bench": "accuracy_f64", "runner": runner, "runs": 64, "tolerance": 1e-4,
+                "same_sequence": 1.0, "runs_beyond_tol": beyond, "max_dt_transition": dt_tr,
+                "max_derr": {"x": 1e-7, "z": 9e-4, "theta": 2e-6}}
+
+    data = {("peers_f32", "peers"): [peers("engine", 64.0), peers("diffrax", 16.0)],
+            ("peers_f32", "agreement"): [{"bench": "agreement", "runner": "diffrax",
+                                          "ok": False, "same_sequence": 1.0, "tolerance": 1e-4,
+                                          "max_derr": {"x": 0.0, "z": 9e-4, "theta": 0.0}}],
+            ("peers_f32", "accuracy_f64"): [truth("engine", 1, 6e-3), truth("diffrax", 1, None)]}
+    monkeypatch.setattr(make_report, "rows", lambda name, bench: data.get((name, bench), []))
+    monkeypatch.setattr(make_report, "HERE", str(tmp_path))
+    monkeypatch.setattr(make_report, "FIGS", str(tmp_path / "report"))
+    make_report.render("quick")
+    text = (tmp_path / "REPORT.md").read_text()
+    assert "| engine | 64 | 100% | 1 (tol 0.0001) | 1.0e-07, 9.0e-04, 2.0e-06 | 6.0e-03 |" in text
+    assert "| diffrax | 64 | 100% | 1 (tol 0.0001) | 1.0e-07, 9.0e-04, 2.0e-06 | — |" in text
+    # as accurate as diffrax (1 run each, the same Δ): 64 / 16 = 4× counts at matched accuracy
+    row = next(line for line in text.splitlines() if "ahead of diffrax (float32" in line)
+    assert row.endswith("| met |") and "4.0×" in row, row
+
+
 def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_checks():
     # The take-off's F_τ − 64 eps m g ℓ rises like c t³ from t = 0 (θ* starts with a C⁴ ramp),
     # so the first foot lifts at t = (64 eps m g ℓ / c)^(1/3): float32's tolerance moves it by
@@ -320,6 +351,20 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
                              "free, solve_ivp's work alone would put it at 239×")
     data["peers_f64"][1]["solve_ivp_own_s"] = 7.0  # 299 × 7 / 2 = 1046.5× ≥ 1000: a plain pass
     assert verdicts()[0] == "met"
+    # A float32 peer that differs from the engine is judged against the float64 solution: a
+    # speed-up counts where the engine is at least as accurate there (no more runs beyond the
+    # tolerance and no larger Δ), on the same runs; else, or on other runs, no verdict.
+    def truth(runner, beyond, d, runs=64):
+        return {"bench": "accuracy_f64", "runner": runner, "runs": runs, "tolerance": 1e-4,
+                "runs_beyond_tol": beyond, "max_derr": {"x": d / 2, "z": d, "theta": 0.0}}
+
+    data["peers_f32"] += [truth("engine", 1, 8e-4), truth("diffrax", 2, 9e-4)]
+    assert verdicts()[4] == "met"                    # 360 / 100 = 3.6 > 1, engine 1 ≤ 2 runs
+    data["peers_f32"][-2] = truth("engine", 2, 9.5e-4)  # as many runs, a larger Δ
+    assert verdicts()[4] == ("not settled: the engine is less accurate than diffrax against "
+                             "the float64 solution")
+    data["peers_f32"][-2] = truth("engine", 0, 1e-6, runs=1024)  # not diffrax's runs
+    assert verdicts()[4].startswith("not settled: diffrax's metrics differ")
     # A ratio just under its target is a miss, not rounded into a pass: 996 / 100 = 9.96.
     data["peers2_f32"][0]["runs_per_s"] = 996.0
     assert verdicts()[1] == "missed by 1×"
