@@ -4,7 +4,8 @@ A config is validated completely before anything runs or is written: an unknown 
 type, NaN, an inverted range or an impossible design raises `ConfigError` naming the key path
 and the value. The schema (every section but [sweep] is optional):
 
-    [sweep]       maneuver = "takeoff" | "landing"; runs (per grid cell); chunk; seed;
+    [sweep]       maneuver = "takeoff" | "landing"; runs (per grid cell; at most 2**31 in
+                  all, `RUNS_MAX`); chunk (runs per part file; at most 10**6 chunks); seed;
                   precision = "float32" | "float64"; t_final [s]; dt [s]; hold (steps);
                   worst (runs to replay for the report's tube plots); sampling =
                   "random" | "sobol" | "lhs" (how distributions are sampled)
@@ -290,6 +291,14 @@ def _effective_vehicle(vehicle: tuple) -> tuple:
 SEED_MAX = 2**32 - 1
 
 
+#: The most runs a sweep holds: a run's index is a 32-bit integer in the engine's programs
+#: (sweep._sample_runs), so indices go 0 .. 2**31 − 1; a larger sweep would repeat runs.
+RUNS_MAX = 2**31
+#: The most chunks a sweep holds: each is a part file in the output directory, which the
+#: runner lists and checks at every start.
+CHUNKS_MAX = 10**6
+
+
 def _check_sweep_numbers(cfg: "SweepConfig"):
     if cfg.t_final < cfg.dt:
         raise _err("sweep.t_final", cfg.t_final, f"must be >= sweep.dt = {cfg.dt!r}")
@@ -297,6 +306,13 @@ def _check_sweep_numbers(cfg: "SweepConfig"):
         raise _err("sweep.chunk", cfg.chunk, "must be >= 1")
     if cfg.runs < 1:
         raise _err("sweep.runs", cfg.runs, "must be >= 1")
+    if cfg.total_runs > RUNS_MAX:
+        raise _err("sweep.runs", cfg.runs, f"gives {cfg.total_runs} runs over {cfg.n_cells} "
+                   f"grid cell(s); a sweep holds at most {RUNS_MAX} (2**31: a run's index is "
+                   "a 32-bit integer)")
+    if -(-cfg.total_runs // cfg.chunk) > CHUNKS_MAX:
+        raise _err("sweep.chunk", cfg.chunk, f"splits the {cfg.total_runs} runs into more than "
+                   f"{CHUNKS_MAX} chunks (one part file each); use a larger chunk")
     if not 0 <= cfg.seed <= SEED_MAX:
         raise _err("sweep.seed", cfg.seed, f"must be in [0, {SEED_MAX}] (a 32-bit PRNG seed)")
     if cfg.hold > round(cfg.t_final / cfg.dt):
