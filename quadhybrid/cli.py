@@ -126,6 +126,7 @@ def _cmd_drop(args) -> int:
     import quadhybrid as qh
     from . import io
 
+    _check_horizon(args)
     if args.out is not None:
         io.check_output_dir(args.out, force=args.force)
     _check_plot(args.plot, args.force)
@@ -152,6 +153,17 @@ def _cmd_drop(args) -> int:
     n = np.asarray(traj.t).shape[0]
     _write_run(args, traj, np.full((n, 6), np.nan), np.full((n, 2), thrust / 2), "drop")
     return 0
+
+
+def _check_horizon(args, hold=None) -> None:
+    """--t-final a whole number of --dt steps, and --hold (steps) no more than the run has,
+    as a sweep config's sweep.t_final and sweep.hold are checked."""
+    from .config import whole_steps
+
+    n = whole_steps(args.t_final, args.dt, ("--t-final", "--dt"))
+    if hold is not None and hold > n:
+        raise UsageError(f"--hold {hold} must be <= the run's steps, --t-final / --dt = {n} "
+                         "(the controller would never act)")
 
 
 def _write_run(args, traj, x_ref, u_ref, title) -> None:
@@ -191,6 +203,7 @@ def _cmd_maneuver(args) -> int:
     from . import io
     from .signals import NoisySensor
 
+    _check_horizon(args, args.hold)
     if args.out is not None:
         io.check_output_dir(args.out, force=args.force)
     _check_plot(args.plot, args.force)
@@ -223,8 +236,16 @@ def _cmd_maneuver(args) -> int:
     print("controller switches:")
     for t, a, b in io.phase_switches(traj):
         print(f"  t = {t:.3f} s  {C.PHASE_NAMES[a]} -> {C.PHASE_NAMES[b]}")
-    peak = np.abs(np.asarray(err)).max(axis=0)
-    print(f"peak tracking errors: x {peak[0]:.4f} m, z {peak[2]:.4f} m, theta {peak[4]:.4f} rad")
+    status = int(traj.status)
+    if status == qh.Status.NONFINITE:  # the errors before its last finite state mean nothing
+        print("peak tracking errors: none (the run diverged: status nonfinite, above)")
+    else:  # a run stopped early (overturned, ...): its errors up to the stop
+        upto = np.asarray(traj.t) <= float(traj.t_stop)
+        peak = np.abs(np.asarray(err)[upto]).max(axis=0)
+        when = ("" if status == qh.Status.FINISHED
+                else f" (up to the stop at {float(traj.t_stop):.3f} s)")
+        print(f"peak tracking errors{when}: x {peak[0]:.4f} m, z {peak[2]:.4f} m, "
+              f"theta {peak[4]:.4f} rad")
     _write_run(args, traj, x_ref, u_ref, args.maneuver)
     return 0
 

@@ -152,23 +152,37 @@ class SweepConfig:
             if k not in _OVERRIDABLE:
                 raise ConfigError(f"--{k}: not a [sweep] key a command line may set")
             if k == "precision":
-                if v not in ("float32", "float64"):
-                    raise _err("--precision", v, "must be 'float32' or 'float64'")
+                _one_of("--precision", v, ("float32", "float64"), "must be 'float32' or 'float64'")
             else:
                 _number(f"--{k}", v, positive=k != "seed", nonneg=True, integer=True)
                 if k == "seed" and v > SEED_MAX:
                     raise _err("--seed", v, f"must be <= {SEED_MAX} (a 32-bit PRNG seed)")
         want = dataclasses.replace(self, **kw)
-        got = parse_config(_set_sweep_keys(self.source, kw),
-                           "the config with the command line's values")  # checks it all
-        if got.normalized() != want.normalized():  # a layout _set_sweep_keys does not handle
-            raise ConfigError(f"cannot write {', '.join('--' + k for k in kw)} into this "
-                              "config's text; set them in the file instead")
+        cannot = ConfigError(f"cannot write {', '.join('--' + k for k in kw)} into this "
+                             "config's text (its [sweep] keys are not each on a line of "
+                             "their own under a [sweep] header: an inline table?); set them "
+                             "in the file instead")
+        text = _set_sweep_keys(self.source, kw)
+        try:
+            tomllib.loads(text)
+        except tomllib.TOMLDecodeError:  # a layout _set_sweep_keys does not handle
+            raise cannot from None
+        got = parse_config(text, "the config with the command line's values")  # checks it all
+        if got.normalized() != want.normalized():  # another layout it does not handle
+            raise cannot
         return got
 
 
 def _err(path, value, must):
     return ConfigError(f"{path} = {value!r}: {must}")
+
+
+def _one_of(path, value, options, must=None):
+    """value, if it is one of the strings `options` (a list or a table given there is an
+    error too, not a TypeError); else a ConfigError naming path and value."""
+    if not isinstance(value, str) or value not in options:
+        raise _err(path, value, must or f"must be one of {', '.join(options)}")
+    return value
 
 
 def _number(path, value, *, positive=False, nonneg=False, integer=False):
@@ -236,8 +250,7 @@ def _axis(name, value) -> Axis:
         dist = value["dist"]
         keys = {"uniform": ("low", "high"), "normal": ("mean", "std"),
                 "truncnormal": ("mean", "std", "low", "high")}
-        if dist not in keys:
-            raise _err(f"{path}.dist", dist, f"must be one of {', '.join(keys)}")
+        _one_of(f"{path}.dist", dist, keys)
         _known(path, value, {"dist", *keys[dist]})
         args = {}
         for k in keys[dist]:
@@ -299,9 +312,27 @@ RUNS_MAX = 2**31
 CHUNKS_MAX = 10**6
 
 
+def whole_steps(t_final: float, dt: float, names=("sweep.t_final", "sweep.dt")) -> int:
+    """The steps of a run, t_final / dt [s / s], if that is a whole number; else a
+    ConfigError naming both (`names`), since the engine would round the horizon to whole
+    steps and end the runs elsewhere than asked. "Whole" to 1e-9 relative: the quotient of
+    two decimal values that divide is within a few ulp (1e-16) of its integer, and one that
+    does not divide is a fraction of a step (at least 1 / dt's digits) away."""
+    q = t_final / dt
+    n = round(q)
+    if n < 1:
+        raise _err(names[0], t_final, f"must be >= {names[1]} = {dt!r}")
+    if abs(q - n) > 1e-9 * q:
+        raise _err(names[0], t_final, f"must be a whole number of steps of {names[1]} = "
+                   f"{dt!r} ({t_final!r} / {dt!r} = {q:.6g}; the runs would end at "
+                   f"{n * dt:.6g} s)")
+    return n
+
+
 def _check_sweep_numbers(cfg: "SweepConfig"):
     if cfg.t_final < cfg.dt:
         raise _err("sweep.t_final", cfg.t_final, f"must be >= sweep.dt = {cfg.dt!r}")
+    whole_steps(cfg.t_final, cfg.dt)
     if cfg.chunk < 1:
         raise _err("sweep.chunk", cfg.chunk, "must be >= 1")
     if cfg.runs < 1:
@@ -387,7 +418,7 @@ def _set_sweep_keys(text: str, values: dict) -> str:
         head = re.match(r"\s*\[\s*([A-Za-z0-9_.\"' -]+?)\s*\]\s*(#.*)?$", line)
         if head:
             table = head.group(1)
-        if table == "sweep" and not head and re.match(rf"\s*({keys})\s*=", line):
+        if table == "sweep" and not head and re.match(rf"\s*([\"']?)({keys})\1\s*=", line):
             continue
         out.append(line)
         if head and table == "sweep":
@@ -409,15 +440,11 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
     sw = _table("sweep", raw["sweep"])
     _known("sweep", sw, {"maneuver", "runs", "chunk", "seed", "precision", "t_final", "dt",
                          "hold", "worst", "sampling", "name"})
-    maneuver = sw.get("maneuver", "takeoff")
-    if maneuver not in _MANEUVERS:
-        raise _err("sweep.maneuver", maneuver, f"must be one of {', '.join(_MANEUVERS)}")
-    precision = sw.get("precision", "float32")
-    if precision not in ("float32", "float64"):
-        raise _err("sweep.precision", precision, "must be 'float32' or 'float64'")
-    sampling = sw.get("sampling", "random")
-    if sampling not in ("random", "sobol", "lhs"):
-        raise _err("sweep.sampling", sampling, "must be 'random', 'sobol' or 'lhs'")
+    maneuver = _one_of("sweep.maneuver", sw.get("maneuver", "takeoff"), _MANEUVERS)
+    precision = _one_of("sweep.precision", sw.get("precision", "float32"),
+                        ("float32", "float64"), "must be 'float32' or 'float64'")
+    sampling = _one_of("sweep.sampling", sw.get("sampling", "random"),
+                       ("random", "sobol", "lhs"), "must be 'random', 'sobol' or 'lhs'")
     runs = _number("sweep.runs", sw.get("runs", 1000), positive=True, integer=True)
     chunk = _number("sweep.chunk", sw.get("chunk", 1024), positive=True, integer=True)
     seed = _number("sweep.seed", sw.get("seed", 0), nonneg=True, integer=True)
@@ -516,9 +543,7 @@ def _parse_claim(tab: dict) -> tuple:
 
     _known("claim", tab, {"property", "p_max", "confidence", "sequential", "restrict_axis",
                           "restrict_kind", "restrict_center", "restrict_search"})
-    prop = tab.get("property")
-    if prop not in PROPERTIES:
-        raise _err("claim.property", prop, f"must be one of {', '.join(PROPERTIES)}")
+    prop = _one_of("claim.property", tab.get("property"), PROPERTIES)
     p_max = float(_number("claim.p_max", tab.get("p_max", 1e-3), positive=True))
     if p_max >= 1:
         raise _err("claim.p_max", p_max, "must be < 1")
@@ -534,12 +559,9 @@ def _parse_claim(tab: dict) -> tuple:
         raise ConfigError(f"claim.{orphans[0]}: needs claim.restrict_axis (the axis whose "
                           "restriction it describes)")
     if "restrict_axis" in tab:
-        ax = tab["restrict_axis"]
-        if ax not in AXES:
-            raise _err("claim.restrict_axis", ax, f"must be one of {', '.join(AXES)}")
-        kind = tab.get("restrict_kind", "halfwidth")
-        if kind not in ("halfwidth", "value", "upper"):
-            raise _err("claim.restrict_kind", kind, "must be 'halfwidth', 'value' or 'upper'")
+        ax = _one_of("claim.restrict_axis", tab["restrict_axis"], AXES)
+        kind = _one_of("claim.restrict_kind", tab.get("restrict_kind", "halfwidth"),
+                       ("halfwidth", "value", "upper"), "must be 'halfwidth', 'value' or 'upper'")
         center = float(_number("claim.restrict_center", tab.get("restrict_center", 0.0)))
         srch = tab.get("restrict_search")
         if not isinstance(srch, list) or len(srch) != 2:
@@ -559,8 +581,8 @@ def overrides_from(table: dict, section: str, fields) -> tuple:
 
 
 def _decode(data: bytes, path: str) -> str:
-    try:
-        return data.decode()
+    try:  # a leading byte-order mark (some Windows editors write one) is not TOML: dropped
+        return data.decode("utf-8-sig")
     except UnicodeDecodeError as e:
         raise ConfigError(f"config file {path!r}: not UTF-8 text ({e})") from None
 

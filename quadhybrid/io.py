@@ -17,12 +17,15 @@ TRAJECTORY_COLUMNS = ("t", "mode", "phase", "x", "xdot", "z", "zdot", "theta", "
                       "F1", "F2", "x_ref", "z_ref", "theta_ref", "F1_ref", "F2_ref")
 
 
-def check_output_dir(path: str, force: bool = False, result: str = "trajectory.csv") -> None:
-    """Refuse to write into a directory that already holds `result`, unless `force`."""
-    target = os.path.join(path, result)
-    if os.path.exists(target) and not force:
-        raise ValueError(f"--out {path!r} already holds {result}: pass --force to "
-                         "overwrite it")
+def check_output_dir(path: str, force: bool = False,
+                     results=("trajectory.csv", "run.json")) -> None:
+    """Refuse to write into a directory that already holds one of `results` (a file name or
+    a tuple of them: what the command writes there), unless `force`; and a path that cannot
+    be a directory."""
+    for result in (results,) if isinstance(results, str) else results:
+        if os.path.exists(os.path.join(path, result)) and not force:
+            raise ValueError(f"--out {path!r} already holds {result}: pass --force to "
+                             "overwrite it")
     if not path:
         raise ValueError("--out '': must name a directory")
     if os.path.exists(path) and not os.path.isdir(path):

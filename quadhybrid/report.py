@@ -64,8 +64,9 @@ def _counts(column) -> list[tuple[str, int]]:
 
 def _normalized_error(d, cfg):
     tol = cfg.tube
-    return np.nanmax(np.stack([d["err_x"] / tol[0], d["err_z"] / tol[1],
-                               d["err_theta"] / tol[2]]), axis=0)
+    # the largest of the components that are numbers; NaN where none is (an abnormal run,
+    # which the report counts apart), without nanmax's all-NaN warning
+    return np.fmax(np.fmax(d["err_x"] / tol[0], d["err_z"] / tol[1]), d["err_theta"] / tol[2])
 
 
 def build_summary(cfg: SweepConfig, table) -> dict:

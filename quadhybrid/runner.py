@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from .config import AXES, ConfigError, SweepConfig, load_config, parse_config
-from .io import atomic_bytes
+from .io import atomic_bytes, check_output_dir
 
 __all__ = ["run_sweep", "prepare_output", "chunk_rows", "read_dataset", "read_run",
            "part_path"]
@@ -142,8 +142,10 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
                           "its values: set [sweep] keys with SweepConfig.with_overrides, not "
                           "replace, so that report and replay read the sweep it holds")
     manifest = os.path.join(out_dir, "manifest.json")
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        raise ConfigError(f"--out {out_dir!r} exists and is not a directory")
+    try:  # a path that cannot be a directory (it, or a parent, is a file)
+        check_output_dir(out_dir, results=())
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     for attempt in range(50):  # a lost race for the manifest sends us round again
         # What the directory held is read before looking for the manifest: a manifest
         # that is absent now was absent then (only --force removes one, in one process),
@@ -437,9 +439,13 @@ def load_output_config(out_dir: str) -> SweepConfig:
     path = os.path.join(out_dir, "config.toml")
     if not os.path.exists(path):
         raise ConfigError(f"{out_dir!r} is not a sweep output directory (no config.toml)")
-    cfg = load_config(path)
     digest = _manifest_digest(out_dir)
-    if digest is not None and digest != cfg.digest():
+    if digest is None:  # as prepare_output reads it: a directory with no manifest holds no sweep
+        raise ConfigError(f"{out_dir!r} is not a sweep output directory (no manifest.json, "
+                          "which names the config its parts belong to: a copy without it, or "
+                          "a sweep whose --force was interrupted); rerun the sweep into it")
+    cfg = load_config(path)
+    if digest != cfg.digest():
         raise ConfigError(f"{path}: not the config of the sweep in {out_dir!r} (its digest "
                           f"{cfg.digest()[:12]}..., the manifest's {digest[:12]}...: a sweep "
                           "run with command-line overrides before they were written into "

@@ -47,6 +47,13 @@ def test_simulate_drop_prints_transitions():
      "--height 1.1 must be above the touchdown height 1.1392 m for theta -0.3"),
     (("simulate", "fly"), "invalid choice"),
     (("simulate", "takeoff", "--hold", "0"), "--hold must be >= 1, got '0'"),
+    # 2 s of 1 ms steps: 2000 steps, so a hold of 2001 would never sample (as sweep.hold)
+    (("simulate", "takeoff", "--hold", "2001"), "--hold 2001 must be <= the run's steps, "
+                                                "--t-final / --dt = 2000"),
+    (("simulate", "drop", "--t-final", "1.0", "--dt", "0.4"),
+     "--t-final = 1.0: must be a whole number of steps of --dt = 0.4 (1.0 / 0.4 = 2.5"),
+    (("simulate", "drop", "--t-final", "0.1", "--dt", "0.4"), "--t-final = 0.1: must be >= "
+                                                             "--dt = 0.4"),
     (("simulate", "takeoff", "--seed", "-1"), "--seed must be in [0, 4294967295]"),
     # seeds are held to 32 bits (without 64-bit mode JAX keeps only those: 2**32 is key(0))
     (("simulate", "landing", "--seed", str(2**32)), "--seed must be in [0, 4294967295]"),
@@ -170,6 +177,24 @@ def test_simulate_takeoff_writes_figure_and_trajectory_and_refuses_overwrite(tmp
     r2 = run("simulate", "takeoff", "--out", str(out))
     assert r2.returncode == 2 and "--force" in r2.stderr
     assert (out / "trajectory.csv").read_bytes() == before
+
+
+def test_a_run_json_alone_is_not_overwritten_without_force(tmp_path):
+    # --out holds what the command writes: run.json as well as trajectory.csv
+    (tmp_path / "run.json").write_text("mine")
+    r = run("simulate", "drop", "--t-final", "0.1", "--out", str(tmp_path))
+    assert r.returncode == 2 and "already holds run.json: pass --force" in r.stderr
+    assert (tmp_path / "run.json").read_text() == "mine"
+
+
+def test_a_diverging_run_gives_no_peak_errors(tmp_path):
+    # λx = 1e30 N s/m: once the vehicle moves in x in free flight, explicit RK4 at dt = 1 ms is
+    # unstable (its real-axis bound is dt λx / m <= 2.79), so the state overflows; its
+    # errors are no result, and the status says so
+    r = run("simulate", "takeoff", "--lam-x", "1e30")
+    assert r.returncode == 0, r.stderr
+    assert "status: nonfinite" in r.stdout
+    assert "peak tracking errors: none (the run diverged" in r.stdout
 
 
 def test_simulate_drop_writes_its_trajectory_and_figure(tmp_path):

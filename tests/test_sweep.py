@@ -155,6 +155,17 @@ BAD = [
      "uncertainty.lam_h.values[2] = 6.0: repeats an earlier value"),
     (BASE + "[uncertainty]\nlam_h = { linspace = [6.0, 6.0, 3] }\n",
      "uncertainty.lam_h.linspace = [6.0, 6.0, 3]: repeats one value"),
+    # a list or a table where a name goes: named, not a TypeError (unhashable)
+    (BASE + "[uncertainty]\nlam_x = { dist = ['uniform'], low = 0.5, high = 1.5 }\n",
+     "uncertainty.lam_x.dist = ['uniform']: must be one of uniform, normal, truncnormal"),
+    (BASE + "[uncertainty]\nlam_x = { dist = { a = 1 } }\n",
+     "uncertainty.lam_x.dist = {'a': 1}: must be one of"),
+    (BASE + "[claim]\nproperty = ['sec6_supervisor']\n",
+     "claim.property = ['sec6_supervisor']: must be one of"),
+    (BASE.replace('"takeoff"', '["takeoff"]'), "sweep.maneuver = ['takeoff']: must be one of"),
+    # 1.0 / 0.4 = 2.5 steps: the engine would end the runs at 2 x 0.4 = 0.8 s
+    (BASE + "dt = 0.4\nt_final = 1.0\n", "sweep.t_final = 1.0: must be a whole number of "
+     "steps of sweep.dt = 0.4 (1.0 / 0.4 = 2.5; the runs would end at 0.8 s)"),
 ]
 
 
@@ -208,6 +219,18 @@ def test_command_line_overrides_are_written_into_the_config_text():
                        (dict(seed=2**32), "--seed = 4294967296: must be <= 4294967295")):
         with pytest.raises(ConfigError, match=re.escape(needle)):
             cfg.with_overrides(**kw)
+
+
+def test_overrides_of_quoted_keys_and_of_an_inline_sweep_table():
+    # a quoted key is the same TOML key: overridden in place, not a duplicate-key error
+    cfg = parse_config('[sweep]\n"runs" = 500\n\'chunk\' = 8\n').with_overrides(runs=3, chunk=4)
+    assert (cfg.runs, cfg.chunk) == (3, 4) and '"runs"' not in cfg.source
+    assert parse_config(cfg.source).digest() == cfg.digest()
+    # an inline [sweep] table has no lines to rewrite: refused as such, not as invalid TOML
+    inline = parse_config('sweep = { maneuver = "takeoff", runs = 4, chunk = 8 }\n')
+    with pytest.raises(ConfigError, match=re.escape("cannot write --runs into this config's "
+                                                    "text")):
+        inline.with_overrides(runs=3)
 
 
 @pytest.mark.parametrize("mean,std,low,high", [
@@ -691,6 +714,36 @@ def test_force_on_a_directory_without_manifest_drops_old_results(tmp_path):
     assert os.listdir(out / "parts") == []
     assert sorted(os.listdir(out)) == ["config.toml", "manifest.json", "notes.txt", "parts"]
     assert _manifest_digest(out) == cfg.digest()
+
+
+def test_a_directory_without_its_manifest_is_not_read_as_a_sweep(tmp_path):
+    # The manifest names the config its parts belong to; without it (a copy, an interrupted
+    # --force) report and replay would pool whatever parts lie there: refused, as
+    # prepare_output refuses to resume it.
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    runner.prepare_output(str(out), cfg)
+    assert runner.load_output_config(str(out)).digest() == cfg.digest()
+    os.remove(out / "manifest.json")
+    with pytest.raises(ConfigError, match="not a sweep output directory \\(no manifest.json"):
+        runner.load_output_config(str(out))
+
+
+def test_an_out_under_a_file_and_a_config_with_a_byte_order_mark(tmp_path):
+    from quadhybrid import runner
+    from quadhybrid.config import load_config
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError, match="is not a directory, so it cannot be made"):
+        runner.prepare_output(str(tmp_path / "file" / "sub"), cfg)
+    assert sorted(os.listdir(tmp_path)) == ["file"]
+    # a UTF-8 file that starts with a byte-order mark (as some editors write) is the same config
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + SMALL.format(chunk=16).encode())
+    assert load_config(str(bom)).digest() == cfg.digest()
 
 
 def test_force_discards_another_configs_sweep_and_nothing_else(tmp_path, monkeypatch):
