@@ -239,8 +239,10 @@ def _cmd_maneuver(args) -> int:
     status = int(traj.status)
     if status == qh.Status.NONFINITE:  # the errors before its last finite state mean nothing
         print("peak tracking errors: none (the run diverged: status nonfinite, above)")
-    else:  # a run stopped early (overturned, ...): its errors up to the stop
-        upto = np.asarray(traj.t) <= float(traj.t_stop)
+    else:  # a run stopped early (overturned, ...): its errors before the stop, t < t_stop,
+        # as the sweep's metrics take them (sweep.RunCurves.tube_errors)
+        t = np.asarray(traj.t)
+        upto = (t < float(traj.t_stop)) | (status == qh.Status.FINISHED)
         peak = np.abs(np.asarray(err)[upto]).max(axis=0)
         when = ("" if status == qh.Status.FINISHED
                 else f" (up to the stop at {float(traj.t_stop):.3f} s)")

@@ -4,7 +4,7 @@ A config is validated completely before anything runs or is written: an unknown 
 type, NaN, an inverted range or an impossible design raises `ConfigError` naming the key path
 and the value. The schema (every section but [sweep] is optional):
 
-    [sweep]       maneuver = "takeoff" | "landing"; runs (per grid cell; at most 2**31 in
+    [sweep]       maneuver = "takeoff" | "landing"; runs (per grid cell; at most 2**31 - 1 in
                   all, `RUNS_MAX`); chunk (runs per part file; at most 10**6 chunks); seed;
                   precision = "float32" | "float64"; t_final [s]; dt [s]; hold (steps);
                   worst (runs to replay for the report's tube plots); sampling =
@@ -305,8 +305,9 @@ SEED_MAX = 2**32 - 1
 
 
 #: The most runs a sweep holds: a run's index is a 32-bit integer in the engine's programs
-#: (sweep._sample_runs), so indices go 0 .. 2**31 − 1; a larger sweep would repeat runs.
-RUNS_MAX = 2**31
+#: (sweep._sample_runs), and so is the run count a cell's index divides it by (the sampler's
+#: `index // runs`), so both stay below 2**31; a larger sweep would repeat runs.
+RUNS_MAX = 2**31 - 1
 #: The most chunks a sweep holds: each is a part file in the output directory, which the
 #: runner lists and checks at every start.
 CHUNKS_MAX = 10**6
@@ -315,32 +316,38 @@ CHUNKS_MAX = 10**6
 def whole_steps(t_final: float, dt: float, names=("sweep.t_final", "sweep.dt")) -> int:
     """The steps of a run, t_final / dt [s / s], if that is a whole number; else a
     ConfigError naming both (`names`), since the engine would round the horizon to whole
-    steps and end the runs elsewhere than asked. "Whole" to 1e-9 relative: the quotient of
-    two decimal values that divide is within a few ulp (1e-16) of its integer, and one that
-    does not divide is a fraction of a step (at least 1 / dt's digits) away."""
+    steps and end the runs elsewhere than asked. "Whole" to 8 ulp of the quotient: t_final
+    and dt are each within half an ulp of the decimal values written, and the division adds
+    half an ulp, so two values that divide give an integer within about 2 ulp (at most 1 ulp
+    over the pairs tried: tests/test_sweep.py's and about 19,000 decimal multiples of dt from
+    1e-5 to 0.1); a quotient further off, by more than 8 ulp of the run's length, is
+    rejected."""
     q = t_final / dt
     n = round(q)
     if n < 1:
         raise _err(names[0], t_final, f"must be >= {names[1]} = {dt!r}")
-    if abs(q - n) > 1e-9 * q:
+    if abs(q - n) > 8 * 2.0**-52 * q:
         raise _err(names[0], t_final, f"must be a whole number of steps of {names[1]} = "
                    f"{dt!r} ({t_final!r} / {dt!r} = {q:.6g}; the runs would end at "
                    f"{n * dt:.6g} s)")
     return n
 
 
-def _check_sweep_numbers(cfg: "SweepConfig"):
+def _check_sweep_numbers(cfg: "SweepConfig", swept: bool = False):
+    """swept: the config of a directory swept already, whose horizon may predate the
+    whole-steps check (its runs ended at round(t_final / dt) steps, as they always did)."""
     if cfg.t_final < cfg.dt:
         raise _err("sweep.t_final", cfg.t_final, f"must be >= sweep.dt = {cfg.dt!r}")
-    whole_steps(cfg.t_final, cfg.dt)
+    if not swept:
+        whole_steps(cfg.t_final, cfg.dt)
     if cfg.chunk < 1:
         raise _err("sweep.chunk", cfg.chunk, "must be >= 1")
     if cfg.runs < 1:
         raise _err("sweep.runs", cfg.runs, "must be >= 1")
     if cfg.total_runs > RUNS_MAX:
         raise _err("sweep.runs", cfg.runs, f"gives {cfg.total_runs} runs over {cfg.n_cells} "
-                   f"grid cell(s); a sweep holds at most {RUNS_MAX} (2**31: a run's index is "
-                   "a 32-bit integer)")
+                   f"grid cell(s); a sweep holds at most {RUNS_MAX} (2**31 - 1: a run's index "
+                   "is a 32-bit integer)")
     if -(-cfg.total_runs // cfg.chunk) > CHUNKS_MAX:
         raise _err("sweep.chunk", cfg.chunk, f"splits the {cfg.total_runs} runs into more than "
                    f"{CHUNKS_MAX} chunks (one part file each); use a larger chunk")
@@ -427,8 +434,9 @@ def _set_sweep_keys(text: str, values: dict) -> str:
     return "\n".join(out) + "\n"
 
 
-def parse_config(text: str, source_name: str = "config") -> SweepConfig:
-    """Parse and validate a sweep config from TOML text."""
+def parse_config(text: str, source_name: str = "config", swept: bool = False) -> SweepConfig:
+    """Parse and validate a sweep config from TOML text (swept: a swept directory's,
+    `_check_sweep_numbers`)."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -525,7 +533,7 @@ def parse_config(text: str, source_name: str = "config") -> SweepConfig:
                       sampling=sampling, tube=tol, tube_t_start=t_start, vehicle=vehicle,
                       nominal=nominal, design=design, sigma1=sigma1, height=height, axes=axes,
                       source=text, gains=gains, theta0=theta0, claim=claim, name=name)
-    _check_sweep_numbers(cfg)
+    _check_sweep_numbers(cfg, swept)
     # The physical parameters themselves (negative mass, γ outside (0, π/2), ...).
     from .params import paper_params, validate_params
     import jax.numpy as jnp
@@ -587,8 +595,9 @@ def _decode(data: bytes, path: str) -> str:
         raise ConfigError(f"config file {path!r}: not UTF-8 text ({e})") from None
 
 
-def load_config(path: str) -> SweepConfig:
-    """Read and validate a sweep config file; a missing file is a ConfigError naming it."""
+def load_config(path: str, swept: bool = False) -> SweepConfig:
+    """Read and validate a sweep config file; a missing file is a ConfigError naming it.
+    swept: the config.toml of a swept directory (`parse_config`)."""
     try:
         with open(path, "rb") as f:
             text = _decode(f.read(), path)
@@ -597,7 +606,7 @@ def load_config(path: str) -> SweepConfig:
     except IsADirectoryError:
         raise ConfigError(f"config file {path!r} is a directory") from None
     try:
-        return parse_config(text, path)
+        return parse_config(text, path, swept)
     except ConfigError as e:  # name the file (a claims run reads several)
         msg = str(e)
         raise ConfigError(msg if msg.startswith(path) else f"{path}: {msg}") from None

@@ -443,8 +443,9 @@ def load_output_config(out_dir: str) -> SweepConfig:
     if digest is None:  # as prepare_output reads it: a directory with no manifest holds no sweep
         raise ConfigError(f"{out_dir!r} is not a sweep output directory (no manifest.json, "
                           "which names the config its parts belong to: a copy without it, or "
-                          "a sweep whose --force was interrupted); rerun the sweep into it")
-    cfg = load_config(path)
+                          "a sweep whose --force was interrupted); `quadhybrid sweep CONFIG "
+                          "--out DIR --force` sweeps it afresh, discarding the parts there")
+    cfg = load_config(path, swept=True)
     if digest != cfg.digest():
         raise ConfigError(f"{path}: not the config of the sweep in {out_dir!r} (its digest "
                           f"{cfg.digest()[:12]}..., the manifest's {digest[:12]}...: a sweep "

@@ -70,10 +70,10 @@ def test_simulate_drop_prints_transitions():
      "--seed = -1: must be >= 0"),
     (("sweep", "sweeps/quickstart.toml", "--out", "never", "--seed", str(2**32)),
      "--seed = 4294967296: must be <= 4294967295"),
-    # a run's index is 32-bit: 4 cells x (2**29 + 1) runs = 2**31 + 4 > 2**31 would repeat runs
-    (("sweep", "sweeps/quickstart.toml", "--out", "never", "--runs", str(2**29 + 1)),
-     "sweep.runs = 536870913: gives 2147483652 runs over 4 grid cell(s); a sweep holds at "
-     "most 2147483648"),
+    # a run's index is 32-bit: 4 cells x 2**29 runs = 2**31 > 2**31 - 1 would repeat runs
+    (("sweep", "sweeps/quickstart.toml", "--out", "never", "--runs", str(2**29)),
+     "sweep.runs = 536870912: gives 2147483648 runs over 4 grid cell(s); a sweep holds at "
+     "most 2147483647"),
     # 4 x 250001 runs in chunks of 1: 1,000,004 part files
     (("sweep", "sweeps/quickstart.toml", "--out", "never", "--runs", "250001", "--chunk", "1"),
      "sweep.chunk = 1: splits the 1000004 runs into more than 1000000 chunks"),
@@ -177,6 +177,18 @@ def test_simulate_takeoff_writes_figure_and_trajectory_and_refuses_overwrite(tmp
     r2 = run("simulate", "takeoff", "--out", str(out))
     assert r2.returncode == 2 and "--force" in r2.stderr
     assert (out / "trajectory.csv").read_bytes() == before
+
+
+def test_a_hold_of_the_whole_run_is_accepted():
+    # 2 s of 1 ms steps: a hold of 2000 samples once (at t = 0), 2001 never
+    import argparse
+
+    from quadhybrid import cli
+
+    args = argparse.Namespace(t_final=2.0, dt=1e-3)
+    cli._check_horizon(args, 2000)
+    with pytest.raises(cli.UsageError, match="--hold 2001 must be <="):
+        cli._check_horizon(args, 2001)
 
 
 def test_a_run_json_alone_is_not_overwritten_without_force(tmp_path):

@@ -221,6 +221,51 @@ def test_command_line_overrides_are_written_into_the_config_text():
             cfg.with_overrides(**kw)
 
 
+def test_the_run_count_bound_is_the_32_bit_index():
+    # one cell: 2**31 - 1 runs (indices 0 .. 2**31 - 2, and the count itself, fit an int32)
+    # in chunks of 4096 (524,288 chunks) is a sweep; one run more is not
+    one = BASE.replace("runs = 10", "runs = {}\nchunk = 4096")
+    assert parse_config(one.format(2**31 - 1)).total_runs == 2**31 - 1
+    with pytest.raises(ConfigError, match="a sweep holds at most 2147483647"):
+        parse_config(one.format(2**31))
+
+
+@pytest.mark.parametrize("t_final,dt", [(3.0, 0.001), (0.0115, 0.0005), (2.0, 0.0001),
+                                        (1.7, 0.01), (0.3, 0.1), (5.0, 1e-5), (2.0, 0.004)])
+def test_a_horizon_of_whole_steps_is_accepted(t_final, dt):
+    # decimal values that divide (each quotient an integer by hand): accepted, with the
+    # engine's own step count round(t_final / dt)
+    from quadhybrid.config import whole_steps
+
+    cfg = parse_config(BASE + f"t_final = {t_final!r}\ndt = {dt!r}\n")
+    assert whole_steps(cfg.t_final, cfg.dt) == round(t_final / dt)
+
+
+@pytest.mark.parametrize("t_final,dt", [(1.0000000001, 0.001), (2.000000001, 0.001),
+                                        (0.0115, 0.001), (2.0, 0.003)])
+def test_a_horizon_off_whole_steps_is_refused(t_final, dt):
+    with pytest.raises(ConfigError, match="must be a whole number of steps of sweep.dt"):
+        parse_config(BASE + f"t_final = {t_final!r}\ndt = {dt!r}\n")
+
+
+def test_a_directory_swept_with_a_rounded_horizon_is_still_read(tmp_path):
+    # a sweep directory whose config predates the whole-steps check (its runs ended at
+    # round(t_final / dt) steps) is still read by report and replay
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    runner.prepare_output(str(out), cfg)
+    text = cfg.source.replace("t_final = 2.0\ndt = 0.002", "t_final = 1.0\ndt = 0.003")
+    with pytest.raises(ConfigError, match="whole number of steps"):  # a new sweep: refused
+        parse_config(text)
+    old = parse_config(text, swept=True)
+    (out / "config.toml").write_text(old.source)
+    man = json.loads((out / "manifest.json").read_text())
+    (out / "manifest.json").write_text(json.dumps({**man, "digest": old.digest()}))
+    assert runner.load_output_config(str(out)).digest() == old.digest()
+
+
 def test_overrides_of_quoted_keys_and_of_an_inline_sweep_table():
     # a quoted key is the same TOML key: overridden in place, not a duplicate-key error
     cfg = parse_config('[sweep]\n"runs" = 500\n\'chunk\' = 8\n').with_overrides(runs=3, chunk=4)
