@@ -241,12 +241,24 @@ def scipy_own_bound(peer_rows):
 
 def as_accurate(engine, peer):
     """Whether the engine is at least as accurate as a peer against the float64 solution of
-    the same runs (their `accuracy_f64` rows): no more runs beyond the tolerance, and no
-    larger tube-error difference. Then a speed-up over that peer is one at matched accuracy
-    even where the two float32 runners differ from each other beyond the tolerance."""
-    return (engine["runs"] == peer["runs"]
-            and engine["runs_beyond_tol"] <= peer["runs_beyond_tol"]
-            and max(engine["max_derr"].values()) <= max(peer["max_derr"].values()))
+    the same runs (their `accuracy_f64` rows), by every measure the rows hold: no more runs
+    that differ from it, a per-run tube-error difference no larger at the median, the 99th
+    percentile and the largest, and no larger transition-time difference. Then a speed-up
+    over that peer is one at matched accuracy even where the two float32 runners differ from
+    each other beyond the tolerance. Rows without these measures (older ones) never pass."""
+    def measures(a):
+        q = a.get("derr_run_quantiles") or {}
+        return (a.get("runs_beyond_tol"), q.get("50"), q.get("99"),
+                max(a["max_derr"].values()), a.get("max_dt_transition") or 0.0)
+
+    e, p = measures(engine), measures(peer)
+    return (engine["runs"] == peer["runs"] and None not in e + p
+            and all(x <= y for x, y in zip(e, p)))
+
+
+def fmt_e(x):
+    """A small difference for a table: 5.6e-07, or — where it is missing."""
+    return "—" if x is None else f"{x:.1e}"
 
 
 def _times(x):
@@ -301,11 +313,14 @@ def targets(get=None):
                 return (target, measured, f"not settled: {runner}'s metrics differ from the "
                         "engine's beyond the tolerance (the notes say why)")
             (e, p), tol = truth, truth[0]["tolerance"]
-            measured += (f"; the two differ beyond {tol:g}, and against the float64 solution "
-                         f"of the same runs the engine has {e['runs_beyond_tol']} of "
-                         f"{e['runs']} runs beyond it (max Δ {max(e['max_derr'].values()):.1e})"
-                         f", {runner} {p['runs_beyond_tol']} (max Δ "
-                         f"{max(p['max_derr'].values()):.1e})")
+            def said(a):
+                q = a.get("derr_run_quantiles") or {}
+                return (f"{a['runs_beyond_tol']} of {a['runs']} runs beyond it, per-run Δ "
+                        f"{fmt_e(q.get('50'))} median, {fmt_e(q.get('99'))} at the 99th "
+                        f"percentile, {max(a['max_derr'].values()):.1e} at most")
+
+            measured += (f"; the two differ beyond {tol:g}; against the float64 solution of "
+                         f"the same runs the engine has {said(e)}, {runner} {said(p)}")
             if not as_accurate(e, p):
                 return (target, measured, f"not settled: the engine is less accurate than "
                         f"{runner} against the float64 solution")
@@ -682,21 +697,26 @@ def render(profile):
         acc = rows(name, "accuracy_f64")
         if acc:
             out += ["", "Each float32 runner against the float64 solution of the same runs (the "
-                    "numpy port in float64 on the same inputs, exactly widened; it agrees with "
-                    "the float64 engine to ~1e-15), at the float32 tolerance: two float32 "
+                    "numpy port in float64 on the same inputs, exactly widened, with float32's "
+                    "guard tolerances: the float32 model; the float64 table above checks the "
+                    "port against the float64 engine), at the float32 tolerance: two float32 "
                     "runners can differ from each other by more than either differs from this "
                     "(a supervisor's latch on a slowly rising, noisy F̂_Z a few samples apart)."
-                    " A speed-up over a peer that differs from the engine beyond the tolerance "
-                    "counts as one at matched accuracy where the engine is at least as "
-                    "accurate as the peer here (no more runs beyond the tolerance, no larger "
-                    "Δ):", "",
-                    "| runner | runs | same sequences | runs beyond the tolerance | max Δ tube "
-                    "error (x, z, θ) | max Δ transition time [s] |", "|---|---|---|---|---|---|"]
+                    " A run differs when a tube error is apart by more than the tolerance, or "
+                    "its mode sequence or status is another. A speed-up over a peer that "
+                    "differs from the engine beyond the tolerance counts as one at matched "
+                    "accuracy where the engine is at least as accurate as the peer here by "
+                    "every column (`make_report.as_accurate`):", "",
+                    "| runner | runs | same sequences | runs that differ | per-run Δ tube error: "
+                    "median, 99th percentile | max Δ tube error (x, z, θ) | max Δ transition "
+                    "time [s] |", "|---|---|---|---|---|---|---|"]
             for a in acc:
                 d = ", ".join(f"{v:.1e}" for v in a["max_derr"].values())
-                dt_tr = "—" if a["max_dt_transition"] is None else f"{a['max_dt_transition']:.1e}"
+                q = a.get("derr_run_quantiles") or {}
                 out.append(f"| {a['runner']} | {a['runs']} | {a['same_sequence']:.0%} | "
-                           f"{a['runs_beyond_tol']} (tol {a['tolerance']:g}) | {d} | {dt_tr} |")
+                           f"{a['runs_beyond_tol']} (tol {a['tolerance']:g}) | "
+                           f"{fmt_e(q.get('50'))}, {fmt_e(q.get('99'))} | {d} | "
+                           f"{fmt_e(a.get('max_dt_transition'))} |")
         sc = [r for r in pr if r["runner"] == "scipy"]
         if sc and sc[0].get("solve_ivp_own_s") is not None:
             r, bound = sc[0], scipy_own_bound(pr)

@@ -112,6 +112,10 @@ class Params:
         self.lam_x0, self.lam_z0, self.lam_h0, self.beta_bar = f(0.5), f(0.5), f(8.0), f(1.02)
         self.theta_max = np.pi / 2 - self.gamma
         self.eps = np.finfo(self.dtype).eps
+        #: the epsilon the guards' rounding tolerances scale with (`_torque_tol`, the contact
+        #: screen): the precision's own, unless a reference of another precision's model
+        #: sets it (run_numpy's and run_scipy's guard_eps)
+        self.guard_eps = self.eps
 
     def sub(self, idx):
         """The parameters of the runs `idx` (an index array or an int)."""
@@ -301,7 +305,7 @@ def _project(mode, xi, P):
 
 
 def _torque_tol(P):
-    return 64 * P.eps * P.m * P.g * P.ell
+    return 64 * P.guard_eps * P.m * P.g * P.ell
 
 
 def _lowest_foot(xi, P):
@@ -354,7 +358,7 @@ def _instant(mode, xi, u, P):
                                         - np.sin(th + P.gamma) * xi[5] ** 2),
                       acc[3] + P.ell * (np.cos(P.gamma - th) * acc[5]
                                         + np.sin(P.gamma - th) * xi[5] ** 2))
-    eps = 64 * P.eps
+    eps = 64 * P.guard_eps
     tol = eps * (1 + np.abs(P.beta) + P.ell)
     v_tol = eps * (1 + np.abs(xi[3]) + P.ell * np.abs(xi[5]))
     into = (low <= tol) & ((low_d < -v_tol) | ((low_d <= v_tol) & (low_dd < 0)))
@@ -875,12 +879,17 @@ def _event_step(S, t, dt, D, P, tr, loc):
     S["xi"] = np.where(cap, xi_s, xi_end)
 
 
-def run_numpy(inp, dt, n_steps, dtype=np.float64, loc="engine"):
+def run_numpy(inp, dt, n_steps, dtype=np.float64, loc="engine", guard_eps=None):
     """The closed loop in vectorized numpy (runs on the last axis), fixed-step RK4 of step dt
-    with event localisation on the RK4 dense output. Returns err_max (B, 3), seq, t, status."""
+    with event localisation on the RK4 dense output. Returns err_max (B, 3), seq, t, status.
+    guard_eps: as run_scipy's (the guards' rounding tolerances of another precision's model,
+    e.g. float32's in a float64 reference of float32 runs; the event localisation keeps
+    dtype's own)."""
     dtype = np.dtype(dtype)
     B = np.asarray(inp["lam_x"]).shape[0]
     P = Params(inp["lam_x"], inp["lam_z"], inp["lam_h"], inp["beta"], dtype)
+    if guard_eps is not None:
+        P.guard_eps = dtype.type(guard_eps)
     D = Design(dtype)
     noise = np.ascontiguousarray(np.asarray(inp["noise"], dtype)[:, :n_steps].T)  # (n, B)
     dt = dtype.type(dt)
@@ -973,7 +982,7 @@ def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None, guard_eps=Non
         for i in runs:
             P = Params(*(lam[k][i:i + 1] for k in Params.PER_RUN), dtype)
             if guard_eps is not None:
-                P.eps = dtype.type(guard_eps)
+                P.guard_eps = dtype.type(guard_eps)
             S = _init_state(None, dtype, P, D, 1)
             tr = [[]]
             err_max = np.zeros((3, 1), dtype)
@@ -1049,9 +1058,10 @@ def _emit(obj):
 
 def compare(ref, peer, idx=None, tol=None):
     """Agreement of a peer's metrics with the engine's (`_common.engine_metrics`) on the runs
-    idx of ref (default: the first len(peer['seq'])). tol: also count the runs whose tube
-    error differs by more than tol in some component, or whose mode sequence differs
-    (`runs_beyond_tol`)."""
+    idx of ref (default: the first len(peer['seq'])). tol: also count the runs that differ
+    (`runs_beyond_tol`: a tube error apart by more than tol in some component, NaN on one side
+    only included, or another mode sequence or status), and give the quantiles of the per-run
+    difference (`derr_run_quantiles`, the largest component's, 50th and 99th percentile)."""
     n = len(peer["seq"])
     idx = list(range(n)) if idx is None else list(idx)
     same = [peer["seq"][j] == ref["seq"][i] for j, i in enumerate(idx)]
@@ -1063,15 +1073,21 @@ def compare(ref, peer, idx=None, tol=None):
                 dts.append(d)
                 key = f"{MODE_NAMES[a]}>{MODE_NAMES[b]}"
                 dts_kind[key] = max(dts_kind.get(key, 0.0), d)
-    derr = np.abs(np.asarray(peer["err_max"]) - np.asarray(ref["err_max"])[idx])
-    extra = {} if tol is None else {"runs_beyond_tol": int(np.sum(
-        (derr.max(axis=1) > tol) | ~np.asarray(same, bool)))}
+    a, b = np.asarray(peer["err_max"]), np.asarray(ref["err_max"])[idx]
+    derr = np.where(np.isnan(a) & np.isnan(b), 0.0, np.abs(a - b))  # NaN on both sides: equal
+    same_status = np.asarray(peer["status"]) == np.asarray(ref["status"])[idx]
+    extra = {}
+    if tol is not None:
+        run_d = derr.max(axis=1)
+        differ = ~(run_d <= tol) | ~np.asarray(same, bool) | ~same_status
+        extra = {"runs_beyond_tol": int(np.sum(differ)),
+                 "derr_run_quantiles": {str(q): float(np.quantile(run_d, q / 100))
+                                        for q in (50, 99)}}
     return {"runs": n, "same_sequence": sum(same) / n, **extra,
             "max_dt_transition": max(dts) if dts else None,
             "max_dt_by_kind": dts_kind,
             "max_derr": dict(zip(("x", "z", "theta"), derr.max(axis=0).tolist())),
-            "same_status": bool(np.all(np.asarray(peer["status"])
-                                       == np.asarray(ref["status"])[idx]))}
+            "same_status": bool(np.all(same_status))}
 
 
 def check(B=64, precision="float64", B_scipy=8, rtol=1e-10, atol=1e-12):

@@ -16,8 +16,9 @@ supervisor latches on a slowly rising, noisy F̂_Z can latch a few samples apart
 float32 roundings of the same loop (the report's notes), so two float32 runners can differ by
 more than either differs from the truth on most runs. So float32 also measures each runner
 against the float64 solution of the same runs (the numpy port in float64 on the same inputs,
-which agrees with the float64 engine to ~1e-15): one `accuracy_f64` line per runner, the
-numbers "matched accuracy" is judged by (`--no-f64-reference` skips it).
+with float32's guard tolerances, the model the float32 runners simulate; the float64 table
+checks the port against the float64 engine): one `accuracy_f64` line per runner, the numbers
+"matched accuracy" is judged by (`make_report.as_accurate`; `--no-f64-reference` skips it).
 """
 
 from __future__ import annotations
@@ -161,7 +162,10 @@ def main():
         # The float64 solution of the same runs (their float32 inputs, exactly widened), by the
         # numpy port; every float32 runner against it, at the float32 tolerance.
         # The engine is measured on each peer's runs too (a peer may run the first few only).
-        truth = peer_numpy.run_numpy(inp, cfg.dt, n_steps, dtype=np.float64)
+        # The float32 model's guards: their rounding tolerances are float32's (a torque
+        # within 64 eps m g ℓ lifts no foot), as accuracy.py's scipy reference takes them.
+        truth = peer_numpy.run_numpy(inp, cfg.dt, n_steps, dtype=np.float64,
+                                     guard_eps=float(np.finfo(np.float32).eps))
         sizes = sorted({len(i) for name, (_, i) in metrics.items() if name != "scipy"})
         rows = [("engine", ref, range(n)) for n in sizes] + [
             (name, m, i) for name, (m, i) in metrics.items() if name not in ("engine", "scipy")]

@@ -241,7 +241,8 @@ def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_
     def truth(runner, beyond, dt_tr):
         return {"bench": "accuracy_f64", "runner": runner, "runs": 64, "tolerance": 1e-4,
                 "same_sequence": 1.0, "runs_beyond_tol": beyond, "max_dt_transition": dt_tr,
-                "max_derr": {"x": 1e-7, "z": 9e-4, "theta": 2e-6}}
+                "max_derr": {"x": 1e-7, "z": 9e-4, "theta": 2e-6},
+                "derr_run_quantiles": {"50": 5.6e-7, "99": 3.3e-6}}
 
     data = {("peers_f32", "peers"): [peers("engine", 64.0), peers("diffrax", 16.0)],
             ("peers_f32", "agreement"): [{"bench": "agreement", "runner": "diffrax",
@@ -253,11 +254,47 @@ def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_
     monkeypatch.setattr(make_report, "FIGS", str(tmp_path / "report"))
     make_report.render("quick")
     text = (tmp_path / "REPORT.md").read_text()
-    assert "| engine | 64 | 100% | 1 (tol 0.0001) | 1.0e-07, 9.0e-04, 2.0e-06 | 6.0e-03 |" in text
-    assert "| diffrax | 64 | 100% | 1 (tol 0.0001) | 1.0e-07, 9.0e-04, 2.0e-06 | — |" in text
-    # as accurate as diffrax (1 run each, the same Δ): 64 / 16 = 4× counts at matched accuracy
+    assert ("| engine | 64 | 100% | 1 (tol 0.0001) | 5.6e-07, 3.3e-06 | 1.0e-07, 9.0e-04, "
+            "2.0e-06 | 6.0e-03 |") in text
+    assert ("| diffrax | 64 | 100% | 1 (tol 0.0001) | 5.6e-07, 3.3e-06 | 1.0e-07, 9.0e-04, "
+            "2.0e-06 | — |") in text
+    # the engine's transitions 6 ms from the float64 solution's, diffrax's not compared (None):
+    # not as accurate by that measure, so no verdict
+    row = next(line for line in text.splitlines() if "ahead of diffrax (float32" in line)
+    assert row.endswith("| not settled: the engine is less accurate than diffrax against the "
+                        "float64 solution |"), row
+    # as accurate as diffrax by every measure: 64 / 16 = 4× counts at matched accuracy
+    data[("peers_f32", "accuracy_f64")][0]["max_dt_transition"] = None
+    make_report.render("quick")
+    text = (tmp_path / "REPORT.md").read_text()
     row = next(line for line in text.splitlines() if "ahead of diffrax (float32" in line)
     assert row.endswith("| met |") and "4.0×" in row, row
+
+
+def test_compare_counts_the_runs_that_differ_from_the_reference():
+    # 6 runs against a reference: run 0 the same; run 1 a z error 2e-4 apart (> tol 1e-4);
+    # run 2 another mode sequence; run 3 NaN on the peer's side only (a diverged run: not
+    # "within tolerance" because NaN compares false); run 4 NaN on both sides and the same
+    # status (equal); run 5 another status. By hand: runs 1, 2, 3 and 5 differ.
+    import peer_numpy
+
+    seq = ((0, 1), (1, 2))
+    ref = {"seq": [seq] * 6, "t": [[0.01, 1.1]] * 6, "status": np.array([0, 0, 0, 0, 5, 0]),
+           "err_max": np.array([[1e-3, 2e-3, 3e-3]] * 4 + [[np.nan] * 3, [1e-3, 2e-3, 3e-3]])}
+    peer = {"seq": [seq, seq, ((0, 1),), seq, seq, seq], "t": [[0.01, 1.1]] * 6,
+            "status": np.array([0, 0, 0, 0, 5, 1]),
+            "err_max": np.array([[1e-3, 2e-3, 3e-3], [1e-3, 2.2e-3, 3e-3], [1e-3, 2e-3, 3e-3],
+                                 [np.nan] * 3, [np.nan] * 3, [1e-3, 2e-3, 3e-3]])}
+    a = peer_numpy.compare(ref, peer, tol=1e-4)
+    assert a["runs_beyond_tol"] == 4 and a["same_status"] is False
+    assert a["same_sequence"] == 5 / 6
+    # per-run largest Δ: 0, 2e-4, 0, NaN, 0, 0 -> a NaN quantile (a diverged run shows)
+    assert np.isnan(a["derr_run_quantiles"]["50"])
+    peer["err_max"][3] = ref["err_max"][3]
+    a = peer_numpy.compare(ref, peer, tol=1e-4)
+    assert a["runs_beyond_tol"] == 3
+    assert a["derr_run_quantiles"]["50"] == 0.0
+    assert a["derr_run_quantiles"]["99"] == pytest.approx(0.95 * 2e-4)  # numpy's linear rule
 
 
 def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_checks():
@@ -352,17 +389,24 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
     data["peers_f64"][1]["solve_ivp_own_s"] = 7.0  # 299 × 7 / 2 = 1046.5× ≥ 1000: a plain pass
     assert verdicts()[0] == "met"
     # A float32 peer that differs from the engine is judged against the float64 solution: a
-    # speed-up counts where the engine is at least as accurate there (no more runs beyond the
-    # tolerance and no larger Δ), on the same runs; else, or on other runs, no verdict.
-    def truth(runner, beyond, d, runs=64):
+    # speed-up counts where the engine is at least as accurate there by every measure (runs
+    # that differ, the per-run Δ's median, 99th percentile and largest, the transition
+    # times), on the same runs; else, or on other runs, or without the measures, no verdict.
+    def truth(runner, beyond, d, runs=64, q50=1e-6, q99=1e-5, dt_tr=2e-3):
         return {"bench": "accuracy_f64", "runner": runner, "runs": runs, "tolerance": 1e-4,
-                "runs_beyond_tol": beyond, "max_derr": {"x": d / 2, "z": d, "theta": 0.0}}
+                "runs_beyond_tol": beyond, "max_derr": {"x": d / 2, "z": d, "theta": 0.0},
+                "derr_run_quantiles": {"50": q50, "99": q99}, "max_dt_transition": dt_tr}
 
     data["peers_f32"] += [truth("engine", 1, 8e-4), truth("diffrax", 2, 9e-4)]
     assert verdicts()[4] == "met"                    # 360 / 100 = 3.6 > 1, engine 1 ≤ 2 runs
-    data["peers_f32"][-2] = truth("engine", 2, 9.5e-4)  # as many runs, a larger Δ
-    assert verdicts()[4] == ("not settled: the engine is less accurate than diffrax against "
-                             "the float64 solution")
+    less = "not settled: the engine is less accurate than diffrax against the float64 solution"
+    for worse in (dict(beyond=3), dict(d=9.5e-4), dict(q50=2e-6), dict(q99=2e-5),
+                  dict(dt_tr=3e-3)):  # worse by one measure alone: no verdict
+        data["peers_f32"][-2] = truth("engine", **{"beyond": 1, "d": 8e-4, **worse})
+        assert verdicts()[4] == less, worse
+    data["peers_f32"][-2] = {k: v for k, v in truth("engine", 1, 8e-4).items()
+                             if k != "derr_run_quantiles"}  # a row without the quantiles
+    assert verdicts()[4] == less
     data["peers_f32"][-2] = truth("engine", 0, 1e-6, runs=1024)  # not diffrax's runs
     assert verdicts()[4].startswith("not settled: diffrax's metrics differ")
     # A ratio just under its target is a miss, not rounded into a pass: 996 / 100 = 9.96.
