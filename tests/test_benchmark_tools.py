@@ -194,9 +194,19 @@ def test_the_law_floors_run_the_papers_closed_loop():
         _common.law_floor_compiled(cfg, "bogus")
 
 
-def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatch):
+def _render(data, tmp_path, monkeypatch):
+    """REPORT.md's text as make_report renders it from `data`, {(name, bench): rows}, in
+    tmp_path (the kept results and the committed report untouched)."""
     import make_report
 
+    monkeypatch.setattr(make_report, "rows", lambda name, bench: data.get((name, bench), []))
+    monkeypatch.setattr(make_report, "HERE", str(tmp_path))
+    monkeypatch.setattr(make_report, "FIGS", str(tmp_path / "report"))
+    make_report.render("quick")
+    return (tmp_path / "REPORT.md").read_text()
+
+
+def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatch):
     row = {"bench": "throughput", "precision": "float32", "batch": 1024, "unroll": 1,
            "devices": 1, "steps": 2000, "compile_s": 25.0, "run_s_median": 1.0,
            "run_s_min": 1.0, "run_s_max": 1.0, "run_steps_per_s": 2048000, "runs_per_s": 1024.0,
@@ -216,11 +226,7 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     data = {("throughput_1dev", "throughput"): [row], ("stretches_f64", "stretch"): [stretch],
             ("stretches_f64", "stretch_law_floor"): [floor],
             ("stretches_f64", "stretch_chunk"): chunks}
-    monkeypatch.setattr(make_report, "rows", lambda name, bench: data.get((name, bench), []))
-    monkeypatch.setattr(make_report, "HERE", str(tmp_path))
-    monkeypatch.setattr(make_report, "FIGS", str(tmp_path / "report"))
-    make_report.render("quick")
-    text = (tmp_path / "REPORT.md").read_text()
+    text = _render(data, tmp_path, monkeypatch)
     # the ratios by hand: 20.48 M / 4.096 M = 5.0, 20.48 M / 3.072 M = 6.67; the TL law's
     # end state was not finite, so its rate is marked
     assert ("| float32 | 1024 | 20,480,000 | 4,096,000 | 3,072,000 † | 2,048,000 | 5.0 | 6.7 "
@@ -231,8 +237,6 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
 
 def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_path,
                                                                              monkeypatch):
-    import make_report
-
     def peers(runner, runs_per_s):
         return {"bench": "peers", "runner": runner, "precision": "float32", "runs": 64,
                 "run_s_median": 1.0, "run_s_min": 0.9, "run_s_max": 1.1,
@@ -249,11 +253,7 @@ def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_
                                           "ok": False, "same_sequence": 1.0, "tolerance": 1e-4,
                                           "max_derr": {"x": 0.0, "z": 9e-4, "theta": 0.0}}],
             ("peers_f32", "accuracy_f64"): [truth("engine", 1, 6e-3), truth("diffrax", 1, None)]}
-    monkeypatch.setattr(make_report, "rows", lambda name, bench: data.get((name, bench), []))
-    monkeypatch.setattr(make_report, "HERE", str(tmp_path))
-    monkeypatch.setattr(make_report, "FIGS", str(tmp_path / "report"))
-    make_report.render("quick")
-    text = (tmp_path / "REPORT.md").read_text()
+    text = _render(data, tmp_path, monkeypatch)
     assert ("| engine | 64 | 100% | 1 (tol 0.0001) | 5.6e-07, 3.3e-06 | 1.0e-07, 9.0e-04, "
             "2.0e-06 | 6.0e-03 |") in text
     assert ("| diffrax | 64 | 100% | 1 (tol 0.0001) | 5.6e-07, 3.3e-06 | 1.0e-07, 9.0e-04, "
@@ -265,8 +265,7 @@ def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_
                         "float64 solution |"), row
     # as accurate as diffrax by every measure: 64 / 16 = 4× counts at matched accuracy
     data[("peers_f32", "accuracy_f64")][0]["max_dt_transition"] = None
-    make_report.render("quick")
-    text = (tmp_path / "REPORT.md").read_text()
+    text = _render(data, tmp_path, monkeypatch)
     row = next(line for line in text.splitlines() if "ahead of diffrax (float32" in line)
     assert row.endswith("| met |") and "4.0×" in row, row
 
