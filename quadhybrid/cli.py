@@ -158,12 +158,11 @@ def _cmd_drop(args) -> int:
 def _check_horizon(args, hold=None) -> None:
     """--t-final a whole number of --dt steps, and --hold (steps) no more than the run has,
     as a sweep config's sweep.t_final and sweep.hold are checked."""
-    from .config import whole_steps
+    from .config import hold_fits, whole_steps
 
     n = whole_steps(args.t_final, args.dt, ("--t-final", "--dt"))
-    if hold is not None and hold > n:
-        raise UsageError(f"--hold {hold} must be <= the run's steps, --t-final / --dt = {n} "
-                         "(the controller would never act)")
+    if hold is not None:
+        hold_fits(hold, n, ("--hold", "--t-final", "--dt"))
 
 
 def _write_run(args, traj, x_ref, u_ref, title) -> None:

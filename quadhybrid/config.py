@@ -333,6 +333,15 @@ def whole_steps(t_final: float, dt: float, names=("sweep.t_final", "sweep.dt")) 
     return n
 
 
+def hold_fits(hold: int, n_steps: int,
+              names=("sweep.hold", "sweep.t_final", "sweep.dt")) -> None:
+    """A ConfigError naming `names` unless the controller's sample period, hold (steps), is
+    at most the run's n_steps: a longer one would never sample after t = 0."""
+    if hold > n_steps:
+        raise _err(names[0], hold, f"must be <= the run's steps, {names[1]} / {names[2]} = "
+                   f"{n_steps} (the controller would never act)")
+
+
 def _check_sweep_numbers(cfg: "SweepConfig", swept: bool = False):
     """swept: the config of a directory swept already, whose horizon may predate the
     whole-steps check (its runs ended at round(t_final / dt) steps, as they always did)."""
@@ -353,9 +362,7 @@ def _check_sweep_numbers(cfg: "SweepConfig", swept: bool = False):
                    f"{CHUNKS_MAX} chunks (one part file each); use a larger chunk")
     if not 0 <= cfg.seed <= SEED_MAX:
         raise _err("sweep.seed", cfg.seed, f"must be in [0, {SEED_MAX}] (a 32-bit PRNG seed)")
-    if cfg.hold > round(cfg.t_final / cfg.dt):
-        raise _err("sweep.hold", cfg.hold, f"must be <= the run's steps, sweep.t_final / "
-                   f"sweep.dt = {round(cfg.t_final / cfg.dt)} (the controller would never act)")
+    hold_fits(cfg.hold, round(cfg.t_final / cfg.dt))
     if cfg.tube_t_start >= cfg.t_final:
         raise _err("tube.t_start", cfg.tube_t_start, f"must be < sweep.t_final = "
                    f"{cfg.t_final!r} (the tube would never be checked)")

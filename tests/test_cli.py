@@ -48,7 +48,7 @@ def test_simulate_drop_prints_transitions():
     (("simulate", "fly"), "invalid choice"),
     (("simulate", "takeoff", "--hold", "0"), "--hold must be >= 1, got '0'"),
     # 2 s of 1 ms steps: 2000 steps, so a hold of 2001 would never sample (as sweep.hold)
-    (("simulate", "takeoff", "--hold", "2001"), "--hold 2001 must be <= the run's steps, "
+    (("simulate", "takeoff", "--hold", "2001"), "--hold = 2001: must be <= the run's steps, "
                                                 "--t-final / --dt = 2000"),
     (("simulate", "drop", "--t-final", "1.0", "--dt", "0.4"),
      "--t-final = 1.0: must be a whole number of steps of --dt = 0.4 (1.0 / 0.4 = 2.5"),
@@ -184,10 +184,11 @@ def test_a_hold_of_the_whole_run_is_accepted():
     import argparse
 
     from quadhybrid import cli
+    from quadhybrid.config import ConfigError
 
     args = argparse.Namespace(t_final=2.0, dt=1e-3)
     cli._check_horizon(args, 2000)
-    with pytest.raises(cli.UsageError, match="--hold 2001 must be <="):
+    with pytest.raises(ConfigError, match="--hold = 2001: must be <="):
         cli._check_horizon(args, 2001)
 
 
