@@ -113,6 +113,36 @@ def timed(fn, repeats=3, warmup=0):
     return statistics.median(ts), min(ts), max(ts), res
 
 
+def in_turns(calls, repeats=3, warmup=1):
+    """{name: (times [s], last result)} of each fn() of `calls` ({name: fn}, each blocking),
+    called in turns: `warmup` untimed rounds, then `repeats` timed rounds in which every fn is
+    called once, the order rotated by one each round (round r starts at the r-th name).
+
+    A ratio of two runners is then taken per round (`paired_ratios`): on a shared machine the
+    speed drifts over minutes, and runners timed one after the other (all of one, then all of
+    the next) put that drift into their ratio; in turns both see the same minutes."""
+    names = list(calls)
+    out = {k: ([], None) for k in names}
+    for _ in range(warmup):
+        for k in names:
+            calls[k]()
+    for r in range(repeats):
+        for k in names[r % len(names):] + names[:r % len(names)]:
+            t0 = time.perf_counter()
+            res = calls[k]()
+            dt = time.perf_counter() - t0
+            out[k] = (out[k][0] + [dt], res)
+    return out
+
+
+def paired_ratios(t_fast, n_fast, t_slow, n_slow):
+    """Per round of `in_turns`: the first runner's runs/s (n_fast runs in t_fast[i] s) over
+    the second's (n_slow in t_slow[i] s), a list as long as the rounds."""
+    if len(t_fast) != len(t_slow):
+        raise ValueError(f"paired_ratios: {len(t_fast)} rounds against {len(t_slow)}")
+    return [(n_fast / a) / (n_slow / b) for a, b in zip(t_fast, t_slow)]
+
+
 def cpu_model():
     """The CPU's model name, family and model numbers from /proc/cpuinfo (Linux), else
     platform's processor or machine: the absolute rates are this machine's, so the report

@@ -220,12 +220,16 @@ def _verdict(value, target, at_least=True, strict=False):
 
 
 def speedup(peer_rows, runner):
-    """The engine's runs/s over the runner's, from one peers run's rows (their runs/s, as
-    both the peers table and the targets read it), or None."""
+    """The engine's runs/s over the runner's, from one peers run's rows, as both the peers
+    table and the targets read it: the median of the ratios of rounds timed in turns where
+    the runner's row has it (`speedup_paired_median`, peers.py), else the ratio of the two
+    rows' runs/s; or None."""
     by = {r["runner"]: r for r in peer_rows}
     eng, other = by.get("engine"), by.get(runner)
     if not eng or not other or not other.get("runs_per_s"):
         return None
+    if other.get("speedup_paired_median"):
+        return other["speedup_paired_median"]
     return eng["runs_per_s"] / other["runs_per_s"]
 
 
@@ -278,8 +282,9 @@ def targets(get=None):
     """The targets of issue 5, each measured from this report's results: a list of
     (target, measured, verdict) strings. `get(name, bench)` gives the rows of a benchmark
     (the kept JSON lines by default); a target whose benchmark is missing says "not
-    measured". A speed-up is the ratio of the runs/s in the peers rows of one process run,
-    read only where the peer agreed with the engine (a peer that disagreed, or whose
+    measured". A speed-up is one peers run's (`speedup`: the median of the ratios of
+    rounds timed in turns, or of two rows' runs/s in results from before session 30), read
+    only where the peer agreed with the engine (a peer that disagreed, or whose
     agreement is not recorded, gets no verdict). Rates take the best batch (what the engine
     reaches), compile times the slowest (every sweep config must compile in time), the
     floor ratio the median over the batches (engine and floor are timed one after the
@@ -672,7 +677,13 @@ def render(profile):
                        f"{s1(r['thunk_emit_s'])} | "
                        f"{s1(r['fusion_compile_thread_s'])} ({r['fusions']}) |")
     # Peers.
-    out += ["", "## Against the peers (same closed loop, dt, inputs and metrics)", ""]
+    out += ["", "## Against the peers (same closed loop, dt, inputs and metrics)", "",
+            "The engine, numpy and diffrax are called in turns (`peers.py`: each round calls "
+            "each runner once, in an order rotated from round to round), and the engine's "
+            "speed-up over a runner is the median of the rounds' ratios of runs/s, with their "
+            "min–max (a table whose peer rows lack them is from before session 30, when the "
+            "runners were timed one after the other and the speed-up was the ratio of the "
+            "medians); scipy's loop is timed once.", ""]
     for name in ("peers_f64", "peers_f32", "peers2_f64", "peers2_f32"):
         pr = rows(name, "peers")
         if not pr:
@@ -693,7 +704,12 @@ def render(profile):
             sp = None if r["runner"] == "engine" else speedup(pr, r["runner"])
             cells = (f"| {r['runner']} | {r['runs']} | {_run_spread(r)} | {r['runs_per_s']} | "
                      f"{fmt(r.get('run_steps_per_s'))} | {agree} |")
-            out.append(f"{cells} {_times(sp) if sp else '—'} |")
+            if sp and r.get("speedup_paired_min") is not None:
+                sp_cell = (f"{_times(sp)} ({_times(r['speedup_paired_min'])}–"
+                           f"{_times(r['speedup_paired_max'])} over the rounds)")
+            else:
+                sp_cell = _times(sp) if sp else "—"
+            out.append(f"{cells} {sp_cell} |")
         acc = rows(name, "accuracy_f64")
         if acc:
             out += ["", "Each float32 runner against the float64 solution of the same runs (the "

@@ -11,6 +11,13 @@ equal, tube errors within tolerance), then runs/s are compared.
 Prints JSON lines: the machine, one agreement line per peer, one timing line per runner, and
 the ratios engine runs/s / peer runs/s.
 
+The engine, numpy and diffrax are timed in turns (`_common.in_turns`: every round calls each
+once, the order rotated), and a speed-up over numpy or diffrax is the median of the rounds'
+ratios (`speedup_paired_*` in the peer's line, with the min and max): this shared machine's
+speed drifts over the minutes a table takes, which timing the runners one after the other
+put into their ratio (session 29's float32 table: the engine's row ran at 4.26 M run-steps/s
+where the throughput table had given 5.45-5.55 M minutes before).
+
 In float32 the peers' agreement with the engine is not the whole question: a run whose
 supervisor latches on a slowly rising, noisy F̂_Z can latch a few samples apart under two
 float32 roundings of the same loop (the report's notes), so two float32 runners can differ by
@@ -25,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import time
 
@@ -43,8 +51,9 @@ def main():
     ap.add_argument("--diffrax-batch", type=int, default=256,
                     help="runs of the vmapped diffrax peer")
     ap.add_argument("--repeats", type=int, default=3,
-                    help="timed calls per runner after one untimed one (the median is quoted;"
-                         " scipy's loop is timed once, without one)")
+                    help="timed rounds after one untimed one, each calling the engine, numpy"
+                         " and diffrax once, in turns (medians quoted; scipy's loop is timed"
+                         " once, without one)")
     ap.add_argument("--scipy-rtol", type=float, default=1e-10,
                     help="solve_ivp's rtol (atol = rtol / 100)")
     ap.add_argument("--devices", type=int, default=1,
@@ -81,20 +90,55 @@ def main():
     t0 = time.perf_counter()
     compiled = fn.lower(idx, u).compile()
     t_compile = time.perf_counter() - t0
-    med, lo, hi, out = c.timed(lambda: jax.block_until_ready(compiled(idx, u)), args.repeats,
-                               warmup=1)
+    np_dtype = np.float64 if args.precision == "float64" else np.float32
+    # The vectorised runners, timed in turns (`_common.in_turns`): each speed-up is the median
+    # of the per-round ratios, so that the machine's drift over the minutes they take is in
+    # neither runner's favour.
+    calls = {"engine": lambda: jax.block_until_ready(compiled(idx, u))}
+    runs = {"engine": B}
+    if "numpy" not in args.skip:
+        calls["numpy"] = lambda: peer_numpy.run_numpy(inp, cfg.dt, n_steps, dtype=np_dtype)
+        runs["numpy"] = B
+    if "diffrax" not in args.skip:
+        import peer_diffrax
+
+        Bd = min(args.diffrax_batch, B)
+        sub = {key: (v[:Bd] if hasattr(v, "shape") and v.shape[:1] == (B,) else v)
+               for key, v in inp.items()}
+        dfn = peer_diffrax.make_diffrax(cfg)
+        dargs = peer_diffrax.diffrax_inputs(sub, args.precision)
+        t0 = time.perf_counter()
+        dc = dfn.lower(*dargs).compile()
+        dcomp = time.perf_counter() - t0
+        calls["diffrax"] = (lambda: jax.block_until_ready(dc(*dargs))) \
+            if args.precision == "float64" \
+            else (lambda: jax.block_until_ready(peer_diffrax._X64Off(dc)(*dargs)))
+        runs["diffrax"] = Bd
+    timed = c.in_turns(calls, args.repeats, warmup=1)
+
+    def spread(name):
+        ts = timed[name][0]
+        med = statistics.median(ts)
+        return med, {"run_s_median": round(med, 4), "run_s_min": round(min(ts), 4),
+                     "run_s_max": round(max(ts), 4), "runs_per_s": round(runs[name] / med, 2),
+                     "run_steps_per_s": round(runs[name] * n_steps / med)}
+
+    def paired(name):
+        r = c.paired_ratios(timed["engine"][0], B, timed[name][0], runs[name])
+        return {"speedup_paired_median": round(statistics.median(r), 3),
+                "speedup_paired_min": round(min(r), 3), "speedup_paired_max": round(max(r), 3)}
+
+    med, row = spread("engine")
+    out = timed["engine"][1]
     ref = c.engine_metrics(out)
     rates = {"engine": B / med}
     c.emit({"bench": "peers", "runner": "engine", "precision": args.precision, "runs": B,
-            "devices": n_dev, "compile_s": round(t_compile, 2), "run_s_median": round(med, 4),
-            "run_s_min": round(lo, 4), "run_s_max": round(hi, 4),
-            "runs_per_s": round(B / med, 2), "run_steps_per_s": round(B * n_steps / med)})
+            "devices": n_dev, "compile_s": round(t_compile, 2), "rounds": args.repeats, **row})
     # Tolerances: the peers share the engine's arithmetic up to library trig and event
     # localisation, so float64 tube errors agree to ~1e-12 (numpy), ~1e-8 (scipy's RK45 at
     # rtol 1e-10 vs RK4 at dt), float32 to ~1e-6.
     tol = {"numpy": 1e-9 if args.precision == "float64" else 1e-4, "scipy": 1e-6,
            "diffrax": 1e-6 if args.precision == "float64" else 1e-4}
-    np_dtype = np.float64 if args.precision == "float64" else np.float32
 
     metrics = {"engine": (ref, range(B))}  # each runner's metrics, for the float64 check
 
@@ -106,16 +150,12 @@ def main():
         c.emit({"bench": "agreement", "runner": name, **a})
         return a["ok"]
 
-    if "numpy" not in args.skip:
-        med_n, lo_n, hi_n, res = c.timed(
-            lambda: peer_numpy.run_numpy(inp, cfg.dt, n_steps, dtype=np_dtype),
-            args.repeats, warmup=1)
-        ok = agree("numpy", res, range(B))
+    if "numpy" in calls:
+        ok = agree("numpy", timed["numpy"][1], range(B))
+        med_n, row = spread("numpy")
         rates["numpy"] = B / med_n
         c.emit({"bench": "peers", "runner": "numpy", "precision": args.precision, "runs": B,
-                "run_s_median": round(med_n, 3), "run_s_min": round(lo_n, 3),
-                "run_s_max": round(hi_n, 3), "runs_per_s": round(B / med_n, 2),
-                "run_steps_per_s": round(B * n_steps / med_n), "agrees": ok})
+                **row, **paired("numpy"), "agrees": ok})
     if "scipy" not in args.skip:
         k = args.scipy_runs
         sub = {key: (v[:k] if hasattr(v, "shape") and v.shape[:1] == (B,) else v)
@@ -137,27 +177,12 @@ def main():
                 "solve_ivp_s": round(res["solve_ivp_s"], 4),
                 "callbacks_s": round(res["callbacks_s"], 4),
                 "solve_ivp_own_s": round(own, 4), "agrees": ok})
-    if "diffrax" not in args.skip:
-        import peer_diffrax
-
-        Bd = min(args.diffrax_batch, B)
-        sub = {key: (v[:Bd] if hasattr(v, "shape") and v.shape[:1] == (B,) else v)
-               for key, v in inp.items()}
-        dfn = peer_diffrax.make_diffrax(cfg)
-        dargs = peer_diffrax.diffrax_inputs(sub, args.precision)
-        t0 = time.perf_counter()
-        dc = dfn.lower(*dargs).compile()
-        dcomp = time.perf_counter() - t0
-        call = (lambda: jax.block_until_ready(dc(*dargs))) if args.precision == "float64" \
-            else (lambda: jax.block_until_ready(peer_diffrax._X64Off(dc)(*dargs)))
-        med_d, lo_d, hi_d, dout = c.timed(call, args.repeats, warmup=1)
-        ok = agree("diffrax", peer_diffrax.diffrax_metrics(dout), range(Bd))
+    if "diffrax" in calls:
+        ok = agree("diffrax", peer_diffrax.diffrax_metrics(timed["diffrax"][1]), range(Bd))
+        med_d, row = spread("diffrax")
         rates["diffrax"] = Bd / med_d
         c.emit({"bench": "peers", "runner": "diffrax", "precision": args.precision, "runs": Bd,
-                "compile_s": round(dcomp, 2), "run_s_median": round(med_d, 3),
-                "run_s_min": round(lo_d, 3), "run_s_max": round(hi_d, 3),
-                "runs_per_s": round(Bd / med_d, 2),
-                "run_steps_per_s": round(Bd * n_steps / med_d), "agrees": ok})
+                "compile_s": round(dcomp, 2), **row, **paired("diffrax"), "agrees": ok})
     if args.precision == "float32" and not args.no_f64_reference:
         # The float64 solution of the same runs (their float32 inputs, exactly widened), by the
         # numpy port; every float32 runner against it, at the float32 tolerance.
@@ -176,8 +201,8 @@ def main():
             a = peer_numpy.compare(truth, m, idx_runs, tol["numpy"])
             c.emit({"bench": "accuracy_f64", "runner": name, "tolerance": tol["numpy"], **a})
     c.emit({"bench": "ratios", "precision": args.precision,
-            **{f"engine_over_{k}": round(rates["engine"] / v, 3)
-               for k, v in rates.items() if k != "engine"}})
+            **{f"engine_over_{k}": paired(k)["speedup_paired_median"] if k in calls else
+               round(rates["engine"] / v, 3) for k, v in rates.items() if k != "engine"}})
 
 
 if __name__ == "__main__":

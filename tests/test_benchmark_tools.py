@@ -327,6 +327,44 @@ def test_the_numpy_port_takes_the_engines_event_iterations_and_slope():
     assert peer_numpy.ENGINE_DIFF_FRACTION == DIFF_FRACTION
 
 
+def test_runners_in_turns_share_each_rounds_machine_speed(monkeypatch):
+    # A machine that slows down 3× after the first round: timed one after the other, the
+    # engine (3 fast calls) against numpy (3 slow ones) would read 3× too fast; in turns each
+    # round's two calls see the same speed, so every round's ratio is the true one, 10.
+    import make_report
+
+    clock = [0.0]
+    order = []
+
+    def runner(name, cost):
+        def call():
+            order.append(name)
+            slow = 3.0 if len(order) > 4 else 1.0  # rounds after warm-up and the first
+            clock[0] += cost * slow
+            return name
+        return call
+
+    monkeypatch.setattr(_common.time, "perf_counter", lambda: clock[0])
+    got = _common.in_turns({"engine": runner("engine", 1.0), "numpy": runner("numpy", 10.0)},
+                           repeats=3, warmup=1)
+    # one untimed round, then three rounds, each starting one name later than the last
+    assert order == ["engine", "numpy", "engine", "numpy", "numpy", "engine", "engine", "numpy"]
+    assert got["engine"] == ([1.0, 3.0, 3.0], "engine")
+    assert got["numpy"] == ([10.0, 30.0, 30.0], "numpy")
+    r = _common.paired_ratios(got["engine"][0], 64, got["numpy"][0], 64)
+    assert r == pytest.approx([10.0, 10.0, 10.0], rel=1e-15)
+    # runs/s scale the ratio: 64 engine runs against 16 diffrax runs in the same time is 4×
+    assert _common.paired_ratios([2.0], 64, [2.0], 16) == [4.0]
+    with pytest.raises(ValueError, match="2 rounds against 1"):
+        _common.paired_ratios([1.0, 1.0], 1, [1.0], 1)
+    # the report takes the paired median where the row has it, else the runs/s ratio
+    rows = [{"runner": "engine", "runs_per_s": 64.0},
+            {"runner": "numpy", "runs_per_s": 3.2, "speedup_paired_median": 10.0}]
+    assert make_report.speedup(rows, "numpy") == 10.0
+    del rows[1]["speedup_paired_median"]
+    assert make_report.speedup(rows, "numpy") == 20.0  # 64 / 3.2
+
+
 def test_the_report_verdicts_follow_the_targets_of_issue_5():
     # Synthetic JSON lines; each expected verdict is the issue's target worked by hand.
     import make_report
