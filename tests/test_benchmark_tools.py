@@ -179,9 +179,11 @@ def test_the_law_floors_run_the_papers_closed_loop():
     assert u_end.shape == (4, 2) and np.all(u_end > 0)  # the law's last input, both rotors
     # FF: the reference climbs with a_z = 1 m/s² from rest (TakeoffDesign.az_ff), so
     # z*(1.6 s) = z0 + 1.28 m. The law tracks it; what is left is the drag the nominal
-    # lambda_z0 = 1 leaves out (the sampled lambda_z in [0.5, 1.5] at dz/dt <= 1.6 m/s: up
-    # to 0.055 m off here). 0.1 m is twice the sweep's z tube; a law that did not track
-    # would be metres off.
+    # lambda_z0 = 0.5 leaves out: with the sampled lambda_z in [0.5, 1.5], the z error's
+    # linear dynamics m ë + (k2 + lambda_z) ė + k1 e = −(lambda_z − lambda_z0) ż*(t), ż* = t,
+    # from rest (m = 1 kg, k1 = k2 = 10) end at most 0.070 m below at 1.6 s (lambda_z = 1.5,
+    # solved by scipy). 0.1 m is 1.4× that and twice the sweep's z tube; a law that did not
+    # track would be metres off.
     np.testing.assert_allclose(end[:, 2], z0 + 0.5 * 1.0 * 1.6**2, atol=0.1)
     tl, targs, _ = _common.law_floor_compiled(cfg, "tl")
     end = np.asarray(tl(*targs)[0])

@@ -11,7 +11,8 @@ Negative controls break one hypothesis of each claim on purpose and assert that 
 *finds* a violating batch (`hypothesis.find`), so none of these properties is vacuous.
 
 The take-off claims share one program and run in CI; the hover (Prop. 2), landing and weak-gain
-programs cost a compile each and are marked slow (`python -m pytest -m slow tests/`).
+programs, and the take-off claims' in float64, cost a compile each and are marked slow
+(`python -m pytest -m slow tests/`).
 """
 
 import pathlib
@@ -165,6 +166,15 @@ def test_takeoff_claims_share_one_program():
 @pytest.mark.parametrize("name", TAKEOFF_CLAIMS)
 def test_takeoff_claim_holds_on_its_restriction_set(name):
     cfg = load(name)
+    check_holds(cfg, batches(cfg))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", TAKEOFF_CLAIMS)
+def test_takeoff_claim_holds_on_its_restriction_set_in_float64(name):
+    # The same properties with the engine in float64 (the claim configs are float32, as the
+    # CLI's `claims` runs them): the four share one more program, so they are slow here.
+    cfg = load(name).replace(precision="float64")
     check_holds(cfg, batches(cfg))
 
 

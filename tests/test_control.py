@@ -119,7 +119,8 @@ def test_the_flat_tilt_root_is_localised_closer_than_an_exact_newton_step(paper_
     t_conv = float(conv.transitions.t[0])
     assert abs(t_conv - 1.4905e-5) < 5e-10
     # The Newton step from the bracket's end with the dense output's exact slope (the engine
-    # until session 29) landed 5.65e-7 s late on this run; its difference quotient over the
+    # until session 29) landed 5.65e-7 s late on this run (a figure recorded from that
+    # engine, not recomputed here: a regression bar); its difference quotient over the
     # bracket's last eighth must do clearly better: half of that.
     assert abs(float(paper_takeoff.transitions.t[0]) - t_conv) < 0.5 * 5.65e-7
 

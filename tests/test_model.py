@@ -96,7 +96,8 @@ def test_f_theta_matches_eq11_and_ll_flow():
     # float64, a dozen roundings of O(1) terms (1.1e-16 each): 1e-12 is a margin of ~1e4 ulp.
     assert float(model.virtual_forces(th, u, V)[1]) == pytest.approx(want, rel=1e-12)
     d = qh.flow(qh.LL, jnp.asarray([0.0, 2.0, 1.05, 0, 0, 0]), u, P64)
-    np.testing.assert_allclose(d, [2.0, -10.0 * 2.0 / 1.0, 0, 0, 0, 0])
+    # LL at θ = 0: α̈ = −λH α̇ / m = −20 (λH = 10, m = 1), products of small integers: exact
+    np.testing.assert_allclose(d, [2.0, -10.0 * 2.0 / 1.0, 0, 0, 0, 0], rtol=1e-15, atol=0)
 
 
 def test_ff_flow_eq2(dtype):
@@ -188,12 +189,15 @@ def test_reset_ff_tl_keeps_contact_point_and_com():
     com = qh.to_com(qh.TL, xi_tl, P64)
     # Centre of mass and contact point in place (eq. 1): x = α − ℓ cos(θ+γ).
     np.testing.assert_allclose(np.asarray(com)[[0, 2, 4]], np.asarray(xi_ff)[[0, 2, 4]], atol=1e-12)
-    assert float(xi_tl[0]) == pytest.approx(0.4 + float(V.ell) * math.cos(th + float(V.gamma)))
+    # (every closed form here: a few roundings of O(1) float64 terms, so 1e-12 relative)
+    assert float(xi_tl[0]) == pytest.approx(0.4 + float(V.ell) * math.cos(th + float(V.gamma)),
+                                            rel=1e-12)
     # ż kept, θ̇⁺ = ż/(ℓ cos(θ+γ)), foot velocity α̇ continuous.
-    assert float(xi_tl[3]) == pytest.approx(-0.8)
-    assert float(xi_tl[5]) == pytest.approx(-0.8 / (float(V.ell) * math.cos(th + float(V.gamma))))
+    assert float(xi_tl[3]) == pytest.approx(-0.8, rel=1e-12)
+    assert float(xi_tl[5]) == pytest.approx(
+        -0.8 / (float(V.ell) * math.cos(th + float(V.gamma))), rel=1e-12)
     foot_v = 0.7 - float(V.ell) * math.sin(th + float(V.gamma)) * 0.3
-    assert float(xi_tl[1]) == pytest.approx(foot_v)
+    assert float(xi_tl[1]) == pytest.approx(foot_v, rel=1e-12)
     # Energy change, measured with FF's energy: documented, not assumed to be a loss. Here θ̇
     # jumps from 0.3 to -2.7 rad/s, so the rotational energy Jθ̇²/2 grows by 0.5·0.5·(2.7²−0.3²).
     # Closed form of the jump (MODEL_NOTES): with s, c = sin, cos(θ+γ), θ̇⁺ = ż/(ℓ c), and the

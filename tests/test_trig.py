@@ -1,5 +1,7 @@
 """The polynomial sin/cos/tan (quadhybrid/trig.py, opt-in) against numpy's libm."""
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -30,7 +32,10 @@ def test_polynomial_derivative_is_the_exact_identity_and_switch_works():
         assert g == trig.cos(0.3)                      # d sin = cos dx, exactly
         assert np.isnan(float(trig.sin(jnp.inf))) and np.isnan(float(trig.cos(jnp.nan)))
         assert abs(float(trig.tan(0.7)) - np.tan(0.7)) <= 4 * np.spacing(1.0)
-    assert float(trig.sin(0.3)) == float(jnp.sin(0.3))  # the default is the library's
+    # the default is the library's (QUADHYBRID_POLY_TRIG unset): its primitive is traced
+    # (the values alone agree to an ulp and could not tell the two apart)
+    if os.environ.get("QUADHYBRID_POLY_TRIG", "0") != "1":
+        assert trig.using_library() and "sin" in _primitives(trig.sin, jnp.asarray(0.3))
 
 
 def _primitives(fn, *args):
