@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 
 __all__ = ["main"]
@@ -174,10 +175,18 @@ def _write_run(args, traj, x_ref, u_ref, title) -> None:
         io.save_trajectory(args.out, traj, x_ref, u_ref, vars(args))
         print(f"trajectory written to {args.out}/trajectory.csv (see README, 'Trajectory files')")
     if args.plot is not None:
-        from .plots import plot_fig2
+        _plot(args.plot, traj, x_ref, u_ref, title)
 
-        plot_fig2(traj, x_ref, u_ref, args.plot, title=title)
-        print(f"figure written to {args.plot}")
+
+def _plot(path, traj, x_ref, u_ref, title) -> None:
+    """Fig. 2 of a run to the --plot FILE `path`."""
+    from .plots import plot_fig2
+
+    try:
+        plot_fig2(traj, x_ref, u_ref, path, title=title)
+    except OSError as err:  # checked before the run (`_check_plot`), but the disk decides
+        raise UsageError(f"--plot {path!r}: cannot write it ({err.strerror or err})") from None
+    print(f"figure written to {path}")
 
 
 def _finite_nonneg(name):
@@ -266,6 +275,14 @@ def _check_plot(path, force):
         raise UsageError(f"--plot {e}") from None
     if os.path.exists(path) and not force:
         raise UsageError(f"--plot {path!r} exists: pass --force to overwrite it")
+    if os.path.isdir(path):
+        raise UsageError(f"--plot {path!r} is a directory")
+    from .io import check_writable
+
+    try:
+        check_writable(os.path.dirname(os.path.abspath(path)), f"--plot {path!r}")
+    except ValueError as e:
+        raise UsageError(str(e)) from None
 
 
 def _seed(text):
@@ -302,8 +319,8 @@ def _load_sweep_config(args):
     return cfg.with_overrides(**over) if over else cfg
 
 
-def _cmd_sweep(args) -> int:
-    cfg = _load_sweep_config(args)  # validated before anything is created
+def _check_processes(args) -> None:
+    """--num-processes, --process-id and --force, checked before anything starts."""
     if args.num_processes < 1:
         raise UsageError(f"--num-processes {args.num_processes} must be >= 1")
     if not 0 <= args.process_id < args.num_processes:
@@ -313,12 +330,35 @@ def _cmd_sweep(args) -> int:
         raise UsageError(f"--force with --num-processes {args.num_processes}: every process "
                          "would discard the others' chunks; remove the directory (or run one "
                          "process with --force) first")
-    _setup_jax(cfg.precision)
-    if args.coordinator:
-        import jax
 
+
+def _start_distributed(args) -> None:
+    """jax.distributed for --coordinator: it must start before anything touches JAX's
+    backend, and reading a config builds arrays, so `main` calls this before the command."""
+    _check_processes(args)
+    import jax
+
+    try:
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
+    except Exception as err:  # noqa: BLE001 -- JAX's errors vary: name the option instead
+        raise UsageError(f"--coordinator {args.coordinator!r}: jax.distributed could not start "
+                         f"({type(err).__name__}: {err})") from None
+
+
+def _cmd_sweep(args) -> int:
+    cfg = _load_sweep_config(args)  # validated before anything is created
+    _check_processes(args)
+    if args.force and os.path.isfile(args.config) and os.path.exists(
+            os.path.join(args.out, "config.toml")) and os.path.samefile(
+            args.config, os.path.join(args.out, "config.toml")):
+        from .runner import _manifest_digest
+
+        if _manifest_digest(args.out) != cfg.digest():
+            raise UsageError(f"--force would replace {args.config!r} itself: it is the config "
+                             f"being swept and --out {args.out!r}'s config.toml, which --force "
+                             "discards; copy it out of the directory first")
+    _setup_jax(cfg.precision)
     from . import claims, runner
 
     rule = claims.claim_rule(cfg) if cfg.claim else None
@@ -361,7 +401,7 @@ def _write_report(cfg, out_dir: str, stopped=None, res=None) -> int:
     from . import claims, report, runner
 
     if cfg.claim:
-        res = res or claims.evaluate_dataset(cfg, runner.read_dataset(out_dir))
+        res = res or claims.evaluate_dataset(cfg, runner.read_dataset(out_dir, cfg=cfg))
         report.write_claim_json(out_dir, res)
         print(claims.format_result(res))
     if stopped is not None:
@@ -369,7 +409,8 @@ def _write_report(cfg, out_dir: str, stopped=None, res=None) -> int:
               "chunks (its verdict: claim.json); the report covers the runs it ran",
               file=sys.stderr)
     summary = report.write_report(
-        cfg, out_dir, runner.read_dataset(out_dir, columns=report.columns(cfg)), stopped)
+        cfg, out_dir, runner.read_dataset(out_dir, columns=report.columns(cfg), cfg=cfg),
+        stopped)
     print(report.summary_table(summary))
     print(f"report: {out_dir}/report.md, data: {out_dir}/parts/*.parquet")
     return 0
@@ -433,7 +474,7 @@ def _cmd_report(args) -> int:
     # Part of a sequential claim sweep is whole if its rule decided on the chunks there.
     res = None
     if 0 < have < n_chunks and cfg.claim and claims.claim_rule(cfg)["sequential"]:
-        res = claims.evaluate_dataset(cfg, runner.read_dataset(args.dir))
+        res = claims.evaluate_dataset(cfg, runner.read_dataset(args.dir, cfg=cfg))
     stopped = res is not None and res.stopped != "runs done"
     if have < n_chunks and not stopped:
         raise UsageError(f"{args.dir!r} holds {have} of the sweep's {n_chunks} chunks: a report "
@@ -499,10 +540,7 @@ def _cmd_replay(args) -> int:
         e = c.tube_errors(cfg.tube_t_start)
         print(f"  the drawn run's largest tube errors x/z/theta: {e[0]:.9g} {e[1]:.9g} "
               f"{e[2]:.9g}")
-        from .plots import plot_fig2
-
-        plot_fig2(c, c.x_ref, c.u_ref, args.plot, title=f"run {args.run}")
-        print(f"figure written to {args.plot}")
+        _plot(args.plot, c, c.x_ref, c.u_ref, f"run {args.run}")
     return 0
 
 
@@ -627,10 +665,18 @@ def main(argv=None) -> int:
     try:
         configure()  # one CPU device per core, no FMA contraction (bit-identical for any count)
         _compile_cache()
+        if getattr(args, "coordinator", None):
+            _start_distributed(args)
         return args.func(args)
     except (UsageError, ValueError, OSError) as err:  # OSError: a file or directory's (named)
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Every file appears whole (io.atomic_bytes): what was written stays and is complete.
+        hint = (" the chunks written are kept: run the same command again to resume"
+                if args.func is _cmd_sweep else "")
+        print(f"interrupted;{hint}" if hint else "interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -313,6 +313,10 @@ RUNS_MAX = 2**31 - 1
 CHUNKS_MAX = 10**6
 
 
+#: The most steps a run takes: the engine's step index is a 32-bit integer.
+STEPS_MAX = 2**31 - 1
+
+
 def whole_steps(t_final: float, dt: float, names=("sweep.t_final", "sweep.dt")) -> int:
     """The steps of a run, t_final / dt [s / s], if that is a whole number; else a
     ConfigError naming both (`names`), since the engine would round the horizon to whole
@@ -323,6 +327,10 @@ def whole_steps(t_final: float, dt: float, names=("sweep.t_final", "sweep.dt")) 
     1e-5 to 0.1); a quotient further off, by more than 8 ulp of the run's length, is
     rejected."""
     q = t_final / dt
+    if not math.isfinite(q) or q > STEPS_MAX:
+        raise ConfigError(f"{names[0]} = {t_final!r}, {names[1]} = {dt!r}: {q:.4g} steps, "
+                          f"more than a run may take, {STEPS_MAX} (2**31 - 1: the engine "
+                          "counts steps in 32-bit integers)")
     n = round(q)
     if n < 1:
         raise _err(names[0], t_final, f"must be >= {names[1]} = {dt!r}")

@@ -30,11 +30,21 @@ def check_output_dir(path: str, force: bool = False,
         raise ValueError("--out '': must name a directory")
     if os.path.exists(path) and not os.path.isdir(path):
         raise ValueError(f"--out {path!r} exists and is not a directory")
-    up = os.path.abspath(path)  # it, or the nearest existing directory it would be made in
+    check_writable(path, f"--out {path!r}")
+
+
+def check_writable(path: str, what: str) -> None:
+    """Refuse a directory `path` that this process could not make or write in (`what` opens
+    the error: the option and its value): the nearest existing directory on its way (it, or
+    the one it would be made in) must be a directory it may write in. Checked before a
+    command runs, so that it does not fail after the work."""
+    up = os.path.abspath(path)
     while not os.path.exists(up) and os.path.dirname(up) != up:
         up = os.path.dirname(up)
     if os.path.exists(up) and not os.path.isdir(up):
-        raise ValueError(f"--out {path!r}: {up!r} is not a directory, so it cannot be made")
+        raise ValueError(f"{what}: {up!r} is not a directory, so it cannot be made")
+    if not os.access(up, os.W_OK | os.X_OK):
+        raise ValueError(f"{what}: {up!r} is not writable by this user")
 
 
 _NO_LINKS = (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS)

@@ -207,8 +207,19 @@ def validate_params(params: Params) -> Params:
 
 
 def _show(value) -> str:
+    """A value as its own dtype prints it shortest (float32's 0.1, not 0.10000000149011612:
+    the value a config or option wrote, which it was rounded from)."""
     value = np.asarray(value)
     if value.ndim == 0:
-        return repr(float(value))
+        return _shortest(value)
     bad = value[~np.isfinite(value)] if not np.all(np.isfinite(value)) else value
-    return repr(float(bad.flat[0])) + f" (in a batch of shape {value.shape})"
+    return _shortest(bad.flat[0]) + f" (in a batch of shape {value.shape})"
+
+
+def _shortest(x) -> str:
+    x = np.asarray(x)
+    if x.dtype.kind != "f" or not np.isfinite(x):
+        return repr(x.item())
+    if x == 0 or 1e-4 <= abs(x) < 1e16:
+        return np.format_float_positional(x[()], unique=True, trim="0")
+    return np.format_float_scientific(x[()], unique=True, trim="0")

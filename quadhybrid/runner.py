@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import sys
 import time
@@ -54,11 +55,19 @@ def _manifest(cfg: SweepConfig) -> bytes:
 
 def _manifest_digest(out_dir: str) -> str | None:
     """The digest in `out_dir`'s manifest, None if it has none."""
+    path = os.path.join(out_dir, "manifest.json")
     try:
-        with open(os.path.join(out_dir, "manifest.json")) as f:
-            return json.load(f).get("digest")
+        with open(path) as f:
+            meta = json.load(f)
     except FileNotFoundError:
         return None
+    except (ValueError, UnicodeDecodeError) as err:  # JSONDecodeError is a ValueError
+        raise ConfigError(f"{path}: not a sweep manifest ({err}); remove the directory, or "
+                          "sweep it afresh with --force") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("digest"), str):
+        raise ConfigError(f"{path}: not a sweep manifest (no 'digest' string in a JSON "
+                          "object); remove the directory, or sweep it afresh with --force")
+    return meta["digest"]
 
 
 def _sweep_files(d: str, cfg: SweepConfig) -> None:
@@ -282,7 +291,7 @@ def _check_parts(out_dir: str, files, digest: str) -> None:
     import pyarrow.parquet as pq
 
     for f in files:
-        meta = pq.read_schema(f).metadata or {}
+        meta = _read_part(pq.read_schema, f).metadata or {}
         got = meta.get(_DIGEST_KEY, b"").decode()
         if got and got != digest:
             raise ConfigError(f"{f}: a part of another config (digest {got[:12]}..., the "
@@ -290,9 +299,20 @@ def _check_parts(out_dir: str, files, digest: str) -> None:
                               "remove the part or choose another directory")
 
 
-def read_dataset(out_dir: str, columns=None):
+def _read_part(read, path, **kw):
+    """read(path, **kw) (a pyarrow.parquet reader), its failure a ConfigError naming the file."""
+    try:
+        return read(path, **kw)
+    except (OSError, ValueError) as err:  # pyarrow's ArrowInvalid is a ValueError
+        raise ConfigError(f"{path}: not a readable part file ({err}); remove it and run the "
+                          "sweep again to recompute its chunk") from None
+
+
+def read_dataset(out_dir: str, columns=None, cfg: SweepConfig | None = None):
     """All part files of a sweep as one pyarrow Table, sorted by run; a part that another
-    config wrote (its digest against the manifest's) is refused. columns: the names to read
+    config wrote (its digest against the manifest's) is refused, and so is any other
+    *.parquet file in parts/ (a copy, a stray file: the parts are exactly part-NNNNNN.parquet,
+    with cfg, for its chunks), and a run that appears twice. columns: the names to read
     (default all; a report of a large sweep reads the few it needs, `report.columns`)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -301,17 +321,32 @@ def read_dataset(out_dir: str, columns=None):
     files = sorted(f for f in os.listdir(parts) if f.endswith(".parquet"))
     if not files:
         raise ConfigError(f"{out_dir!r} holds no results (parts/*.parquet)")
+    n_chunks = None if cfg is None else math.ceil(cfg.total_runs / cfg.chunk)
+    for f in files:
+        m = re.fullmatch(r"part-(\d{6})\.parquet", f)
+        if m is None or (n_chunks is not None and int(m.group(1)) >= n_chunks):
+            which = ("" if n_chunks is None else
+                     f", NNNNNN from 000000 to {n_chunks - 1:06d} (its {n_chunks} chunk(s))")
+            raise ConfigError(f"{os.path.join(parts, f)}: not a part of this sweep (its parts "
+                              f"are part-NNNNNN.parquet{which}): move it out of parts/")
     files = [os.path.join(parts, f) for f in files]
     digest = _manifest_digest(out_dir)
     if digest is not None:
         _check_parts(out_dir, files, digest)
     if columns is not None and "run" not in columns:
         columns = ["run", *columns]
-    table = pa.concat_tables([pq.read_table(f, columns=columns) for f in files])
+    table = pa.concat_tables([_read_part(pq.read_table, f, columns=columns) for f in files])
     # Parts are named by chunk and hold their chunk's runs in order, so the table is sorted
     # already: sort (a copy of every column) only if it is not.
     run = table.column("run").to_numpy()
-    return table if bool(np.all(run[1:] > run[:-1])) else table.sort_by("run")
+    if not bool(np.all(run[1:] > run[:-1])):
+        table = table.sort_by("run")
+        run = table.column("run").to_numpy()
+        if bool(np.any(run[1:] == run[:-1])):
+            dup = int(run[1:][run[1:] == run[:-1]][0])
+            raise ConfigError(f"{parts}: run {dup} is in more than one part file: the "
+                              "directory was altered; remove the extra part")
+    return table
 
 
 def read_run(out_dir: str, cfg: SweepConfig, run: int) -> dict | None:
@@ -325,7 +360,7 @@ def read_run(out_dir: str, cfg: SweepConfig, run: int) -> dict | None:
     digest = _manifest_digest(out_dir)
     if digest is not None:
         _check_parts(out_dir, [path], digest)
-    rows = pq.read_table(path, filters=[("run", "==", run)]).to_pylist()
+    rows = _read_part(pq.read_table, path, filters=[("run", "==", run)]).to_pylist()
     return rows[0] if rows else None
 
 

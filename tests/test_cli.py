@@ -81,6 +81,12 @@ def test_simulate_drop_prints_transitions():
      "--devices 99: must be in [1, "),
     (("claims", "--only", "bogus", "takeoff_transitions", "--out", "never"),
      "--only bogus: no such claim in"),
+    # the engine counts steps in 32-bit integers: 1e12 steps is refused before it runs
+    (("simulate", "drop", "--t-final", "1000", "--dt", "1e-9"),
+     "--t-final = 1000.0, --dt = 1e-09: 1e+12 steps, more than a run may take, 2147483647"),
+    # a figure under a file (README.md) cannot be written: refused before the run
+    (("simulate", "drop", "--t-final", "0.1", "--plot", str(REPO / "README.md" / "p.png")),
+     "README.md' is not a directory, so it cannot be made"),
 ])
 def test_bad_input_is_a_clear_error_exit_2(args, needle, tmp_path):
     r = run(*args, cwd=tmp_path, repo_paths=True)

@@ -63,6 +63,16 @@ def test_validation_names_field_and_value(field, value, message):
         qh.validate_params(qh.paper_params().replace(**{field: value}))
 
 
+def test_validation_shows_a_float32_value_as_written():
+    # float32(-0.1) is -0.10000000149011612 as a Python float: the message gives the
+    # shortest decimal that rounds to it in float32, the value the config or option wrote
+    p = qh.paper_params(jnp.float32).replace(lam_h=-0.1, m=1.2)
+    with pytest.raises(ValueError, match=r"env\.lam_h = -0\.1: must be >= 0$"):
+        qh.validate_params(p)
+    with pytest.raises(ValueError, match=r"vehicle\.l_g = -9\.8e-05: must be > 0"):
+        qh.validate_params(qh.paper_params(jnp.float32).replace(l_g=-9.8e-5))
+
+
 def test_validation_of_batched_leaves():
     p = qh.paper_params()
     p = p._replace(env=p.env._replace(lam_x=jnp.asarray([1.0, -3.0, 2.0])))

@@ -84,6 +84,8 @@ BAD = [
     (BASE.replace("10", "2.5"), "sweep.runs = 2.5: must be an integer"),
     (BASE + "dt = nan\n", "sweep.dt = nan: must be finite"),
     (BASE + "dt = 0.1\nt_final = 0.05\n", "sweep.t_final = 0.05: must be >= sweep.dt"),
+    (BASE + "dt = 1e-300\n", "sweep.t_final = 2.0, sweep.dt = 1e-300: 2e+300 steps, more than "
+     "a run may take"),
     (BASE + 'precision = "float16"\n', "sweep.precision = 'float16'"),
     (BASE.replace('"takeoff"', '"hover"'), "sweep.maneuver = 'hover'"),
     (BASE + "[uncertainty]\nlam_x = { dist = 'uniform', low = 2.0, high = 1.0 }\n",
@@ -142,7 +144,7 @@ BAD = [
      "[uncertainty]\nbeta = { values = [1.0, 1.2] }\n",
      "initial.height = 1.2: must be above the landed height 1.253 m (ground up to β = 1.2 m"),
     # 1.1 − 0.5 m starts below the ground; tilted by 0.5 rad the lower foot reaches
-    # β̄ + ℓ sin(γ + 0.5) = 1.02 + 0.3046 sin(0.6745) = 1.2099 m
+    # β̄ + ℓ sin(γ + 0.5) = 1.02 + 0.30463 sin(0.67453) = 1.2103 m
     ('[sweep]\nmaneuver = "landing"\nruns = 10\n[initial]\nheight = 1.1\n'
      "[uncertainty]\ninit_z = { dist = 'uniform', low = -0.5, high = 0.0 }\n",
      "initial.height + init_z = 1.1 + (-0.5) m is not"),
@@ -881,6 +883,43 @@ def test_a_part_of_another_config_is_never_read_as_this_ones(tmp_path):
         runner.run_sweep(cfg, str(out), quiet=True)
 
 
+def test_a_stray_part_file_or_a_broken_one_is_refused_by_name(tmp_path):
+    # parts/ holds exactly part-NNNNNN.parquet for the sweep's chunks: a copy beside a part,
+    # a part numbered past the last chunk, a run in two parts or an unreadable file would be
+    # counted into the report (or crash it): each is refused, naming the file.
+    import shutil
+
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))  # 2 cells of 24 runs: chunks 0, 1 and 2
+    out = tmp_path / "out"
+    runner.prepare_output(str(out), cfg)
+    for c in range(3):
+        runner._write_part(runner.part_path(str(out), c),
+                           {"run": np.arange(16 * c, 16 * c + 16, dtype=np.int64)}, cfg.digest())
+    assert runner.read_dataset(str(out), cfg=cfg).column("run").to_pylist() == list(range(48))
+    parts = out / "parts"
+    for stray in ("part-000000 (copy).parquet", "part-000003.parquet", "extra.parquet"):
+        shutil.copy(parts / "part-000000.parquet", parts / stray)
+        with pytest.raises(ConfigError, match=re.escape(f"{stray}: not a part of this sweep")):
+            runner.read_dataset(str(out), cfg=cfg)
+        os.remove(parts / stray)
+    runner._write_part(runner.part_path(str(out), 1), {"run": np.arange(8, 24)}, cfg.digest())
+    # (runs 8..15 now in chunks 0 and 1)
+    with pytest.raises(ConfigError, match="run 8 is in more than one part file"):
+        runner.read_dataset(str(out), cfg=cfg)
+    (parts / "part-000001.parquet").write_bytes(b"not parquet")
+    with pytest.raises(ConfigError, match="part-000001.parquet: not a readable part file"):
+        runner.read_dataset(str(out), cfg=cfg)
+    # and a manifest that is not one names itself
+    (out / "manifest.json").write_text("[1]")
+    with pytest.raises(ConfigError, match="manifest.json: not a sweep manifest"):
+        runner.load_output_config(str(out))
+    (out / "manifest.json").write_text("{oops")
+    with pytest.raises(ConfigError, match="manifest.json: not a sweep manifest"):
+        runner.load_output_config(str(out))
+
+
 def test_the_dataset_is_read_in_run_order_whole_or_by_column(tmp_path):
     # Parts out of run order are sorted; a column list reads those columns (and "run") only.
     from quadhybrid import runner
@@ -985,6 +1024,42 @@ def test_force_is_refused_with_several_processes(tmp_path, cache_env):
             "2", "--process-id", "0", env=cache_env)
     assert r.returncode == 2 and "--force with --num-processes 2" in r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_coordinator_starts_jax_distributed_before_the_config_is_read(reference_sweep,
+                                                                        tmp_path, cache_env):
+    # jax.distributed must start before JAX's backend, which reading a config starts: one
+    # process as its own coordinator sweeps the reference's dataset; an address that cannot
+    # start gives exit 2 naming --coordinator, and nothing written.
+    import socket
+
+    _, ref, _ = reference_sweep
+    cfg = write(tmp_path, SMALL.format(chunk=16))
+    with socket.socket() as sk:
+        sk.bind(("localhost", 0))
+        port = sk.getsockname()[1]
+    out = tmp_path / "out"
+    r = cli("sweep", str(cfg), "--out", str(out), "--coordinator", f"localhost:{port}",
+            "--num-processes", "1", "--process-id", "0", env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert_same(dataset(out), ref)
+    r = cli("sweep", str(cfg), "--out", str(tmp_path / "bad"), "--coordinator", "nonsense",
+            env=cache_env)
+    assert r.returncode == 2 and "error: --coordinator 'nonsense': jax.distributed" in r.stderr
+    assert not (tmp_path / "bad").exists()
+
+
+def test_force_never_replaces_the_config_being_swept(tmp_path, cache_env):
+    # A config kept in the --out directory it sweeps into, as its config.toml, in a directory
+    # that holds no sweep of it: --force would discard that very file; refused, nothing moved.
+    exp = tmp_path / "exp"
+    exp.mkdir()
+    cfg = write(exp, SMALL.format(chunk=16), "config.toml")
+    (exp / "notes.md").write_text("mine")
+    r = cli("sweep", str(cfg), "--out", str(exp), "--force", env=cache_env)
+    assert r.returncode == 2 and "--force would replace" in r.stderr
+    assert sorted(os.listdir(exp)) == ["config.toml", "notes.md"]
+    assert cfg.read_text() == textwrap.dedent(SMALL.format(chunk=16))
 
 
 def test_two_processes_share_one_directory(reference_sweep, tmp_path, cache_env):
