@@ -70,6 +70,29 @@ def _manifest_digest(out_dir: str) -> str | None:
     return meta["digest"]
 
 
+def _manifest_config(out_dir: str) -> dict | None:
+    """The normalized config a manifest records (`_manifest`), or None if it has none."""
+    try:
+        with open(os.path.join(out_dir, "manifest.json")) as f:
+            meta = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return meta.get("config") if isinstance(meta, dict) else None
+
+
+def _differing(old: dict | None, new: dict) -> list[str]:
+    """The fields of SweepConfig (its `normalized` form: `seed`, `chunk`, `axes` for the
+    uncertainty, ...) in which two normalized configs differ, compared as the digest compares
+    them (as JSON text)."""
+    if not isinstance(old, dict):
+        return []
+
+    def text(v):
+        return json.dumps(v, sort_keys=True, default=str)
+
+    return [k for k in sorted(set(old) | set(new)) if text(old.get(k)) != text(new.get(k))]
+
+
 def _sweep_files(d: str, cfg: SweepConfig) -> None:
     """Give the sweep directory `d` (with its manifest) parts/ and `cfg`'s config.toml."""
     os.makedirs(os.path.join(d, "parts"), exist_ok=True)
@@ -165,10 +188,12 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
             if old == cfg.digest():
                 return _sweep_files(out_dir, cfg)
             if not force:
+                keys = _differing(_manifest_config(out_dir), cfg.normalized())
+                which = f"; it differs in {', '.join(keys)}" if keys else ""
                 raise ConfigError(
                     f"--out {out_dir!r} holds results of a different config (digest "
-                    f"{old[:12]}..., this one {cfg.digest()[:12]}...): pass --force to "
-                    "discard them, or choose another directory")
+                    f"{old[:12]}..., this one {cfg.digest()[:12]}...{which}): pass --force "
+                    "to discard them, or choose another directory")
             _discard(out_dir)
             continue
         if entries:

@@ -189,8 +189,13 @@ def test_a_directory_swept_before_a_results_change_is_not_resumed(tmp_path, monk
     old = cfg.digest()
     monkeypatch.setattr(config, "RESULTS_VERSION", config.RESULTS_VERSION + 1)
     assert cfg.digest() != old
-    with pytest.raises(ConfigError, match="holds results of a different config"):
+    with pytest.raises(ConfigError, match="holds results of a different config.*it differs in "
+                       "results_version\\)"):
         runner.prepare_output(out, cfg)
+    # the refusal names the fields that differ from the manifest's config
+    other = cfg.with_overrides(seed=9, chunk=8)
+    with pytest.raises(ConfigError, match="it differs in chunk, results_version, seed\\)"):
+        runner.prepare_output(out, other)
 
 
 def test_a_config_whose_text_does_not_hold_its_values_is_not_swept(tmp_path):
