@@ -217,6 +217,9 @@ _TRUNC_STD = 8  # a truncnormal's interval within this many std of its mean (ndt
 def _axis(name, value) -> Axis:
     path = f"uncertainty.{name}"
     nonneg = name in _NONNEG_AXES
+    if isinstance(value, list):  # a bare list: the grid form was likely meant
+        raise _err(path, value, "must be a number, {values=[...]}, {linspace=[a, b, n]} or "
+                   f"{{dist=...}} (a grid of these values: {{ values = {value!r} }})")
     if not isinstance(value, dict):
         v = _number(path, value, nonneg=nonneg)
         return Axis(name, "fixed", values=(float(v),))

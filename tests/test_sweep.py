@@ -84,6 +84,9 @@ BAD = [
     (BASE.replace("10", "2.5"), "sweep.runs = 2.5: must be an integer"),
     (BASE + "dt = nan\n", "sweep.dt = nan: must be finite"),
     (BASE + "dt = 0.1\nt_final = 0.05\n", "sweep.t_final = 0.05: must be >= sweep.dt"),
+    (BASE + "[uncertainty]\nbeta = [1.0, 1.02]\n", "uncertainty.beta = [1.0, 1.02]: must be a "
+     "number, {values=[...]}, {linspace=[a, b, n]} or {dist=...} (a grid of these values: "
+     "{ values = [1.0, 1.02] })"),
     (BASE + "dt = 1e-300\n", "sweep.t_final = 2.0, sweep.dt = 1e-300: 2e+300 steps, more than "
      "a run may take"),
     (BASE + 'precision = "float16"\n', "sweep.precision = 'float16'"),
