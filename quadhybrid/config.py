@@ -316,6 +316,11 @@ RUNS_MAX = 2**31 - 1
 CHUNKS_MAX = 10**6
 
 
+#: The largest chunk a sweep of fewer runs may ask for (the rows beyond its runs are padding
+#: the engine computes and drops; the benchmarks' largest chunk): a larger one is refused
+#: rather than allocated.
+CHUNK_PAD_MAX = 65536
+
 #: The most steps a run takes: the engine's step index is a 32-bit integer.
 STEPS_MAX = 2**31 - 1
 
@@ -362,6 +367,10 @@ def _check_sweep_numbers(cfg: "SweepConfig", swept: bool = False):
         whole_steps(cfg.t_final, cfg.dt)
     if cfg.chunk < 1:
         raise _err("sweep.chunk", cfg.chunk, "must be >= 1")
+    if cfg.chunk > max(cfg.total_runs, CHUNK_PAD_MAX):
+        raise _err("sweep.chunk", cfg.chunk, f"is more than the sweep's {cfg.total_runs} runs "
+                   f"and than {CHUNK_PAD_MAX}: a chunk is computed whole, its unused rows "
+                   f"padded, and its memory grows with it; use a chunk <= {cfg.total_runs}")
     if cfg.runs < 1:
         raise _err("sweep.runs", cfg.runs, "must be >= 1")
     if cfg.total_runs > RUNS_MAX:

@@ -87,6 +87,8 @@ BAD = [
     (BASE + "[uncertainty]\nbeta = [1.0, 1.02]\n", "uncertainty.beta = [1.0, 1.02]: must be a "
      "number, {values=[...]}, {linspace=[a, b, n]} or {dist=...} (a grid of these values: "
      "{ values = [1.0, 1.02] })"),
+    (BASE + "chunk = 100000000\n", "sweep.chunk = 100000000: is more than the sweep's 10 runs "
+     "and than 65536"),
     (BASE + "dt = 1e-300\n", "sweep.t_final = 2.0, sweep.dt = 1e-300: 2e+300 steps, more than "
      "a run may take"),
     (BASE + 'precision = "float16"\n', "sweep.precision = 'float16'"),
