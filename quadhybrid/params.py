@@ -202,6 +202,13 @@ def validate_params(params: Params) -> Params:
             part, name = field.split(".")
             value = np.asarray(getattr(getattr(concrete, part), name))
             bad = value if value.ndim == 0 else value[~np.broadcast_to(ok, value.shape)][0]
+            other = must.split()[-1]  # a rule against another field names it last: its value
+            if other.startswith(("vehicle.", "env.", "nominal.")):
+                o_part, o_name = other.split(".")
+                ov = np.asarray(getattr(getattr(concrete, o_part), o_name))
+                if ok.ndim:  # the same run's value as `bad`'s
+                    ov = np.broadcast_to(ov, ok.shape)[~ok][0]
+                must = f"{must} = {_show(ov)}"
             raise ValueError(f"{field} = {_show(bad)}: must be {must}")
     return params
 

@@ -52,7 +52,7 @@ def test_overridden_vehicle_keeps_its_derived_fields():
     ("J", 0.0, r"vehicle\.J = 0\.0: must be > 0"),
     ("gamma", 2.0, r"vehicle\.gamma = 2\.0: must be in \(0, pi/2\)"),
     ("gamma", 0.0, r"vehicle\.gamma = 0\.0"),
-    ("f_min", 20.0, r"vehicle\.f_max = 9\.81: must be >= vehicle\.f_min"),
+    ("f_min", 20.0, r"vehicle\.f_max = 9\.81: must be >= vehicle\.f_min = 20\.0$"),
     ("lam_h", -0.1, r"env\.lam_h = -0\.1: must be >= 0"),
     ("lam_z0", -2.0, r"nominal\.lam_z0 = -2\.0"),
     ("beta", float("nan"), r"env\.beta = nan: must be finite"),
