@@ -273,10 +273,10 @@ def _check_plot(path, force):
         figure_format(path)
     except ValueError as e:
         raise UsageError(f"--plot {e}") from None
-    if os.path.exists(path) and not force:
-        raise UsageError(f"--plot {path!r} exists: pass --force to overwrite it")
     if os.path.isdir(path):
         raise UsageError(f"--plot {path!r} is a directory")
+    if os.path.exists(path) and not force:
+        raise UsageError(f"--plot {path!r} exists: pass --force to overwrite it")
     from .io import check_writable
 
     try:
@@ -349,15 +349,26 @@ def _start_distributed(args) -> None:
 def _cmd_sweep(args) -> int:
     cfg = _load_sweep_config(args)  # validated before anything is created
     _check_processes(args)
-    if args.force and os.path.isfile(args.config) and os.path.exists(
-            os.path.join(args.out, "config.toml")) and os.path.samefile(
-            args.config, os.path.join(args.out, "config.toml")):
+    own = os.path.join(args.out, "config.toml")
+    if args.force and os.path.isfile(args.config) and os.path.exists(own) and os.path.samefile(
+            args.config, own):
+        # The config being swept is --out's config.toml: --force on another config's sweep
+        # (or a broken manifest) removes that file before the sweep writes it again, and
+        # command-line overrides rewrite it; either way the user's file would change.
+        from .config import ConfigError
         from .runner import _manifest_digest
 
-        if _manifest_digest(args.out) != cfg.digest():
-            raise UsageError(f"--force would replace {args.config!r} itself: it is the config "
-                             f"being swept and --out {args.out!r}'s config.toml, which --force "
-                             "discards; copy it out of the directory first")
+        try:
+            other = _manifest_digest(args.out) not in (None, cfg.digest())
+        except ConfigError:
+            other = True
+        over = [f"--{k}" for k in ("runs", "chunk", "seed", "precision")
+                if getattr(args, k, None) is not None]
+        if other or over:
+            why = (f"--out {args.out!r} holds another sweep, whose config.toml --force "
+                   "discards" if other else f"{' '.join(over)} would be written into it")
+            raise UsageError(f"--force would replace {args.config!r} itself, the config being "
+                             f"swept: {why}; copy it out of the directory first")
     _setup_jax(cfg.precision)
     from . import claims, runner
 

@@ -367,7 +367,8 @@ def _check_sweep_numbers(cfg: "SweepConfig", swept: bool = False):
         whole_steps(cfg.t_final, cfg.dt)
     if cfg.chunk < 1:
         raise _err("sweep.chunk", cfg.chunk, "must be >= 1")
-    if cfg.chunk > max(cfg.total_runs, CHUNK_PAD_MAX):
+    if cfg.chunk > max(cfg.total_runs, CHUNK_PAD_MAX) and not swept:  # (a directory swept
+        # before the bound is still read)
         raise _err("sweep.chunk", cfg.chunk, f"is more than the sweep's {cfg.total_runs} runs "
                    f"and than {CHUNK_PAD_MAX}: a chunk is computed whole, its unused rows "
                    f"padded, and its memory grows with it; use a chunk <= {cfg.total_runs}")

@@ -229,4 +229,4 @@ def _shortest(x) -> str:
         return repr(x.item())
     if x == 0 or 1e-4 <= abs(x) < 1e16:
         return np.format_float_positional(x[()], unique=True, trim="0")
-    return np.format_float_scientific(x[()], unique=True, trim="0")
+    return np.format_float_scientific(x[()], unique=True, trim="-")

@@ -183,7 +183,13 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
         # that is absent now was absent then (only --force removes one, in one process),
         # so those entries are not another process's.
         entries = _entries(out_dir) if os.path.isdir(out_dir) else []
-        old = _manifest_digest(out_dir)
+        try:
+            old = _manifest_digest(out_dir)
+        except ConfigError:  # a manifest that is not one: --force discards it as another's
+            if not force:
+                raise
+            _discard(out_dir)
+            continue
         if old is not None:
             if old == cfg.digest():
                 return _sweep_files(out_dir, cfg)
@@ -348,7 +354,7 @@ def read_dataset(out_dir: str, columns=None, cfg: SweepConfig | None = None):
         raise ConfigError(f"{out_dir!r} holds no results (parts/*.parquet)")
     n_chunks = None if cfg is None else math.ceil(cfg.total_runs / cfg.chunk)
     for f in files:
-        m = re.fullmatch(r"part-(\d{6})\.parquet", f)
+        m = re.fullmatch(r"part-([0-9]{6})\.parquet", f)
         if m is None or (n_chunks is not None and int(m.group(1)) >= n_chunks):
             which = ("" if n_chunks is None else
                      f", NNNNNN from 000000 to {n_chunks - 1:06d} (its {n_chunks} chunk(s))")

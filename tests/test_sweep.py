@@ -1059,17 +1059,49 @@ def test_a_coordinator_starts_jax_distributed_before_the_config_is_read(referenc
     assert not (tmp_path / "bad").exists()
 
 
-def test_force_never_replaces_the_config_being_swept(tmp_path, cache_env):
-    # A config kept in the --out directory it sweeps into, as its config.toml, in a directory
-    # that holds no sweep of it: --force would discard that very file; refused, nothing moved.
+def test_force_never_replaces_the_config_being_swept(reference_sweep, tmp_path, cache_env):
+    # A config kept in the --out directory it sweeps into, as its config.toml: --force there
+    # on another config's sweep would discard that very file, and command-line overrides would
+    # be written into it; both refused, nothing moved. Without either, the sweep writes the
+    # file's own text back: allowed, the file unchanged.
+    import shutil
+
     exp = tmp_path / "exp"
     exp.mkdir()
-    cfg = write(exp, SMALL.format(chunk=16), "config.toml")
+    text = textwrap.dedent(SMALL.format(chunk=16))
+    cfg = write(exp, text, "config.toml")
     (exp / "notes.md").write_text("mine")
-    r = cli("sweep", str(cfg), "--out", str(exp), "--force", env=cache_env)
+    r = cli("sweep", str(cfg), "--out", str(exp), "--force", "--seed", "4", env=cache_env)
     assert r.returncode == 2 and "--force would replace" in r.stderr
-    assert sorted(os.listdir(exp)) == ["config.toml", "notes.md"]
-    assert cfg.read_text() == textwrap.dedent(SMALL.format(chunk=16))
+    assert "--seed would be written into it" in r.stderr
+    assert sorted(os.listdir(exp)) == ["config.toml", "notes.md"] and cfg.read_text() == text
+    shutil.copy(reference_sweep[0] / "manifest.json", exp / "manifest.json")
+    (exp / "manifest.json").write_text(
+        (exp / "manifest.json").read_text().replace('"digest": "', '"digest": "0'))
+    r = cli("sweep", str(cfg), "--out", str(exp), "--force", env=cache_env)
+    assert r.returncode == 2 and "holds another sweep, whose config.toml --force" in r.stderr
+    assert cfg.read_text() == text
+    os.remove(exp / "manifest.json")
+    r = cli("sweep", str(cfg), "--out", str(exp), "--force", env=cache_env)
+    assert r.returncode == 0, r.stderr
+    assert cfg.read_text() == text and (exp / "notes.md").read_text() == "mine"
+    assert_same(dataset(exp), reference_sweep[1])
+
+
+def test_force_discards_a_broken_manifest(tmp_path):
+    # A manifest that is not one (truncated, edited) is refused by name without --force, and
+    # --force discards it as it discards another config's sweep.
+    from quadhybrid import runner
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    out = tmp_path / "out"
+    runner.prepare_output(str(out), cfg)
+    for broken in ("{oops", "[1]"):
+        (out / "manifest.json").write_text(broken)
+        with pytest.raises(ConfigError, match="manifest.json: not a sweep manifest"):
+            runner.prepare_output(str(out), cfg)
+        runner.prepare_output(str(out), cfg, force=True)
+        assert _manifest_digest(out) == cfg.digest()
 
 
 def test_two_processes_share_one_directory(reference_sweep, tmp_path, cache_env):
