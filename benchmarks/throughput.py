@@ -8,7 +8,9 @@ unroll and device count; compile time apart.
 --devices N splits the host CPU into N XLA devices (one per core is the CLI's default) and
 shards each chunk over them. Prints one JSON object per line (machine first); times are
 medians with min and max over the repeats, each call fenced by block_until_ready; compile
-time is lower().compile() on its own. The ratio engine / floor is the cost per run-step of
+time is lower().compile() on its own. The engine and its floors are called in turns (each
+round calls each once, the floors FLOOR_CALLS times), and each ratio engine / floor is the
+median of the rounds' ratios. The ratio engine / floor is the cost per run-step of
 the hybrid machinery (guards, events, supervisor, references, metrics). --floor-forms engine
 scalar scalar_poly adds the same floor with the state as six (B,) arrays, and with polynomial
 sin/cos: what the state layout and the trigonometry cost apart from the hybrid machinery.
@@ -23,10 +25,15 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+#: Calls of a floor in one round of the turns (a floor call takes tens of ms, the engine's
+#: a second or more): the round's floor time is their mean.
+FLOOR_CALLS = 3
 
 
 def main():
@@ -45,7 +52,8 @@ def main():
     ap.add_argument("--t-final", type=float, default=2.0,
                     help="simulated seconds per run (steps = t_final / dt, dt = 1 ms)")
     ap.add_argument("--repeats", type=int, default=3,
-                    help="timed calls per point (the median is quoted, with min and max)")
+                    help="timed rounds per point, after one untimed one, each calling the "
+                         "engine and its floors in turns (the medians are quoted)")
     ap.add_argument("--no-floor", action="store_true",
                     help="skip the bare-FF floor")
     ap.add_argument("--floor-forms", nargs="+", default=["engine"],
@@ -84,14 +92,12 @@ def main():
                 t0 = time.perf_counter()
                 compiled = fn.lower(idx, u).compile()
                 t_compile = time.perf_counter() - t0
-                med, lo, hi, _ = c.timed(lambda: jax.block_until_ready(compiled(idx, u)),
-                                         args.repeats, warmup=1)
-                steps = B * sim.n_steps
-                row = {"bench": "throughput", "precision": precision, "batch": B,
-                       "unroll": unroll, "devices": n_dev, "steps": sim.n_steps,
-                       "compile_s": round(t_compile, 2), "run_s_median": round(med, 4),
-                       "run_s_min": round(lo, 4), "run_s_max": round(hi, 4),
-                       "run_steps_per_s": round(steps / med), "runs_per_s": round(B / med, 1)}
+                # The engine and its floors are called in turns (`_common.in_turns`), and each
+                # ratio engine / floor is the median of the rounds' ratios: the machine's
+                # drift over the minutes a batch takes is in neither's favour. A floor call is
+                # short (tens of ms): each round calls it FLOOR_CALLS times, its time the mean.
+                calls = {"engine": lambda: jax.block_until_ready(compiled(idx, u))}
+                floors, laws = [], []
                 if not args.no_floor and unroll == args.unroll[0]:
                     p = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)),
                                                paper_params(dtype))
@@ -101,36 +107,56 @@ def main():
                         sh = NamedSharding(Mesh(np.asarray(jax.local_devices()), ("runs",)),
                                            PartitionSpec("runs"))
                         p, xi0 = jax.device_put((p, xi0), sh)
-                    first = None
                     for form in args.floor_forms:
                         fc = c.floor_compiled(sim.n_steps, cfg.dt, dtype, p, xi0, form)
-                        # a floor call is short (tens of ms): more repeats than the engine's
-                        fmed, flo, fhi, end = c.timed(
-                            lambda: jax.block_until_ready(fc(p, xi0)), max(args.repeats, 9),
-                            warmup=1)
                         key = "floor" if form == "engine" else f"floor_{form}"
-                        row.update({f"{key}_run_steps_per_s": round(steps / fmed),
-                                    f"{key}_s_median": round(fmed, 4),
-                                    f"engine_over_{key}": round(med / fmed, 1)})
-                        # the forms compute the same rollout: their final states agree
-                        # (bit for bit without FMA but for the polynomial sin/cos)
-                        end = np.asarray(end)
-                        if first is None:
-                            first = end
-                        else:
-                            row[f"{key}_max_dev_from_{args.floor_forms[0]}"] = float(
-                                np.max(np.abs(end - first)))
+                        calls[key] = (lambda fc=fc: [jax.block_until_ready(fc(p, xi0))
+                                                     for _ in range(FLOOR_CALLS)][-1])
+                        floors.append(key)
                 for which in args.law_floors if unroll == args.unroll[0] else ():
                     lf, largs, lsteps = c.law_floor_compiled(cfg, which)
-                    lmed, llo, lhi, end = c.timed(lambda: jax.block_until_ready(lf(*largs)),
-                                                  args.repeats, warmup=1)
                     key = f"law_floor_{which}"
+                    calls[key] = lambda lf=lf, largs=largs: jax.block_until_ready(lf(*largs))
+                    laws.append((key, lsteps))
+                timed = c.in_turns(calls, args.repeats, warmup=1)
+                ts = timed["engine"][0]
+                med, lo, hi = statistics.median(ts), min(ts), max(ts)
+                steps = B * sim.n_steps
+                row = {"bench": "throughput", "precision": precision, "batch": B,
+                       "unroll": unroll, "devices": n_dev, "steps": sim.n_steps,
+                       "compile_s": round(t_compile, 2), "run_s_median": round(med, 4),
+                       "run_s_min": round(lo, 4), "run_s_max": round(hi, 4),
+                       "run_steps_per_s": round(steps / med), "runs_per_s": round(B / med, 1),
+                       "rounds": args.repeats}
+                first = None
+                for key in floors:
+                    per = [t / FLOOR_CALLS for t in timed[key][0]]
+                    fmed = statistics.median(per)
+                    # engine / floor per round (the same run-steps): the median of the ratios
+                    ratio = statistics.median(a / b for a, b in zip(ts, per))
+                    row.update({f"{key}_run_steps_per_s": round(steps / fmed),
+                                f"{key}_s_median": round(fmed, 4),
+                                f"engine_over_{key}": round(ratio, 1)})
+                    # the forms compute the same rollout: their final states agree
+                    # (bit for bit without FMA but for the polynomial sin/cos)
+                    end = np.asarray(timed[key][1])
+                    if first is None:
+                        first = end
+                    else:
+                        row[f"{key}_max_dev_from_{args.floor_forms[0]}"] = float(
+                            np.max(np.abs(end - first)))
+                for key, lsteps in laws:
+                    lts = timed[key][0]
+                    lmed = statistics.median(lts)
                     rate = B * lsteps / lmed
-                    # the ratio per run-step, as engine / floor
+                    # the ratio per run-step, as engine / floor, per round
+                    ratio = statistics.median((B * lsteps / b) * a / steps
+                                              for a, b in zip(ts, lts))
                     row.update({f"{key}_run_steps_per_s": round(rate),
                                 f"{key}_s_median": round(lmed, 4),
-                                f"engine_over_{key}": round(rate * med / steps, 2),
-                                f"{key}_finite": bool(np.all(np.isfinite(np.asarray(end[0]))))})
+                                f"engine_over_{key}": round(ratio, 2),
+                                f"{key}_finite": bool(np.all(np.isfinite(
+                                    np.asarray(timed[key][1][0]))))})
                 c.emit(row)
 
 
