@@ -310,12 +310,17 @@ def _positive_int(name):
     return parse
 
 
+def _overrides(args) -> dict:
+    """The [sweep] keys the command line sets (`--runs`, `--chunk`, `--seed`, `--precision`)."""
+    return {k: getattr(args, k) for k in ("runs", "chunk", "seed", "precision")
+            if getattr(args, k, None) is not None}
+
+
 def _load_sweep_config(args):
     from .config import load_config
 
     cfg = load_config(args.config)
-    over = {k: getattr(args, k) for k in ("runs", "chunk", "seed", "precision")
-            if getattr(args, k, None) is not None}
+    over = _overrides(args)
     return cfg.with_overrides(**over) if over else cfg
 
 
@@ -362,8 +367,7 @@ def _cmd_sweep(args) -> int:
             other = _manifest_digest(args.out) not in (None, cfg.digest())
         except ConfigError:
             other = True
-        over = [f"--{k}" for k in ("runs", "chunk", "seed", "precision")
-                if getattr(args, k, None) is not None]
+        over = [f"--{k}" for k in _overrides(args)]
         if other or over:
             why = (f"--out {args.out!r} holds another sweep, whose config.toml --force "
                    "discards" if other else f"{' '.join(over)} would be written into it")

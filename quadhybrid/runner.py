@@ -53,8 +53,9 @@ def _manifest(cfg: SweepConfig) -> bytes:
     return (json.dumps(meta, indent=2, default=str) + "\n").encode()
 
 
-def _manifest_digest(out_dir: str) -> str | None:
-    """The digest in `out_dir`'s manifest, None if it has none."""
+def _read_manifest(out_dir: str) -> dict | None:
+    """`out_dir`'s manifest (`_manifest`: its digest and normalized config), None if it has
+    none; one that is not a manifest is a ConfigError naming it."""
     path = os.path.join(out_dir, "manifest.json")
     try:
         with open(path) as f:
@@ -67,17 +68,13 @@ def _manifest_digest(out_dir: str) -> str | None:
     if not isinstance(meta, dict) or not isinstance(meta.get("digest"), str):
         raise ConfigError(f"{path}: not a sweep manifest (no 'digest' string in a JSON "
                           "object); remove the directory, or sweep it afresh with --force")
-    return meta["digest"]
+    return meta
 
 
-def _manifest_config(out_dir: str) -> dict | None:
-    """The normalized config a manifest records (`_manifest`), or None if it has none."""
-    try:
-        with open(os.path.join(out_dir, "manifest.json")) as f:
-            meta = json.load(f)
-    except (OSError, ValueError):
-        return None
-    return meta.get("config") if isinstance(meta, dict) else None
+def _manifest_digest(out_dir: str) -> str | None:
+    """The digest in `out_dir`'s manifest, None if it has none (`_read_manifest`)."""
+    meta = _read_manifest(out_dir)
+    return None if meta is None else meta["digest"]
 
 
 def _differing(old: dict | None, new: dict) -> list[str]:
@@ -194,7 +191,8 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
             if old == cfg.digest():
                 return _sweep_files(out_dir, cfg)
             if not force:
-                keys = _differing(_manifest_config(out_dir), cfg.normalized())
+                keys = _differing((_read_manifest(out_dir) or {}).get("config"),
+                                  cfg.normalized())
                 which = f"; it differs in {', '.join(keys)}" if keys else ""
                 raise ConfigError(
                     f"--out {out_dir!r} holds results of a different config (digest "
