@@ -133,7 +133,7 @@ def main():
                     per = [t / FLOOR_CALLS for t in timed[key][0]]
                     fmed = statistics.median(per)
                     # engine / floor per round (the same run-steps): the median of the ratios
-                    ratio = statistics.median(a / b for a, b in zip(ts, per))
+                    ratio = statistics.median(c.paired_ratios(per, steps, ts, steps))
                     row.update({f"{key}_run_steps_per_s": round(steps / fmed),
                                 f"{key}_s_median": round(fmed, 4),
                                 f"engine_over_{key}": round(ratio, 1)})
@@ -150,8 +150,7 @@ def main():
                     lmed = statistics.median(lts)
                     rate = B * lsteps / lmed
                     # the ratio per run-step, as engine / floor, per round
-                    ratio = statistics.median((B * lsteps / b) * a / steps
-                                              for a, b in zip(ts, lts))
+                    ratio = statistics.median(c.paired_ratios(lts, B * lsteps, ts, steps))
                     row.update({f"{key}_run_steps_per_s": round(rate),
                                 f"{key}_s_median": round(lmed, 4),
                                 f"engine_over_{key}": round(ratio, 2),
