@@ -167,7 +167,13 @@ class SweepConfig:
             tomllib.loads(text)
         except tomllib.TOMLDecodeError:  # a layout _set_sweep_keys does not handle
             raise cannot from None
-        got = parse_config(text, "the config with the command line's values")  # checks it all
+        try:  # checks it all; a key the command line set is named as its option
+            got = parse_config(text, "the config with the command line's values")
+        except ConfigError as err:
+            msg = str(err)
+            for k in kw:
+                msg = re.sub(rf"\bsweep\.{k}\b", f"--{k}", msg)
+            raise ConfigError(msg) from None
         if got.normalized() != want.normalized():  # another layout it does not handle
             raise cannot
         return got

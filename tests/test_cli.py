@@ -72,11 +72,11 @@ def test_simulate_drop_prints_transitions():
      "--seed = 4294967296: must be <= 4294967295"),
     # a run's index is 32-bit: 4 cells x 2**29 runs = 2**31 > 2**31 - 1 would repeat runs
     (("sweep", "sweeps/quickstart.toml", "--out", "never", "--runs", str(2**29)),
-     "sweep.runs = 536870912: gives 2147483648 runs over 4 grid cell(s); a sweep holds at "
+     "--runs = 536870912: gives 2147483648 runs over 4 grid cell(s); a sweep holds at "
      "most 2147483647"),
     # 4 x 250001 runs in chunks of 1: 1,000,004 part files
     (("sweep", "sweeps/quickstart.toml", "--out", "never", "--runs", "250001", "--chunk", "1"),
-     "sweep.chunk = 1: splits the 1000004 runs into more than 1000000 chunks"),
+     "--chunk = 1: splits the 1000004 runs into more than 1000000 chunks"),
     (("sweep", "sweeps/quickstart.toml", "--out", "never", "--devices", "99"),
      "--devices 99: must be in [1, "),
     (("claims", "--only", "bogus", "takeoff_transitions", "--out", "never"),
