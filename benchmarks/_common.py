@@ -256,7 +256,7 @@ def law_floor_compiled(cfg, which):
     XLA folds, so that in float32 what depends on them and t alone (the TL references by
     inversion) is computed once for the batch (in float64 `probe_unbatched.py` did not see
     the folding). Given as arguments instead, every run computes them; before session 24 the
-    law floors took them so (REPORT_NOTES, session 24, measures the difference).
+    law floors took them so (benchmarks/HISTORY.md, session 24, measures the difference).
 
     engine / law floor is what the hybrid machinery (the sample and its extra law
     evaluation, the supervisor, the guards, the events, the metrics) and the take-off's other

@@ -16,7 +16,7 @@ which is what a program read from the persistent compilation cache is. Prints JS
 Each line says whether the copy ran (`ok`), whether it computed the same bits as the original,
 and the error if it did not run. With jax/jaxlib 0.10.2 on CPU, `fresh` works and `reloaded`
 fails at its first call ("NOT_FOUND: Function ... not found"): XLA's CPU client serializes a
-deserialized executable without its kernels. benchmarks/REPORT_NOTES.md (session 14) has why
+deserialized executable without its kernels. benchmarks/HISTORY.md (session 14) has why
 the sweep engine therefore keeps its `shard_map`.
 """
 

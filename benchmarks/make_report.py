@@ -476,6 +476,17 @@ def render(profile):
         out += ["- the sections' JSON lines come from different (or unrecorded) CPUs: "
                 + "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in cpus.items())]
     out += [written_line(SCRIPTS), ""]
+    # The verdicts and what bounds each miss first; the tables they come from after them.
+    out += ["## Targets of issue 5, measured in this report", "",
+            "Each verdict is computed from the tables below (`make_report.targets`); the "
+            "notes after this table say what bounds each miss and what was tried.", "",
+            "| target | measured | verdict |", "|---|---|---|"]
+    out += [f"| {t} | {m} | {v} |" for t, m, v in targets()]
+    notes = os.path.join(HERE, "REPORT_NOTES.md")
+    if os.path.exists(notes):
+        with open(notes) as f:
+            out += ["", f.read().strip()]
+    out += [""]
 
     def other_cpu(name):
         """A line for a table whose JSON lines come from another CPU than the Machine
@@ -842,15 +853,9 @@ def render(profile):
             out.append(f"| {r['runs']:,} | {r['wall_s']} | {r['predicted_s']} | {r['ratio']} | "
                        f"{fmt(pt, 4)} | {fmt(rt)} | {rss.get(r['runs'], '—')} | "
                        f"{'yes' if r['fitted'] else 'no'} |")
-    out += ["", "## Targets of issue 5, measured in this report", "",
-            "Each verdict is computed from the tables above (`make_report.targets`); the "
-            "notes below say what bounds each miss and what was tried.", "",
-            "| target | measured | verdict |", "|---|---|---|"]
-    out += [f"| {t} | {m} | {v} |" for t, m, v in targets()]
-    notes = os.path.join(HERE, "REPORT_NOTES.md")
-    if os.path.exists(notes):
-        with open(notes) as f:
-            out += ["", f.read().strip()]
+    out += ["", "## History", "",
+            "What each session measured, changed and tried, with the tables of its time: "
+            "[HISTORY.md](HISTORY.md)."]
     with open(os.path.join(HERE, "REPORT.md"), "w") as f:
         f.write("\n".join(out) + "\n")
     print(os.path.join(HERE, "REPORT.md"))

@@ -194,7 +194,7 @@ def _clip(u, params):
 # The functions the engine calls at many sites (every RK4 stage, every law branch, every mode)
 # are jitted, so that JAX traces each once per signature and the calls share it; XLA inlines
 # the calls before it optimises, so the runs' results are the same bits (its fusion may differ
-# by a few kernels) and only tracing is shorter (by a third or more, benchmarks/REPORT_NOTES.md).
+# by a few kernels) and only tracing is shorter (by a third or more, benchmarks/HISTORY.md).
 
 @jax.jit
 def _sense(ctx, t, mode, xi, u_prev):

@@ -237,6 +237,25 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     assert "ns per run-step: float64 TL tilt law 317.0." in text
 
 
+def test_the_report_opens_with_its_verdicts_and_what_bounds_the_misses(tmp_path, monkeypatch):
+    # A reader meets the targets' verdicts and the notes on them before the tables they come
+    # from, and the session-by-session record is a link, not the report's tail.
+    (tmp_path / "REPORT_NOTES.md").write_text("## What bounds each miss\n\nMARKER-NOTES\n")
+    row = {"bench": "throughput", "precision": "float32", "batch": 1024, "unroll": 1,
+           "devices": 1, "steps": 2000, "compile_s": 25.0, "run_s_median": 1.0,
+           "run_s_min": 1.0, "run_s_max": 1.0, "run_steps_per_s": 2048000, "runs_per_s": 1024.0,
+           "floor_run_steps_per_s": 20480000, "engine_over_floor": 10.0}
+    text = _render({("throughput_1dev", "throughput"): [row]}, tmp_path, monkeypatch)
+    at = [text.index(s) for s in ("## Machine", "## Targets of issue 5", "MARKER-NOTES",
+                                  "## Throughput of the sweep engine", "[HISTORY.md](HISTORY.md)")]
+    assert at == sorted(at)
+    assert text.count("MARKER-NOTES") == 1
+    # the floor target's verdict is computed from the throughput row: 10× against ≤ 3×
+    # misses by 10 / 3 = 3.33×
+    verdict = next(line for line in text.splitlines() if line.startswith("| engine ≤ 3×"))
+    assert verdict.endswith("| missed by 3.33× |")
+
+
 def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_path,
                                                                              monkeypatch):
     def peers(runner, runs_per_s):
