@@ -45,6 +45,12 @@ def check_writable(path: str, what: str) -> None:
         raise ValueError(f"{what}: {up!r} is not a directory, so it cannot be made")
     if not os.access(up, os.W_OK | os.X_OK):
         raise ValueError(f"{what}: {up!r} is not writable by this user")
+    # The permission bits do not tell all (root passes them on /proc and /sys; a read-only
+    # or full file system may refuse anyway): make and remove an empty directory there.
+    try:
+        os.rmdir(tempfile.mkdtemp(dir=up, prefix=".tmp-probe-"))
+    except OSError as err:
+        raise ValueError(f"{what}: nothing can be made in {up!r} ({err.strerror})") from None
 
 
 _NO_LINKS = (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS)

@@ -96,6 +96,33 @@ def test_bad_input_is_a_clear_error_exit_2(args, needle, tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing written (no --out, no figure)
 
 
+def test_a_directory_the_file_system_refuses_is_refused_before_the_work(tmp_path, monkeypatch):
+    # The permission bits pass (this user owns tmp_path) but making anything there fails, as
+    # on a read-only file system, or for root under /proc: the check names the option and
+    # the reason, and makes nothing.
+    from quadhybrid import io
+
+    def refuse(*args, **kwargs):
+        raise OSError(30, "Read-only file system")  # EROFS
+
+    monkeypatch.setattr(io.tempfile, "mkdtemp", refuse)
+    out = str(tmp_path / "out")
+    with pytest.raises(ValueError, match=r"^--out '.*out': nothing can be made in '.*' "
+                                         r"\(Read-only file system\)$"):
+        io.check_output_dir(out)
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0 or not os.path.isdir(
+    "/proc/self"), reason="root passes the permission bits on /proc; others fail them")
+def test_root_is_refused_an_out_under_proc(tmp_path):
+    r = run("simulate", "drop", "--t-final", "0.01", "--out", "/proc/quadhybrid-out",
+            cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert "--out '/proc/quadhybrid-out': nothing can be made in '/proc'" in r.stderr
+    assert r.stdout == ""
+
+
 @pytest.mark.parametrize("value", ["abc", "0"])
 def test_a_bad_device_count_in_the_environment_is_a_clear_error(value, tmp_path):
     env = dict(os.environ, QUADHYBRID_CPU_DEVICES=value)
