@@ -22,6 +22,7 @@ the sweep engine therefore keeps its `shard_map`.
 
 from __future__ import annotations
 
+import argparse
 import io
 import os
 import pickle
@@ -61,6 +62,8 @@ def copy_to(compiled, device):
 
 
 def main():
+    argparse.ArgumentParser(  # no options: --help prints what the probe does
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
     from quadhybrid.devices import configure
 
     configure(2)

@@ -320,8 +320,10 @@ def evaluate_dataset(cfg, table) -> ClaimResult:
 
 
 def format_result(r: ClaimResult) -> str:
-    s = (f"{r.name}: {r.verdict} — {r.violations} violation(s) in {r.runs} runs, "
-         f"P(violation) <= {r.bound:.3g} (95 % one-sided CP), stopped: {r.stopped}")
+    # "of the property": a claim sweep's table below this line counts the tube's violations
+    s = (f"{r.name}: {r.verdict} — {r.violations} violation(s) of the property in {r.runs} "
+         f"runs, P(property violated) <= {r.bound:.3g} (95 % one-sided CP), stopped: "
+         f"{r.stopped}")
     if r.counterexample is not None:
         c = r.counterexample
         s += (f"\n  counterexample: run {c['run']}: " + ", ".join(

@@ -271,6 +271,16 @@ def test_landing_negative_control_initial_error_outside_the_set_hits_the_wrong_f
     assert (rows["status"][~ok] == Status.MIRROR_CONTACT).all()
 
 
+def test_a_claims_line_says_its_violations_are_the_propertys():
+    # A claim sweep prints this line above the sweep's table, whose P(violation) counts tube
+    # exits: the claim's count must read as the property's, not the tube's.
+    r = claims.ClaimResult(name="prop2", property="ff_tracking", runs=100, violations=33,
+                           bound=0.41, verdict="fails", stopped="runs done", counterexample=None)
+    assert claims.format_result(r) == ("prop2: fails — 33 violation(s) of the property in 100 "
+                                       "runs, P(property violated) <= 0.41 (95 % one-sided CP), "
+                                       "stopped: runs done")
+
+
 # --- The counterexample's replay config and its line in claims.md ----------------------------
 
 @pytest.mark.parametrize("name", ["takeoff_transitions", "prop2_ff_tracking"])
