@@ -567,11 +567,27 @@ def _run_outputs(p) -> None:
                    help="overwrite DIR's trajectory and the --plot FILE")
 
 
+def _version() -> str:
+    """This package's version and the installed JAX's, read without importing JAX."""
+    from importlib import metadata
+
+    from . import __version__
+
+    def installed(name):
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return f"quadhybrid {__version__} (jax {installed('jax')}, jaxlib {installed('jaxlib')})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadhybrid",
         description="Batch Monte-Carlo robustness analysis of hybrid quadrotor take-off and "
                     "landing control.")
+    parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("simulate", help="simulate one run and print its mode transitions")

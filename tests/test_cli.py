@@ -161,12 +161,29 @@ def test_help_and_argument_errors_do_not_start_jax():
     code = ("import sys\nfrom quadhybrid import cli\ntry:\n    rc = cli.main(sys.argv[1:])\n"
             "except SystemExit as e:  # argparse's refusal\n    rc = e.code\n"
             "print('jax' in sys.modules, rc)")
-    for args, rc in ((["--help"], 0), (["simulate", "drop", "--dt", "-1"], 2),
+    for args, rc in ((["--help"], 0), (["--version"], 0), (["simulate", "drop", "--dt", "-1"], 2),
                      (["simulate", "takeoff", "--hold", "0"], 2),
                      (["simulate", "drop", "--theta", "nan"], 2)):
         r = subprocess.run([sys.executable, "-c", code, *args], cwd=REPO, capture_output=True,
                            text=True, timeout=300)
         assert r.stdout.split()[-2:] == ["False", str(rc)], (r.stdout, r.stderr)
+
+
+def test_version_names_the_package_and_the_jax_it_runs_on():
+    # For a bug report: the version has one home (quadhybrid.__version__, which pyproject.toml
+    # reads), and JAX's is the installed distribution's.
+    import importlib.metadata as md
+
+    import quadhybrid
+
+    r = run("--version")
+    assert r.returncode == 0 and r.stderr == ""
+    assert r.stdout.strip() == (f"quadhybrid {quadhybrid.__version__} (jax {md.version('jax')}, "
+                                f"jaxlib {md.version('jaxlib')})")
+    try:  # installed (as CI installs it): the distribution's version is the package's
+        assert md.version("quadhybrid") == quadhybrid.__version__
+    except md.PackageNotFoundError:  # run from the source tree (PYTHONPATH)
+        pass
 
 
 def test_an_output_path_that_cannot_be_a_directory_is_a_clear_error(tmp_path):
