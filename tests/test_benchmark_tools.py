@@ -208,14 +208,20 @@ def _render(data, tmp_path, monkeypatch):
     return (tmp_path / "REPORT.md").read_text()
 
 
+#: One throughput.py row: float32, 1024 runs, one device, 2000 steps in 1 s (2.048 M run-steps/s),
+#: its bare floor 10× faster.
+_THROUGHPUT_ROW = {"bench": "throughput", "precision": "float32", "batch": 1024, "unroll": 1,
+                   "devices": 1, "steps": 2000, "compile_s": 25.0, "run_s_median": 1.0,
+                   "run_s_min": 1.0, "run_s_max": 1.0, "run_steps_per_s": 2048000,
+                   "runs_per_s": 1024.0, "floor_run_steps_per_s": 20480000,
+                   "engine_over_floor": 10.0}
+
+
 def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatch):
-    row = {"bench": "throughput", "precision": "float32", "batch": 1024, "unroll": 1,
-           "devices": 1, "steps": 2000, "compile_s": 25.0, "run_s_median": 1.0,
-           "run_s_min": 1.0, "run_s_max": 1.0, "run_steps_per_s": 2048000, "runs_per_s": 1024.0,
-           "floor_run_steps_per_s": 20480000, "engine_over_floor": 10.0,
-           "law_floor_ff_run_steps_per_s": 4096000, "engine_over_law_floor_ff": 2.0,
-           "law_floor_ff_finite": True, "law_floor_tl_run_steps_per_s": 3072000,
-           "engine_over_law_floor_tl": 1.5, "law_floor_tl_finite": False}
+    row = {**_THROUGHPUT_ROW, "law_floor_ff_run_steps_per_s": 4096000,
+           "engine_over_law_floor_ff": 2.0, "law_floor_ff_finite": True,
+           "law_floor_tl_run_steps_per_s": 3072000, "engine_over_law_floor_tl": 1.5,
+           "law_floor_tl_finite": False}
     stretch = {"bench": "stretch", "precision": "float64", "batch": 2048, "devices": 1,
                "start": 1.0, "end": 1.5, "steps": 500, "us_per_step": 1438.0,
                "ns_per_run_step": 702.1, "tilts": 0, "lift_offs": 2040, "ff_latches": 2041}
@@ -241,10 +247,7 @@ def test_the_report_opens_with_its_verdicts_and_what_bounds_the_misses(tmp_path,
     # A reader meets the targets' verdicts and the notes on them before the tables they come
     # from, and the session-by-session record is a link, not the report's tail.
     (tmp_path / "REPORT_NOTES.md").write_text("## What bounds each miss\n\nMARKER-NOTES\n")
-    row = {"bench": "throughput", "precision": "float32", "batch": 1024, "unroll": 1,
-           "devices": 1, "steps": 2000, "compile_s": 25.0, "run_s_median": 1.0,
-           "run_s_min": 1.0, "run_s_max": 1.0, "run_steps_per_s": 2048000, "runs_per_s": 1024.0,
-           "floor_run_steps_per_s": 20480000, "engine_over_floor": 10.0}
+    row = _THROUGHPUT_ROW
     text = _render({("throughput_1dev", "throughput"): [row]}, tmp_path, monkeypatch)
     at = [text.index(s) for s in ("## Machine", "## Targets of issue 5", "MARKER-NOTES",
                                   "## Throughput of the sweep engine", "[HISTORY.md](HISTORY.md)")]
