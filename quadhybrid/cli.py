@@ -582,12 +582,22 @@ def _version() -> str:
     return f"quadhybrid {__version__} (jax {installed('jax')}, jaxlib {installed('jaxlib')})"
 
 
+class _Version(argparse.Action):
+    """--version, worked out only when asked for (reading the distributions' metadata takes
+    tens of ms, which every other command would pay)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(_version())
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadhybrid",
         description="Batch Monte-Carlo robustness analysis of hybrid quadrotor take-off and "
                     "landing control.")
-    parser.add_argument("--version", action="version", version=_version())
+    parser.add_argument("--version", action=_Version, nargs=0,
+                        help="print the package's and the installed JAX's versions and exit")
     sub = parser.add_subparsers(dest="command", required=True)
 
     sim = sub.add_parser("simulate", help="simulate one run and print its mode transitions")

@@ -36,21 +36,30 @@ def check_output_dir(path: str, force: bool = False,
 def check_writable(path: str, what: str) -> None:
     """Refuse a directory `path` that this process could not make or write in (`what` opens
     the error: the option and its value): the nearest existing directory on its way (it, or
-    the one it would be made in) must be a directory it may write in. Checked before a
+    the one it would be made in) must be a directory it may write in, where an empty
+    directory can be made and removed (`.tmp-probe-*`, gone at once). Checked before a
     command runs, so that it does not fail after the work."""
     up = os.path.abspath(path)
-    while not os.path.exists(up) and os.path.dirname(up) != up:
+    while not os.path.lexists(up) and os.path.dirname(up) != up:
         up = os.path.dirname(up)
+    if os.path.islink(up) and not os.path.exists(up):
+        raise ValueError(f"{what}: {up!r} is a symbolic link to nothing, so it cannot be made")
     if os.path.exists(up) and not os.path.isdir(up):
         raise ValueError(f"{what}: {up!r} is not a directory, so it cannot be made")
     if not os.access(up, os.W_OK | os.X_OK):
         raise ValueError(f"{what}: {up!r} is not writable by this user")
-    # The permission bits do not tell all (root passes them on /proc and /sys; a read-only
-    # or full file system may refuse anyway): make and remove an empty directory there.
+    # The permission bits do not tell all: root passes them on /proc and /sys, and a
+    # root-squashed network mount refuses what they allow. So make something there.
     try:
-        os.rmdir(tempfile.mkdtemp(dir=up, prefix=".tmp-probe-"))
+        probe = tempfile.mkdtemp(dir=up, prefix=".tmp-probe-")
     except OSError as err:
-        raise ValueError(f"{what}: nothing can be made in {up!r} ({err.strerror})") from None
+        raise ValueError(f"{what}: nothing can be made in {up!r} ({err.strerror or err})") \
+            from None
+    try:
+        os.rmdir(probe)
+    except OSError as err:
+        raise ValueError(f"{what}: {probe!r}, made to check {up!r}, cannot be removed "
+                         f"({err.strerror or err})") from None
 
 
 _NO_LINKS = (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS)

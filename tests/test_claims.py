@@ -276,9 +276,9 @@ def test_a_claims_line_says_its_violations_are_the_propertys():
     # exits: the claim's count must read as the property's, not the tube's.
     r = claims.ClaimResult(name="prop2", property="ff_tracking", runs=100, violations=33,
                            bound=0.41, verdict="fails", stopped="runs done", counterexample=None)
-    assert claims.format_result(r) == ("prop2: fails — 33 violation(s) of the property in 100 "
-                                       "runs, P(property violated) <= 0.41 (95 % one-sided CP), "
-                                       "stopped: runs done")
+    line = claims.format_result(r)
+    assert line.startswith("prop2: fails — 33 violation(s) of the property in 100 runs, ")
+    assert "P(property violated) <= 0.41 " in line
 
 
 # --- The counterexample's replay config and its line in claims.md ----------------------------

@@ -98,8 +98,8 @@ def test_bad_input_is_a_clear_error_exit_2(args, needle, tmp_path):
 
 def test_a_directory_the_file_system_refuses_is_refused_before_the_work(tmp_path, monkeypatch):
     # The permission bits pass (this user owns tmp_path) but making anything there fails, as
-    # on a read-only file system, or for root under /proc: the check names the option and
-    # the reason, and makes nothing.
+    # for root under /proc or on a root-squashed network mount: the check names the option
+    # and the reason, and makes nothing.
     from quadhybrid import io
 
     def refuse(*args, **kwargs):
@@ -111,6 +111,18 @@ def test_a_directory_the_file_system_refuses_is_refused_before_the_work(tmp_path
                                          r"\(Read-only file system\)$"):
         io.check_output_dir(out)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_broken_symbolic_link_as_out_is_refused_before_the_work(tmp_path):
+    # Before, a link to nothing counted as a directory not made yet: the run went ahead and
+    # failed at the end, when the directory could not be made over the link.
+    (tmp_path / "out").symlink_to(tmp_path / "nowhere")
+    for out in ("out", "out/sub"):
+        r = run("simulate", "drop", "--t-final", "0.01", "--out", out, cwd=tmp_path)
+        assert r.returncode == 2 and r.stdout == "", r.stderr
+        assert (f"--out {out!r}: {str(tmp_path / 'out')!r} is a symbolic link to nothing"
+                in r.stderr)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
 @pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0 or not os.path.isdir(
@@ -170,20 +182,21 @@ def test_help_and_argument_errors_do_not_start_jax():
 
 
 def test_version_names_the_package_and_the_jax_it_runs_on():
-    # For a bug report: the version has one home (quadhybrid.__version__, which pyproject.toml
-    # reads), and JAX's is the installed distribution's.
+    # For a bug report: the package's version, which has one home (pyproject.toml reads
+    # quadhybrid.__version__), and the installed JAX distribution's.
     import importlib.metadata as md
+    import tomllib
 
     import quadhybrid
 
     r = run("--version")
     assert r.returncode == 0 and r.stderr == ""
-    assert r.stdout.strip() == (f"quadhybrid {quadhybrid.__version__} (jax {md.version('jax')}, "
-                                f"jaxlib {md.version('jaxlib')})")
-    try:  # installed (as CI installs it): the distribution's version is the package's
-        assert md.version("quadhybrid") == quadhybrid.__version__
-    except md.PackageNotFoundError:  # run from the source tree (PYTHONPATH)
-        pass
+    assert r.stdout.split() == ["quadhybrid", quadhybrid.__version__, "(jax",
+                                md.version("jax") + ",", "jaxlib", md.version("jaxlib") + ")"]
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())
+    assert "version" not in project["project"] and "version" in project["project"]["dynamic"]
+    assert project["tool"]["setuptools"]["dynamic"]["version"] == {
+        "attr": "quadhybrid.__version__"}
 
 
 def test_an_output_path_that_cannot_be_a_directory_is_a_clear_error(tmp_path):

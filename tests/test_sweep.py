@@ -231,6 +231,13 @@ def test_command_line_overrides_are_written_into_the_config_text():
                        (dict(seed=2**32), "--seed = 4294967296: must be <= 4294967295")):
         with pytest.raises(ConfigError, match=re.escape(needle)):
             cfg.with_overrides(**kw)
+    # A rule broken by a command-line value names the option; one whose key the command line
+    # did not set names the config key. 1000001 runs in chunks of 1: more than 10**6 chunks.
+    one = parse_config(BASE.replace("runs = 10", "runs = 10\nchunk = 1"))
+    with pytest.raises(ConfigError, match=re.escape("sweep.chunk = 1: splits the 1000001 runs")):
+        one.with_overrides(runs=1000001)
+    with pytest.raises(ConfigError, match=re.escape("--chunk = 1: splits the 1000001 runs")):
+        parse_config(BASE.replace("10", "1000001")).with_overrides(chunk=1)
 
 
 def test_the_run_count_bound_is_the_32_bit_index():
