@@ -776,7 +776,7 @@ def _rk4(mode, t, xi, h, cs, D, P, compact=False):
     return _project(mode, xi + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4), P)
 
 
-def _localize(S, t, xi, h, fb, D, P, loc="engine"):
+def _localize(S, t, xi, h, fb, D, P, loc="engine", brackets=None):
     """Earliest tau in [0, h] where a surface of each run's mode crosses 0, the surface index
     and the state there, on g(tau) = max surfaces(RK4(xi, tau)) (the RK4 dense output from the
     step start), by Illinois regula falsi (bracketing secant with the Illinois halving).
@@ -791,6 +791,7 @@ def _localize(S, t, xi, h, fb, D, P, loc="engine"):
     safeguard keeps it from stalling on a flat root); tau = its right end (g >= 0 there).
     A surface already >= 0 at tau = 0 gives tau = 0 (the engine's start test). The index is the
     first surface that holds at the bracket's right end (_surfaces' priority order).
+    brackets: a list to which the final bracket (t + a, t + b) of each call is appended.
     """
     mode, cs = S["mode"], S["cs"]
 
@@ -823,6 +824,8 @@ def _localize(S, t, xi, h, fb, D, P, loc="engine"):
         side = np.where(right, 1, -1).astype(np.int32)
     zero = np.zeros_like(b)
     a, b = np.where(start_active, zero, a), np.where(start_active, zero, b)
+    if brackets is not None:
+        brackets.append((t + a, t + b))
     gb, x = g_vec(b)
     hit = gb >= 0
     idx = np.argmax(hit, axis=0)
@@ -845,7 +848,7 @@ def _localize(S, t, xi, h, fb, D, P, loc="engine"):
     return tau, idx, x
 
 
-def _event_step(S, t, dt, D, P, tr, loc):
+def _event_step(S, t, dt, D, P, tr, loc, brackets=None):
     """integrate._event_step for the runs of S (all had a surface >= 0 at the step end)."""
     n = S["mode"].shape[0]
     dtype = S["xi"].dtype
@@ -869,7 +872,7 @@ def _event_step(S, t, dt, D, P, tr, loc):
         j = np.nonzero(hit)[0]
         H, Pj = _take(S, j), P.sub(j)
         tau, idx, xe = _localize(H, t_s[j], xi_s[:, j], h[j], np.max(s[:, j], axis=0),
-                                 D, Pj, loc)
+                                 D, Pj, loc, brackets)
         te = t_s[j] + tau
         target, status = _event_target(H["mode"], idx, xe, Pj)
         H["xi"] = xe
@@ -886,12 +889,14 @@ def _event_step(S, t, dt, D, P, tr, loc):
     S["xi"] = np.where(cap, xi_s, xi_end)
 
 
-def run_numpy(inp, dt, n_steps, dtype=np.float64, loc="engine", guard_eps=None):
+def run_numpy(inp, dt, n_steps, dtype=np.float64, loc="engine", guard_eps=None,
+              brackets=None):
     """The closed loop in vectorized numpy (runs on the last axis), fixed-step RK4 of step dt
     with event localisation on the RK4 dense output. Returns err_max (B, 3), seq, t, status.
     guard_eps: as run_scipy's (the guards' rounding tolerances of another precision's model,
     e.g. float32's in a float64 reference of float32 runs; the event localisation keeps
-    dtype's own)."""
+    dtype's own). brackets: a list that collects each event search's final bracket
+    (`_localize`)."""
     dtype = np.dtype(dtype)
     B = np.asarray(inp["lam_x"]).shape[0]
     P = Params(inp["lam_x"], inp["lam_z"], inp["lam_h"], inp["beta"], dtype)
@@ -934,7 +939,7 @@ def run_numpy(inp, dt, n_steps, dtype=np.float64, loc="engine", guard_eps=None):
             if np.any(event):
                 j = np.nonzero(event)[0]
                 H = _take(S, j)
-                _event_step(H, t, dt, D, P.sub(j), tr, loc)
+                _event_step(H, t, dt, D, P.sub(j), tr, loc, brackets)
                 _put(S, j, H)
                 xi_new = np.where(event, S["xi"], cand)
             else:

@@ -335,7 +335,8 @@ def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_check
         ref = peer_numpy.run_scipy(inp, 1e-3, n, guard_eps=eps)
         assert tuple(ref["seq"][0][:1]) == ((0, 1),), ref["seq"]  # LL -> TL
         t[name] = ref["t"][0][0]
-    assert 0 < t["f64"] < 1e-4 and t["f32"] < 1.6e-2
+    # each lift-off inside the 20 ms horizon, float64's within the first 1 ms step
+    assert 0 < t["f64"] < 1e-3 and t["f32"] < n * 1e-3
     assert t["f32"] / t["f64"] == pytest.approx(2 ** (29 / 3), rel=0.1)
 
 
@@ -484,6 +485,19 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
     # ... and, without the throughput's rate, is not measured rather than missed.
     data["throughput_2dev"] = [tp("float32", 1024, 3.8e6, 19.0)]
     assert verdicts()[8] == "not measured: time"
+    # With the sweep's rate timed just before and just after it, those predict it instead:
+    # 245 chunks of 4096 runs at 3000 runs/s (334.5 s) and at 1500 runs/s (669.0 s), 15 s
+    # fixed; their mean 516.8 s is the time at the harmonic mean of the rates, 2000 runs/s.
+    # 700 s is 1.35 of it: missed; 560 s is 1.08: met, whatever the throughput table says.
+    data["throughput_1m_before"] = [tp("float32", 4096, 6e6, 25.0)]
+    data["throughput_1m_after"] = [tp("float32", 4096, 3e6, 25.0)]
+    m = make_report.million_prediction(data["scaling_1m"][1], get)
+    assert m["rates"] == (3000.0, 1500.0)
+    assert m["pred"] == pytest.approx(15 + 1003520 / 2000, abs=0.05)
+    assert verdicts()[8] == "missed: time"
+    data["scaling_1m"][1]["wall_s"] = 560.0
+    assert verdicts()[8] == "met"
+    del data["throughput_1m_before"], data["throughput_1m_after"]
     # The compile target is strict: exactly 20 s is not under 20 s.
     data["throughput_2dev"] = [tp("float32", 1024, 3.8e6, 20.0)]
     assert verdicts()[9] == "missed by 1× (the slowest; 2 of 3 under 20 s)"

@@ -30,7 +30,7 @@ from quadhybrid.config import AXES, load_config
 from quadhybrid.integrate import Status
 from quadhybrid.runner import chunk_rows
 from quadhybrid.stats import runs_for_bound, upper_bound
-from quadhybrid.sweep import make_chunk_fn
+from quadhybrid.sweep import make_chunk_fn, sample_parameters
 
 CLAIMS_DIR = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "claims"
 B = 32  # runs per hypothesis example: one call of one compiled program
@@ -230,11 +230,31 @@ PROP2_COUNTEREXAMPLE = (
     "asks K_D < K_D*.")
 
 
+# raises: the property's own failure (assert_holds's pytest.fail), not any error of the harness
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=PROP2_COUNTEREXAMPLE)
+@pytest.mark.xfail(strict=True, raises=pytest.fail.Exception, reason=PROP2_COUNTEREXAMPLE)
 def test_prop2_ff_tracking_holds_with_the_papers_gains():
     cfg = load("prop2_ff_tracking")
     check_holds(cfg, batches(cfg), KNOWN)
+
+
+@pytest.mark.slow
+def test_prop2_the_documented_counterexample_is_run_3_and_violates_it():
+    # The counterexample the xfail above and the README quote: run 3 of the claim sweep (its
+    # sampled values, drawn as the sweep draws them), in the batch of runs 3-34. Its values
+    # are those documented (to their printed digits), and it fails the property the way the
+    # reason says: it stays in FF and finishes, but x has not converged by 9 s.
+    cfg = load("prop2_ff_tracking")
+    idx = jnp.arange(3, 3 + B)
+    sampled = jax.vmap(lambda i: sample_parameters(cfg, i))(idx)
+    rows, ok = evaluate(cfg, (3, {k: np.asarray(v) for k, v in sampled.items()}))
+    documented = {"init_x": -0.54, "init_z": 0.09, "init_theta": 0.013, "lam_x": 0.505,
+                  "lam_z": 0.634}
+    for k, v in documented.items():  # printed to 2-3 digits: half of the last one
+        assert rows[k][0] == pytest.approx(v, abs=0.5 * 10.0 ** -len(repr(v).split(".")[1]))
+    assert not ok[0]
+    assert rows["n_transitions"][0] == 0 and rows["status"][0] == Status.FINISHED
+    assert rows["final_err_x"][0] > cfg.tube[0] / 5
 
 
 @pytest.mark.slow

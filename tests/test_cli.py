@@ -255,6 +255,20 @@ def test_a_hold_of_the_whole_run_is_accepted():
         cli._check_horizon(args, 2001)
 
 
+def test_simulate_says_when_the_noise_is_outside_the_supervisors_hypothesis():
+    # Sec. VI: |n| <= σ1 < σ2. A bound at or past σ2 (uniform + |bias|), or unbounded
+    # Gaussian noise, is outside it: simulate says so (and still runs: that is the
+    # experiment); noise bounded below σ2 gets no note.
+    from quadhybrid import cli
+
+    assert cli._noise_note(0.5, 0.0, 0.0, 1.0) is None
+    assert cli._noise_note(0.5, 0.0, -0.4, 1.0) is None  # |n| <= 0.9 < 1
+    assert "|n| reaches 1 N" in cli._noise_note(0.5, 0.0, -0.5, 1.0)  # = σ2: not below it
+    assert "|n| reaches 1.5 N" in cli._noise_note(1.5, 0.0, 0.0, 1.0)
+    assert "unbounded" in cli._noise_note(0.0, 0.1, 0.0, 1.0)
+    assert "does not cover this run" in cli._noise_note(2.0, 0.0, 0.0, 1.0)
+
+
 def test_a_run_json_alone_is_not_overwritten_without_force(tmp_path):
     # --out holds what the command writes: run.json as well as trajectory.csv
     (tmp_path / "run.json").write_text("mine")

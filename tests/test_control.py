@@ -6,6 +6,8 @@ Compiles cost ~20 s each: the tests share a handful of (controller, sensor, conf
 
 import functools
 import math
+import pathlib
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -108,21 +110,38 @@ def test_paper_takeoff_reproduces_sec_vii(paper_takeoff):
 
 
 def test_the_flat_tilt_root_is_localised_closer_than_an_exact_newton_step(paper_takeoff):
-    # The tilt's F_τ − tol rises like c t³ from t = 0 (θ* starts with a C⁴ ramp): a flat
-    # root, where 12 safeguarded Illinois iterations leave a wide bracket and the final Newton
-    # step decides the recorded time. The reference is the same run with 60 iterations (the
-    # safeguard halves the bracket at least every other iteration: width <= 1 ms / 2^30 ≈
-    # 1e-12 s), whose crossing scipy and the numpy port's converged localisation also find
-    # (1.4905e-5 s, benchmarks/peer_numpy.py; 5e-10 is that figure's last digit).
+    # The tilt's F_τ − tol rises like c (t − t0)³ from its root t0 (θ* starts with a C⁴ ramp):
+    # a flat root, where 12 safeguarded Illinois iterations leave a wide bracket [a, b] and
+    # the final Newton step from b decides the recorded time. On a triple root an exact
+    # Newton step from b lands at t0 + (2/3) d, d = b − t0 (b − c d³ / (3 c d²)); the engine's
+    # slope, the difference quotient over [b − w, b] with w = (b − a)/8, lands at
+    # t0 + d (1 − 1/(3 − 3r + r²)), r = w/d: closer for every 0 < r < 3.
+    # t0 is scipy's crossing (solve_ivp's terminal event on the same closed loop, rtol 1e-10:
+    # the state does not move in LL, so the crossing is that of the input's F_τ(t), and both
+    # differ by rounding only); [a, b] is the final bracket of the numpy port's copy of the
+    # engine's search (benchmarks/peer_numpy.py, loc="engine", float64 like this run).
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
+    import peer_numpy
+
+    inp = {k: np.array([float(getattr(P.env, k))]) for k in ("lam_x", "lam_z", "lam_h", "beta")}
+    inp["noise"] = np.zeros((1, 2))  # the paper's take-off: no sensor noise
+    ref = peer_numpy.run_scipy(inp, DT, 2)
+    assert tuple(ref["seq"][0][:1]) == ((qh.LL, qh.TL),), ref["seq"]
+    t0 = float(ref["t"][0][0])
+    brackets = []
+    peer_numpy.run_numpy(inp, DT, 2, brackets=brackets)
+    a, b = (float(v[0]) for v in brackets[0])
+    assert a < t0 < b
+    # The same run with 60 iterations (the safeguard halves the bracket at least every other
+    # iteration: width <= 1 ms / 2^30 ≈ 1e-12 s) finds scipy's crossing: they evaluate F_τ(t)
+    # by the same float64 operations (the scipy loop's callbacks are the port's code, which
+    # copies the engine's arithmetic) and differ by rounding only (5e-16 s when this was
+    # written). The bar, 1e-9 s, is a thousandth of the Newton bar below (~1e-6 s): t0 is
+    # then exact enough to judge the engine's 12-iteration time against it.
     conv = takeoff(event_iters=60)
     assert transitions(conv) == transitions(paper_takeoff)
-    t_conv = float(conv.transitions.t[0])
-    assert abs(t_conv - 1.4905e-5) < 5e-10
-    # The Newton step from the bracket's end with the dense output's exact slope (the engine
-    # until session 29) landed 5.65e-7 s late on this run (a figure recorded from that
-    # engine, not recomputed here: a regression bar); its difference quotient over the
-    # bracket's last eighth must do clearly better: half of that.
-    assert abs(float(paper_takeoff.transitions.t[0]) - t_conv) < 0.5 * 5.65e-7
+    assert abs(float(conv.transitions.t[0]) - t0) < 1e-9
+    assert abs(float(paper_takeoff.transitions.t[0]) - t0) < (2 / 3) * (b - t0)
 
 
 def test_paper_takeoff_stays_in_documented_tube(paper_takeoff):
@@ -419,7 +438,9 @@ def test_nominal_landing_ends_landed_at_rest():
     # (eq. 7): after the ≈ 1.85 s landed, a touchdown α̇ below 0.1 m/s is below 1e-9 m/s.
     np.testing.assert_allclose(np.asarray(tr.xi[-1, 1:]), [0, float(XI_LANDED[2]), 0, 0, 0],
                                atol=1e-9)
-    assert float(np.max(np.abs(tr.x_com[:, 4]))) < 0.1   # no overturn, barely tilts
+    # The landing's θ* is 0 throughout (Sec. IV-D): |θ| stays inside the take-off's own θ tube
+    # (0.15 rad, the documented tracking bound), far from the overturn at π/2 − γ.
+    assert float(np.max(np.abs(tr.x_com[:, 4]))) < TUBE["theta"]
     # Touchdown when z* reaches the landed height: the C⁴ ramp to v̄z = 0.5 m/s over 0.5 s
     # covers 0.125 m (the symmetric smoothstep averages 1/2), the rest of the 1.5 − z_landed
     # at 0.5 m/s. The z-tube's 0.05 m at 0.5 m/s is 0.1 s either side.
@@ -496,6 +517,8 @@ def test_tl_inversion_reproduces_eq4_on_nominal_plant():
     th, thd, ad = th_jet[0], th_jet[1], a_jet[1]
     xi = jnp.asarray([a_jet[0], ad, float(model.contact_height(th, P)), 0.0, th, thd])
     acc = qh.flow(qh.TL, xi, ref.u, NOMINAL)
+    # float64: the inversion (8)-(10) and the flow (4) are each tens of roundings of O(1)-O(10)
+    # terms (1e-15 each, G⁻¹ well conditioned away from θ = 0): 1e-10 leaves a margin of ~1e4.
     np.testing.assert_allclose([acc[1], acc[5]], [a_jet[2], th_jet[2]], rtol=1e-10)
 
 

@@ -127,7 +127,9 @@ def test_touchdown_time_and_final_state_gradients_match_finite_differences():
         # Central differences: truncation O(h^2) ~ 1e-10, roundoff ~ 1e-16 / h ~ 1e-11, and the
         # event time's residual ~1e-12 / h: 1e-6 relative is a conservative bound.
         np.testing.assert_allclose(jac[:, i], fd, rtol=1e-6, atol=1e-9)
-    # And physics: a higher ground is met sooner; exactly dt_c/dβ = 1 / ż(t_c) (ż < 0).
+    # And physics: a higher ground is met sooner; exactly dt_c/dβ = 1 / ż(t_c) (ż < 0). ż by
+    # a central difference with h = 1e-7 s: truncation z''' h² / 6 ~ 1e-14 and rounding
+    # 1e-16 / h ~ 1e-9 relative, so rel=1e-6 is the jacobian's own bound above.
     t_c, z, _, _ = drop_closed_form(2.0, 0.5)
     zd = (z(t_c + 1e-7) - z(t_c - 1e-7)) / 2e-7
     assert jac[0, 1] == pytest.approx(1 / zd, rel=1e-6)
@@ -288,7 +290,9 @@ def test_overturn_is_flagged():
     assert int(tr.status) == qh.Status.OVERTURNED
     n = np.searchsorted(np.asarray(tr.t), float(tr.t_stop))
     # The TL flow is singular at θ_max (1/cos(θ+γ) -> inf, θ̇ large): localisation there is
-    # coarser than elsewhere; 1e-4 rad still places the stop at the domain's edge.
+    # coarser than elsewhere; 1e-4 rad still places the stop at the domain's edge (θ_max is
+    # 1.4 rad, and θ̇ reaches ~100 rad/s there: 0.1 rad in a 1 ms step, so 1e-4 rad places
+    # the stop within a thousandth of the last step's motion; it was 3e-6 rad when written).
     assert float(tr.xi[n, 4]) == pytest.approx(float(model.theta_max(V)), abs=1e-4)
 
 

@@ -55,7 +55,8 @@ def test_tl_flow_equals_lagrangian_solve(seed):
     # Both are O(1e1) double-precision evaluations of the same algebra: 1e-9 relative.
     np.testing.assert_allclose(got[:, 1], want[:, 0], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(got[:, 5], want[:, 1], rtol=1e-9, atol=1e-9)
-    # ż follows the contact constraint z = β + ℓ sin(θ+γ).
+    # ż follows the contact constraint z = β + ℓ sin(θ+γ): one product of O(1) float64
+    # factors on either side, a few ulp (1e-16) apart; 1e-12 leaves a margin of ~1e4.
     zdot = xi[:, 5] * float(V.ell) * np.cos(xi[:, 4] + float(V.gamma))
     np.testing.assert_allclose(got[:, 2], zdot, rtol=1e-12, atol=1e-12)
 
@@ -144,7 +145,7 @@ def _fz_zero_u(theta, extra_diff=0.0):
     (qh.FF, qh.LL, [0, 0, 1.20, -1, 0.0, 0], [1.0, 1.0], False),
     (qh.FF, qh.LL, [0, 0, 1.05, -1, 0.0, 0], [6.0, 6.0], False),
     # FF -> TL: z <= β + ℓ sin(θ+γ), F_Z < 0
-    (qh.FF, qh.TL, [0, 0, 1.0, -1, 0.1, 0], [1.0, 1.0], True),  # z set 1 µm below contact
+    # (its threshold at the micrometre: test_ff_to_tl_guard_switches_at_the_contact_height)
     (qh.FF, qh.TL, [0, 0, 1.20, -1, 0.1, 0], [1.0, 1.0], False),
     (qh.FF, qh.TL, [0, 0, 1.05, -1, 0.1, 0], [6.0, 6.0], False),
     # diagonal: never
@@ -158,9 +159,19 @@ def _fz_zero_u(theta, extra_diff=0.0):
 ])
 def test_guard_truth_table(q_from, q_to, xi, u, expected):
     xi, u = jnp.asarray(xi, jnp.float64), jnp.asarray(u, jnp.float64)
-    if (q_from, q_to) == (qh.FF, qh.TL) and expected:
-        xi = xi.at[2].set(float(model.contact_height(0.1, P64)) - 1e-6)
     assert bool(jax.jit(qh.guard)(q_from, q_to, xi, u, P64)) is expected
+
+
+def test_ff_to_tl_guard_switches_at_the_contact_height():
+    # FF -> TL: z <= β + ℓ sin(θ + γ) with F_Z < 0 (Sec. II-B.5), at θ = 0.1 rad: the height
+    # from the paper's β, ℓ, γ in closed form, not the model's contact_height. 1 µm below is
+    # in the guard, 1 µm above is not (1 µm is 10^10 times float64's rounding of a 1 m height).
+    v = P64.vehicle
+    z_contact = float(P64.env.beta) + float(v.ell) * math.sin(0.1 + float(v.gamma))
+    for dz, expected in ((-1e-6, True), (1e-6, False)):
+        xi = jnp.asarray([0, 0, z_contact + dz, -1, 0.1, 0], jnp.float64)
+        u = jnp.asarray([1.0, 1.0], jnp.float64)  # F_Z < 0
+        assert bool(jax.jit(qh.guard)(qh.FF, qh.TL, xi, u, P64)) is expected, dz
 
 
 def test_guard_vmaps_over_traced_modes():
@@ -222,6 +233,8 @@ def test_reset_to_ll_and_to_ff_keep_points():
     thd = 0.1 / (float(V.ell) * math.cos(th + float(V.gamma)))
     xi_tl = jnp.asarray([0.5, 0.3, z, 0.1, th, thd])
     # TL -> FF: centre of mass and its velocity unchanged (a change of coordinates only).
+    # Here and below the values are O(1) in float64, computed by a few operations each: a few
+    # ulp (2e-16) apart, so 1e-14 allows ~50 ulp.
     xi_ff = qh.reset(qh.TL, qh.FF, xi_tl, jnp.zeros(2), P64)
     np.testing.assert_allclose(xi_ff, qh.to_com(qh.TL, xi_tl, P64), atol=1e-14)
     # TL -> LL: contact point P2 in place, z to the landed height, rates zero.

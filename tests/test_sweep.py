@@ -751,7 +751,9 @@ def test_two_configs_starting_together_one_wins(tmp_path, monkeypatch, links):
     for trial in range(10):
         out = str(tmp_path / f"out{trial}")
         errors = _open_together(out, [a, b] * 4)
-        winner = a if _manifest_digest(out) == a.digest() else b
+        digest = _manifest_digest(out)
+        assert digest in (a.digest(), b.digest())  # one whole manifest, of one of them
+        winner = a if digest == a.digest() else b
         for cfg, e in zip([a, b] * 4, errors):
             if cfg is winner:
                 assert e is None
