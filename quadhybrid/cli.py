@@ -200,6 +200,21 @@ def _finite_nonneg(name):
     return parse
 
 
+def _noise_note(uniform, gaussian, bias, sigma2):
+    """A line saying that the applied F_Z noise [N] is outside Sec. VI's hypothesis |n| <=
+    σ1 < σ2 (so its guarantee against a spurious or chattering switch does not apply), or
+    None when the noise is bounded below σ2. The run is still made: that is the experiment."""
+    bound = uniform + abs(bias)
+    if gaussian > 0:
+        why = f"Gaussian noise (std {gaussian:g} N) is unbounded"
+    elif bound >= sigma2:
+        why = f"|n| reaches {bound:g} N (uniform {uniform:g} + |bias| {abs(bias):g})"
+    else:
+        return None
+    return (f"note: {why}, not below sigma2 = {sigma2:g} N: Sec. VI's guarantee (|n| <= "
+            "sigma1 < sigma2) does not cover this run")
+
+
 def _cmd_maneuver(args) -> int:
     dtype = _setup_jax(args.precision)
     import jax
@@ -239,6 +254,9 @@ def _cmd_maneuver(args) -> int:
           f"beta={float(params.env.beta):g}; noise uniform={args.noise_uniform:g} "
           f"gaussian={args.noise_gaussian:g} bias={args.noise_bias:g} N; seed {args.seed}; "
           f"dt={args.dt} s; {args.precision}")
+    note = _noise_note(args.noise_uniform, args.noise_gaussian, args.noise_bias, args.sigma2)
+    if note:
+        print(note)
     print("mode transitions:")
     print("\n".join(format_transitions(traj)))
     print("controller switches:")
