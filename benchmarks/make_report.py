@@ -83,10 +83,18 @@ SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py
            "scaling_1m": "scaling.py", "profile_f32": "profile_step.py",
            "profile_f64": "profile_step.py", "stretches_f32": "stretches.py",
            "stretches_f64": "stretches.py", "compile_1dev": "profile_compile.py",
-           "compile_2dev": "profile_compile.py", "throughput_2dev_large": "throughput.py"}
-# The issue's 1,000,000-run sweep (about half an hour on 2 cores): --million adds it to a
-# profile; its prediction is fitted on the two smaller points only.
-MILLION = {"scaling_1m": ["--runs", "4096", "16384", "1000000", "--devices"]}
+           "compile_2dev": "profile_compile.py", "throughput_2dev_large": "throughput.py",
+           "throughput_1m_before": "throughput.py", "throughput_1m_after": "throughput.py"}
+# The issue's 1,000,000-run sweep (6-9 min on 2 cores): --million adds it to a profile; its
+# fitted prediction takes the two smaller points only. The throughput that predicts it, the
+# sweep's program (float32, 4096-run chunks, 2 devices), is timed just before and just
+# after it: this machine's speed moves by tens of per cent within half an hour, so a rate
+# timed at another moment of the run predicts the machine of that moment.
+_RATE_1M = ["--batches", "4096", "--precision", "float32", "--devices", "2", "--no-floor",
+            "--repeats", "2"]
+MILLION = {"throughput_1m_before": _RATE_1M,
+           "scaling_1m": ["--runs", "4096", "16384", "1000000", "--devices"],
+           "throughput_1m_after": _RATE_1M}
 # The quick profile's large batches on both cores (about 20 min here; the full profile's
 # throughput_2dev holds them): --large adds them.
 LARGE = {"throughput_2dev_large": ["--batches", "16384", "65536", "--repeats", "2",
@@ -185,13 +193,33 @@ def _finish(fig, ax, name, xlabel, ylabel, alt):
     return ["", f"![{alt}](report/{name}.png)"]
 
 
-def throughput_rate(get=None):
+def throughput_rate(get=None, name="throughput_2dev"):
     """throughput.py's float32 runs/s for 4096-run chunks on 2 devices (the CLI sweeps'
-    program, chunk and devices), or None if not measured. `get(name, bench)` gives the rows
-    of a benchmark (the kept JSON lines by default)."""
-    tp = [r for r in (get or rows)("throughput_2dev", "throughput")
+    program, chunk and devices) in section `name`, or None if not measured. `get(name,
+    bench)` gives the rows of a benchmark (the kept JSON lines by default)."""
+    tp = [r for r in (get or rows)(name, "throughput")
           if r["precision"] == "float32" and r["batch"] == 4096]
     return tp[0]["runs_per_s"] if tp else None
+
+
+def million_prediction(r, get=None):
+    """The 1,000,000-run point's prediction from the throughput: {"pred", "ratio", "how",
+    "rates"}. With the rates timed just before and just after the sweep, the mean of the two
+    predictions (the sweep's time at the harmonic mean of the rates: half its runs on the
+    machine of each end, to first order); without them, the throughput table's rate."""
+    before, after = (throughput_rate(get, f"throughput_1m_{w}") for w in ("before", "after"))
+    if before is not None and after is not None:
+        (pb, _), (pa, _) = (predict_from_throughput(r, x) for x in (before, after))
+        pred = round((pb + pa) / 2, 1)
+        return {"pred": pred, "ratio": round(r["wall_s"] / pred, 3), "rates": (before, after),
+                "how": f"the mean of the predictions from the rates timed just before "
+                       f"({before:,.0f} runs/s: {fmt(pb, 4)} s) and just after ({after:,.0f} "
+                       f"runs/s: {fmt(pa, 4)} s) the sweep"}
+    rate = throughput_rate(get)
+    pred, ratio = predict_from_throughput(r, rate)
+    return {"pred": pred, "ratio": ratio, "rates": None,
+            "how": "from the throughput table's rate"
+                   + (f" ({rate:,.0f} runs/s)" if rate is not None else "")}
 
 
 def predict_from_throughput(r, rate):
@@ -385,7 +413,8 @@ def targets(get=None):
         r = big[0]
         rss = [x["peak_rss_mib"] for x in get("scaling_1m", "scaling_runs")
                if x["runs"] == 1_000_000 and x.get("peak_rss_mib") is not None]
-        pred, ratio = predict_from_throughput(r, throughput_rate(get))
+        mp = million_prediction(r, get)
+        pred, ratio = mp["pred"], mp["ratio"]
         checks = {"memory": None if not rss else rss[0] < 2048,
                   "time": None if ratio is None else abs(ratio - 1) <= 0.2}
         missed = [k for k, ok in checks.items() if ok is False]
@@ -394,8 +423,9 @@ def targets(get=None):
                    "not measured: " + ", ".join(unmeasured) if unmeasured else "met")
         out.append(("1,000,000-run sweep through the CLI: peak RSS < 2 GiB, time within "
                     "±20 % of the throughput's prediction",
-                    f"{r['wall_s']:.0f} s against {fmt(pred, 4)} s predicted (ratio "
-                    f"{fmt(ratio)}; the CLI points' own fit: ratio {fmt(r.get('ratio'))}), "
+                    f"{r['wall_s']:.0f} s against {fmt(pred, 4)} s predicted, {mp['how']} "
+                    f"(ratio {fmt(ratio)}; the CLI points' own fit: ratio "
+                    f"{fmt(r.get('ratio'))}), "
                     f"peak RSS {rss[0] if rss else '—'} MiB", verdict))
     else:
         out.append(("1,000,000-run sweep through the CLI", "—", "not measured (--million)"))
@@ -836,20 +866,31 @@ def render(profile):
     if big:
         # The throughput's prediction: the CLI's fixed cost (the fit's) plus the computed runs
         # (whole chunks of 4096) at the rate throughput.py measured for the same program
-        # (float32, 4096 runs a chunk, 2 devices, 2000 steps a run).
-        rate = throughput_rate(rows)
+        # (float32, 4096 runs a chunk, 2 devices, 2000 steps a run), timed just before and
+        # just after the sweep (`million_prediction`).
+        rates = million_prediction(big[0], rows)["rates"]
+        if rates is None:
+            rate = throughput_rate(rows)
+            how = f"the throughput table's, {fmt(rate)} runs/s" if rate else "not measured"
+            drift = ""
+        else:
+            how = (f"the mean of the predictions from the rates timed just before "
+                   f"({rates[0]:,.0f} runs/s) and just after ({rates[1]:,.0f} runs/s) the "
+                   "sweep, its time at their harmonic mean")
+            drift = f" The rate after the sweep was {rates[1] / rates[0]:.2f}× the rate before it."
         out += ["", "### The 1,000,000-run sweep (`make_report.py --million`)", "",
                 "Two predictions: fitted on the two smaller CLI points (fixed cost + computed "
                 "runs / marginal rate, the padded last chunk counted), and from the throughput "
                 "(the same fixed cost + computed runs at throughput.py's float32 rate for "
-                f"4096-run chunks on 2 devices, {fmt(rate)} runs/s); the largest point checks "
-                "them.", "",
+                f"4096-run chunks on 2 devices: {how}); the largest point checks "
+                f"them.{drift}", "",
                 "| runs | wall [s] | fitted prediction [s] | wall / fitted | throughput "
                 "prediction [s] | wall / throughput | peak RSS [MiB] | fitted |",
                 "|---|---|---|---|---|---|---|---|"]
         rss = {r["runs"]: r["peak_rss_mib"] for r in rows("scaling_1m", "scaling_runs")}
         for r in big:
-            pt, rt = predict_from_throughput(r, rate)
+            m = million_prediction(r, rows)
+            pt, rt = m["pred"], m["ratio"]
             out.append(f"| {r['runs']:,} | {r['wall_s']} | {r['predicted_s']} | {r['ratio']} | "
                        f"{fmt(pt, 4)} | {fmt(rt)} | {rss.get(r['runs'], '—')} | "
                        f"{'yes' if r['fitted'] else 'no'} |")
