@@ -871,7 +871,7 @@ def render(profile):
         rates = million_prediction(big[0], rows)["rates"]
         if rates is None:
             rate = throughput_rate(rows)
-            how = f"the throughput table's, {fmt(rate)} runs/s" if rate else "not measured"
+            how = f"the throughput table's, {rate:,.0f} runs/s" if rate else "not measured"
             drift = ""
         else:
             how = (f"the mean of the predictions from the rates timed just before "
