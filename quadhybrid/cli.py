@@ -726,7 +726,18 @@ def main(argv=None) -> int:
         _compile_cache()
         if getattr(args, "coordinator", None):
             _start_distributed(args)
-        return args.func(args)
+        rc = args.func(args)
+        sys.stdout.flush()  # here, so that a closed pipe is met inside this try
+        return rc
+    except BrokenPipeError:
+        # The reader of the output went away (`quadhybrid ... | head`): no error message, and
+        # the exit status of a process that SIGPIPE ended (128 + 13), as a shell pipeline's
+        # commands give. What was written to files is whole (io.atomic_bytes).
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error
+        except (OSError, ValueError, AttributeError):  # a stdout without a descriptor
+            pass
+        return 141
     except (UsageError, ValueError, OSError) as err:  # OSError: a file or directory's (named)
         print(f"error: {err}", file=sys.stderr)
         return 2
