@@ -541,8 +541,14 @@ def render(profile):
                    f"{fmt(r.get('floor_run_steps_per_s'))} | {fmt(r.get('engine_over_floor'))} |")
     tu = rows("throughput_unroll", "throughput")
     if tu:
-        out += ["", "Scan unroll (float32): " + ", ".join(
-            f"unroll {r['unroll']}: {r['run_steps_per_s']:,} run-steps/s" for r in tu) + "."]
+        def unroll_row(r):
+            over = [(k, v) for k, v in r.items() if k.startswith("over_unroll_")]
+            paired = (f", {over[0][1]}× unroll {over[0][0].split('_')[-1]}'s speed (the median"
+                      " of the rounds' ratios, the programs called in turns)" if over else "")
+            return (f"unroll {r['unroll']}: {r['run_steps_per_s']:,} run-steps/s, compile "
+                    f"{r['compile_s']} s{paired}")
+        out += ["", "Scan unroll (float32, one device): "
+                + "; ".join(unroll_row(r) for r in tu) + "."]
     if t1:
         fig, ax = plt.subplots(figsize=(5, 3.2))
         for prec in ("float32", "float64"):

@@ -82,52 +82,62 @@ def main():
         dtype = jnp.float64 if precision == "float64" else jnp.float32
         for B in args.batches:
             B = -(-B // n_dev) * n_dev
-            for unroll in args.unroll:
-                cfg = c.takeoff_config(B, precision, t_final=args.t_final)
-                from quadhybrid.sweep import make_chunk_fn
+            cfg = c.takeoff_config(B, precision, t_final=args.t_final)
+            from quadhybrid.sweep import make_chunk_fn
 
+            idx = jnp.arange(B, dtype=jnp.int32)
+            u = jnp.zeros((B, 0), dtype)
+            # Every unroll's program compiled first, then all called in turns with the floors
+            # (`_common.in_turns`): an unroll's speed-up over the first is the median of the
+            # rounds' ratios, as engine / floor is, so the machine's drift is in no one's favour.
+            progs = []
+            for unroll in args.unroll:
                 fn, sim = make_chunk_fn(cfg, n_dev, unroll=unroll)
-                idx = jnp.arange(B, dtype=jnp.int32)
-                u = jnp.zeros((B, 0), dtype)
                 t0 = time.perf_counter()
                 compiled = fn.lower(idx, u).compile()
-                t_compile = time.perf_counter() - t0
-                # The engine and its floors are called in turns (`_common.in_turns`), and each
-                # ratio engine / floor is the median of the rounds' ratios: the machine's
-                # drift over the minutes a batch takes is in neither's favour. A floor call is
-                # short (tens of ms): each round calls it FLOOR_CALLS times, its time the mean.
-                calls = {"engine": lambda: jax.block_until_ready(compiled(idx, u))}
-                floors, laws = [], []
-                if not args.no_floor and unroll == args.unroll[0]:
-                    p = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)),
-                                               paper_params(dtype))
-                    xi0 = jnp.asarray(np.tile([0.1, 0, 1.4, 0, 0.05, 0], (B, 1)), dtype)
-                    if n_dev > 1:  # the floor sharded like the engine's chunk
-                        from jax.sharding import Mesh, NamedSharding, PartitionSpec
-                        sh = NamedSharding(Mesh(np.asarray(jax.local_devices()), ("runs",)),
-                                           PartitionSpec("runs"))
-                        p, xi0 = jax.device_put((p, xi0), sh)
-                    for form in args.floor_forms:
-                        fc = c.floor_compiled(sim.n_steps, cfg.dt, dtype, p, xi0, form)
-                        key = "floor" if form == "engine" else f"floor_{form}"
-                        calls[key] = (lambda fc=fc: [jax.block_until_ready(fc(p, xi0))
-                                                     for _ in range(FLOOR_CALLS)][-1])
-                        floors.append(key)
-                for which in args.law_floors if unroll == args.unroll[0] else ():
-                    lf, largs, lsteps = c.law_floor_compiled(cfg, which)
-                    key = f"law_floor_{which}"
-                    calls[key] = lambda lf=lf, largs=largs: jax.block_until_ready(lf(*largs))
-                    laws.append((key, lsteps))
-                timed = c.in_turns(calls, args.repeats, warmup=1)
-                ts = timed["engine"][0]
+                progs.append((unroll, compiled, time.perf_counter() - t0))
+            # A floor call is short (tens of ms): each round calls it FLOOR_CALLS times, its
+            # time the mean.
+            calls = {("engine", un): (lambda cp=cp: jax.block_until_ready(cp(idx, u)))
+                     for un, cp, _ in progs}
+            floors, laws = [], []
+            if not args.no_floor:
+                p = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)),
+                                           paper_params(dtype))
+                xi0 = jnp.asarray(np.tile([0.1, 0, 1.4, 0, 0.05, 0], (B, 1)), dtype)
+                if n_dev > 1:  # the floor sharded like the engine's chunk
+                    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+                    sh = NamedSharding(Mesh(np.asarray(jax.local_devices()), ("runs",)),
+                                       PartitionSpec("runs"))
+                    p, xi0 = jax.device_put((p, xi0), sh)
+                for form in args.floor_forms:
+                    fc = c.floor_compiled(sim.n_steps, cfg.dt, dtype, p, xi0, form)
+                    key = "floor" if form == "engine" else f"floor_{form}"
+                    calls[key] = (lambda fc=fc: [jax.block_until_ready(fc(p, xi0))
+                                                 for _ in range(FLOOR_CALLS)][-1])
+                    floors.append(key)
+            for which in args.law_floors:
+                lf, largs, lsteps = c.law_floor_compiled(cfg, which)
+                key = f"law_floor_{which}"
+                calls[key] = lambda lf=lf, largs=largs: jax.block_until_ready(lf(*largs))
+                laws.append((key, lsteps))
+            timed = c.in_turns(calls, args.repeats, warmup=1)
+            steps = B * sim.n_steps
+            ts_first = timed[("engine", args.unroll[0])][0]
+            for unroll, _, t_compile in progs:
+                ts = timed[("engine", unroll)][0]
                 med, lo, hi = statistics.median(ts), min(ts), max(ts)
-                steps = B * sim.n_steps
                 row = {"bench": "throughput", "precision": precision, "batch": B,
                        "unroll": unroll, "devices": n_dev, "steps": sim.n_steps,
                        "compile_s": round(t_compile, 2), "run_s_median": round(med, 4),
                        "run_s_min": round(lo, 4), "run_s_max": round(hi, 4),
                        "run_steps_per_s": round(steps / med), "runs_per_s": round(B / med, 1),
                        "rounds": args.repeats}
+                if unroll != args.unroll[0]:  # its speed-up over the first, per round
+                    row[f"over_unroll_{args.unroll[0]}"] = round(statistics.median(
+                        c.paired_ratios(ts, steps, ts_first, steps)), 3)
+                    c.emit(row)
+                    continue
                 first = None
                 for key in floors:
                     per = [t / FLOOR_CALLS for t in timed[key][0]]
