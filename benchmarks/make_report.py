@@ -202,6 +202,15 @@ def throughput_rate(get=None, name="throughput_2dev"):
     return tp[0]["runs_per_s"] if tp else None
 
 
+def _bracket_how(before, after, pb=None, pa=None):
+    """How the bracketed prediction is made, for a sentence: the rates [runs/s] timed just
+    before and just after the sweep, and each one's prediction [s] where given."""
+    at = [f"{x:,.0f} runs/s" + (f": {fmt(t, 4)} s" if t is not None else "")
+          for x, t in ((before, pb), (after, pa))]
+    return (f"the mean of the predictions from the rates timed just before ({at[0]}) and "
+            f"just after ({at[1]}) the sweep")
+
+
 def million_prediction(r, get=None):
     """The 1,000,000-run point's prediction from the throughput: {"pred", "ratio", "how",
     "rates"}. With the rates timed just before and just after the sweep, the mean of the two
@@ -212,9 +221,7 @@ def million_prediction(r, get=None):
         (pb, _), (pa, _) = (predict_from_throughput(r, x) for x in (before, after))
         pred = round((pb + pa) / 2, 1)
         return {"pred": pred, "ratio": round(r["wall_s"] / pred, 3), "rates": (before, after),
-                "how": f"the mean of the predictions from the rates timed just before "
-                       f"({before:,.0f} runs/s: {fmt(pb, 4)} s) and just after ({after:,.0f} "
-                       f"runs/s: {fmt(pa, 4)} s) the sweep"}
+                "how": _bracket_how(before, after, pb, pa)}
     rate = throughput_rate(get)
     pred, ratio = predict_from_throughput(r, rate)
     return {"pred": pred, "ratio": ratio, "rates": None,
@@ -880,9 +887,7 @@ def render(profile):
             how = f"the throughput table's, {rate:,.0f} runs/s" if rate else "not measured"
             drift = ""
         else:
-            how = (f"the mean of the predictions from the rates timed just before "
-                   f"({rates[0]:,.0f} runs/s) and just after ({rates[1]:,.0f} runs/s) the "
-                   "sweep, its time at their harmonic mean")
+            how = _bracket_how(*rates) + ", its time at their harmonic mean"
             drift = f" The rate after the sweep was {rates[1] / rates[0]:.2f}× the rate before it."
         out += ["", "### The 1,000,000-run sweep (`make_report.py --million`)", "",
                 "Two predictions: fitted on the two smaller CLI points (fixed cost + computed "
