@@ -27,7 +27,7 @@ PROFILES = {
                             "--floor-forms", "engine", "scalar", "scalar_poly",
                             "--law-floors", "ff", "tl"],
         "throughput_2dev": ["--batches", "1024", "4096", "--repeats", "2", "--devices", "2",
-                            "--no-floor"],
+                            "--no-floor", "--one-device-too"],
         "throughput_unroll": ["--batches", "1024", "--precision", "float32", "--unroll", "1",
                               "2", "--repeats", "2", "--no-floor"],
         "peers_f64": ["--precision", "float64", "--batch", "1024", "--scipy-runs", "2",
@@ -55,7 +55,7 @@ PROFILES = {
                             "--repeats", "3", "--floor-forms", "engine", "scalar",
                             "scalar_poly", "--law-floors", "ff", "tl"],
         "throughput_2dev": ["--batches", "1024", "4096", "16384", "65536", "--repeats", "3",
-                            "--devices", "2", "--no-floor"],
+                            "--devices", "2", "--no-floor", "--one-device-too"],
         "throughput_unroll": ["--batches", "4096", "--precision", "float32", "--unroll", "1",
                               "2", "4", "--repeats", "3", "--no-floor"],
         "peers_f64": ["--precision", "float64", "--batch", "4096", "--scipy-runs", "4",
@@ -467,17 +467,6 @@ def _cores_line():
             "XLA CPU device per core by default.")
 
 
-def _fastest_stretch(r, chunks):
-    """(" (µs per step)", " (ns per run-step)") of stretch r from its two chunks' fastest
-    calls (chunks: t_final -> stretch_chunk row; the first stretch starts from nothing), or
-    ("", "") without them."""
-    hi, lo = chunks.get(r["end"]), chunks.get(r["start"], {"run_s_min": 0.0})
-    if hi is None:
-        return "", ""
-    d = hi["run_s_min"] - lo["run_s_min"]
-    return f" ({d / r['steps'] * 1e6:,.1f})", f" ({d / (r['steps'] * r['batch']) * 1e9:,.1f})"
-
-
 def render(profile):
     import matplotlib
 
@@ -546,6 +535,19 @@ def render(profile):
         out.append(f"| {r['precision']} | {r['batch']} | {r['devices']} | {r['compile_s']} | "
                    f"{_run_spread(r)} | {r['run_steps_per_s']:,} | {r['runs_per_s']} | "
                    f"{fmt(r.get('floor_run_steps_per_s'))} | {fmt(r.get('engine_over_floor'))} |")
+    pair = [r for r in t2 if r.get("over_one_device") is not None]
+    if pair:
+        def pair_row(r):
+            same = ("equal bit for bit" if r.get("one_device_same_results")
+                    else "NOT equal")
+            return (f"{r['precision']}, {r['batch']} runs: {r['over_one_device']}× "
+                    f"(one device {r['one_device_run_steps_per_s']:,} run-steps/s, compile "
+                    f"{r['one_device_compile_s']} s; results {same})")
+        out += ["", f"{pair[0]['devices']} devices against one, in turns (`--one-device-too`: "
+                "the same chunk also compiled for one of the process's devices and the two "
+                "programs called in turns, the speed-up the median of the rounds' ratios; the "
+                "one-device rows above come from another process, minutes away): "
+                + "; ".join(pair_row(r) for r in pair) + "."]
     tu = rows("throughput_unroll", "throughput")
     if tu:
         def unroll_row(r):
@@ -686,19 +688,21 @@ def render(profile):
                 "section's law floors), and what happens in the stretch (transitions of the "
                 "batch's runs: tilts LL → TL, lift-offs TL → FF; runs whose supervisor latched "
                 "the FF law). The first stretch also holds the chunk's fixed cost (its launch, "
-                "set-up and final reduction; marked *). The chunks' times spread from call "
-                "to call on this machine, so each stretch is given from the chunks' medians "
-                "and, in brackets, from their fastest calls:", "",
+                "set-up and final reduction; marked *). The chunks and the law floors are "
+                "compiled first and called in turns, so a stretch is the difference of its two "
+                "chunks' times within one round, and its ratio to a law floor is taken within "
+                "one round: the median of the rounds (their min–max in brackets):", "",
                 "| precision | batch | stretch [s] | µs per step | ns per run-step | "
-                "tilts | lift-offs | FF latches |", "|---|---|---|---|---|---|---|---|"]
-        for stretch, _, chunks in st:
-            ends = {c_["t_final"]: c_ for c_ in chunks}
+                "× FF law floor | × TL law floor | tilts | lift-offs | FF latches |",
+                "|---|---|---|---|---|---|---|---|---|---|"]
+        for stretch, _, _ in st:
             for r in stretch:
                 mark = " *" if r.get("holds_fixed_cost") else ""
-                us, ns = _fastest_stretch(r, ends)
                 out.append(f"| {r['precision']} | {r['batch']} | "
-                           f"{r['start']:g}–{r['end']:g}{mark} | {r['us_per_step']:,}{us} | "
-                           f"{r['ns_per_run_step']:,}{ns} | {r['tilts']} | "
+                           f"{r['start']:g}–{r['end']:g}{mark} | {r['us_per_step']:,} | "
+                           f"{r['ns_per_run_step']:,} ({r['ns_per_run_step_min']:,}–"
+                           f"{r['ns_per_run_step_max']:,}) | {fmt(r.get('over_law_floor_ff'))} | "
+                           f"{fmt(r.get('over_law_floor_tl'))} | {r['tilts']} | "
                            f"{r['lift_offs']} | {r['ff_latches']} |")
         floors = [f for _, fs, _ in st for f in fs]
         if floors:

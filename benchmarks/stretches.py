@@ -9,33 +9,51 @@ differ along it: the tilt in TL under the θ-only law (with, at 0.0115 s, the on
 every run crosses F_τ = 0 at once), the lift-offs (the runs of a batch leave the ground over
 a few hundred steps around 1.1 s: two laws, two modes and an event on most steps), then free
 flight under the FF law. This compiles the nominal take-off chunk once for each end time in
---ends (as throughput.py: the same program but for its step count) and times each (medians
-over --repeats calls). A stretch's cost is the difference of two consecutive chunks' times,
-per step and per run-step: the steps the shorter chunk runs are the same steps of the longer
-one (the same runs, the same noise), and a chunk's fixed cost (its launch, the set-up, the
-metrics' final reduction) cancels, except in the first stretch, which holds it (the default
-first end, 8 ms, comes before the float32 tilt at 11.5 ms; float64's tilt is at 15 µs, in
-it). A chunk's last block of 64 steps also runs the steps past its end as skipped steps (a
-condition each, a few µs), which the differences count in. On one device it also times the
-floors under the take-off's FF and
-TL-tilt laws (`_common.law_floor_compiled`, as throughput.py --law-floors) at the same batch,
-so the engine's steady stretches can be read against the law they run.
+--ends (as throughput.py: the same program but for its step count), then calls every chunk in
+turns, --repeats rounds (`_common.in_turns`). A stretch's cost is the difference of two
+consecutive chunks' times within one round, per step and per run-step, its median over the
+rounds given with their min and max: the steps the shorter chunk runs are the same steps of
+the longer one (the same runs, the same noise), and a chunk's fixed cost (its launch, the
+set-up, the metrics' final reduction) cancels, except in the first stretch, which holds it
+(the default first end, 8 ms, comes before the float32 tilt at 11.5 ms; float64's tilt is at
+15 µs, in it). A chunk's last block of 64 steps also runs the steps past its end as skipped
+steps (a condition each, a few µs), which the differences count in. On one device the floors
+under the take-off's FF and TL-tilt laws (`_common.law_floor_compiled`, as throughput.py
+--law-floors) at the same batch are called in the same turns, and each stretch's cost over
+each law floor is the median of the rounds' ratios, so the engine's steady stretches can be
+read against the law they run.
 
 Prints JSON lines (machine first): one `stretch_chunk` line per end time (its compile and run
 times), one `stretch` line per stretch [start, end) with µs per step, ns per run-step and the
 transitions in it (tilts LL → TL and lift-offs TL → FF, among the first max_transitions of
-each run, and the runs whose supervisor latched the FF law), and one `stretch_law_floor` line
-per law floor with ns per run-step.
+each run, and the runs whose supervisor latched the FF law) and its ratios to the law floors
+(`over_law_floor_ff`, `over_law_floor_tl`), and one `stretch_law_floor` line per law floor with
+ns per run-step.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+
+def stretch_ns(chunks, batch):
+    """ns per run-step of each stretch in each round: chunks is [(steps, [time of each round
+    [s]])] for the chunks in increasing length, each round's times from one round of
+    `_common.in_turns`; stretch k lies between chunk k-1 (nothing, for k = 0) and chunk k, and
+    its cost in a round is the difference of its two chunks' times in that round."""
+    out, prev_steps, prev_ts = [], 0, None
+    for steps, ts in chunks:
+        base = prev_ts or [0.0] * len(ts)
+        n = steps - prev_steps
+        out.append([(b - a) / (n * batch) * 1e9 for a, b in zip(base, ts, strict=True)])
+        prev_steps, prev_ts = steps, ts
+    return out
 
 
 def main():
@@ -62,24 +80,43 @@ def main():
 
     from quadhybrid.model import FF, LL, TL
 
-    # the devices, the machine line and the first chunk; then the same chunk at each end time
+    # the devices, the machine line and the first chunk; then the same chunk at each end time.
+    # Every chunk (and, on one device, every law floor) is compiled first and then all are
+    # called in turns (`_common.in_turns`): a stretch's cost is the difference of its two
+    # chunks' times within one round, and its ratio to a law floor is taken within the same
+    # round, so the machine's drift over the minutes of the run enters no difference (timed
+    # one chunk after the other, a drift between two calls larger than a stretch's cost gave a
+    # negative stretch in session 32).
     c, fn, sim, idx, u = takeoff_chunk(args.precision, args.batch, args.devices, ends[0])
     n_dev = len(jax.local_devices())
     B = idx.shape[0]
-    times = []
+    calls, chunks = {}, []
     for end in ends:
         if end != ends[0]:
             fn, sim = c.make_chunk_fn(c.takeoff_config(B, args.precision, t_final=end), n_dev)
         t0 = time.perf_counter()
         compiled = fn.lower(idx, u).compile()
-        t_compile = time.perf_counter() - t0
-        med, lo, hi, out = c.timed(lambda: jax.block_until_ready(compiled(idx, u)),
-                                   args.repeats, warmup=1)
-        times.append((sim.n_steps, med))
+        chunks.append((end, sim.n_steps, time.perf_counter() - t0))
+        calls[("chunk", end)] = lambda cp=compiled: jax.block_until_ready(cp(idx, u))
+    laws = []
+    if n_dev == 1:
+        cfg = c.takeoff_config(B, args.precision, t_final=ends[-1])
+        for which in c.LAW_FLOORS:
+            lf, largs, lsteps = c.law_floor_compiled(cfg, which)
+            calls[("law", which)] = lambda lf=lf, largs=largs: jax.block_until_ready(lf(*largs))
+            laws.append((which, lsteps))
+    timed = c.in_turns(calls, args.repeats, warmup=1)
+    for end, steps, t_compile in chunks:
+        ts = timed[("chunk", end)][0]
         c.emit({"bench": "stretch_chunk", "precision": args.precision, "batch": B,
-                "devices": n_dev, "t_final": end, "steps": sim.n_steps,
-                "compile_s": round(t_compile, 2), "run_s_median": round(med, 4),
-                "run_s_min": round(lo, 4), "run_s_max": round(hi, 4)})
+                "devices": n_dev, "t_final": end, "steps": steps,
+                "compile_s": round(t_compile, 2), "run_s_median": round(statistics.median(ts), 4),
+                "run_s_min": round(min(ts), 4), "run_s_max": round(max(ts), 4),
+                "rounds": args.repeats})
+    out = timed[("chunk", ends[-1])][1]
+    # a law floor's ns per run-step, round by round
+    law_ns = {which: [t / (lsteps * B) * 1e9 for t in timed[("law", which)][0]]
+              for which, lsteps in laws}
     # what happens in each stretch, from the longest chunk's transitions and latch times: the
     # tilts (LL -> TL), the lift-offs (TL -> FF) and the supervisor's latches of the FF law
     out = jax.device_get(out)
@@ -92,26 +129,32 @@ def main():
             return int(np.sum((t_latch >= lo) & (t_latch < hi)))
         return int(np.sum(kept & (tr_from == frm) & (tr_to == to) & (tr_t >= lo) & (tr_t < hi)))
 
-    prev_steps, prev_s, start = 0, 0.0, 0.0
-    for end, (steps, s) in zip(ends, times):
+    per_round = stretch_ns([(steps, timed[("chunk", end)][0]) for end, steps, _ in chunks], B)
+    prev_steps, start = 0, 0.0
+    for (end, steps, _), ns in zip(chunks, per_round):
         n = steps - prev_steps
-        c.emit({"bench": "stretch", "precision": args.precision, "batch": B, "devices": n_dev,
-                "start": start, "end": end, "steps": n,
-                "us_per_step": round((s - prev_s) / n * 1e6, 1),
-                "ns_per_run_step": round((s - prev_s) / (n * B) * 1e9, 1),
-                "tilts": count(start, end, LL, TL), "lift_offs": count(start, end, TL, FF),
-                "ff_latches": count(start, end), "holds_fixed_cost": start == 0.0})
-        prev_steps, prev_s, start = steps, s, end
-    if n_dev == 1:
-        cfg = c.takeoff_config(B, args.precision, t_final=ends[-1])
-        for which in c.LAW_FLOORS:
-            lf, largs, lsteps = c.law_floor_compiled(cfg, which)
-            med, lo, hi, _ = c.timed(lambda: jax.block_until_ready(lf(*largs)), args.repeats,
-                                     warmup=1)
-            c.emit({"bench": "stretch_law_floor", "precision": args.precision, "batch": B,
-                    "law": which, "steps": lsteps,
-                    "ns_per_run_step": round(med / (lsteps * B) * 1e9, 1)})
-
+        row = {"bench": "stretch", "precision": args.precision, "batch": B, "devices": n_dev,
+               "start": start, "end": end, "steps": n,
+               "us_per_step": round(statistics.median(ns) * B / 1e3, 1),
+               "ns_per_run_step": round(statistics.median(ns), 1),
+               "ns_per_run_step_min": round(min(ns), 1),
+               "ns_per_run_step_max": round(max(ns), 1),
+               "tilts": count(start, end, LL, TL), "lift_offs": count(start, end, TL, FF),
+               "ff_latches": count(start, end), "holds_fixed_cost": start == 0.0,
+               "rounds": args.repeats}
+        for which, per in law_ns.items():  # the stretch over the law floor, round by round
+            row[f"over_law_floor_{which}"] = round(statistics.median(
+                [a / b for a, b in zip(ns, per)]), 2)
+        c.emit(row)
+        prev_steps, start = steps, end
+    for which, lsteps in laws:
+        c.emit({"bench": "stretch_law_floor", "precision": args.precision, "batch": B,
+                "law": which, "steps": lsteps,
+                "ns_per_run_step": round(statistics.median(law_ns[which]), 1),
+                "ns_per_run_step_min": round(min(law_ns[which]), 1),
+                "ns_per_run_step_max": round(max(law_ns[which]), 1),
+                "finite": bool(np.all(np.isfinite(np.asarray(
+                    jax.tree_util.tree_leaves(timed[("law", which)][1])[0]))))})
 
 if __name__ == "__main__":
     main()

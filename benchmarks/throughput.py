@@ -3,17 +3,22 @@ all metrics) next to the floor (bare FF RK4 rollout), versus batch size, precisi
 unroll and device count; compile time apart.
 
     python benchmarks/throughput.py [--batches 256 1024 4096] [--precision float32 float64]
-                                    [--unroll 1] [--devices N] [--t-final 2.0] [--repeats 3]
+                                    [--unroll 1] [--devices N] [--one-device-too]
+                                    [--t-final 2.0] [--repeats 3]
 
 --devices N splits the host CPU into N XLA devices (one per core is the CLI's default) and
-shards each chunk over them. Prints one JSON object per line (machine first); times are
-medians with min and max over the repeats, each call fenced by block_until_ready; compile
-time is lower().compile() on its own. The engine and its floors are called in turns (each
-round calls each once, the floors FLOOR_CALLS times), and each ratio engine / floor is the
-median of the rounds' ratios. The ratio engine / floor is the cost per run-step of
-the hybrid machinery (guards, events, supervisor, references, metrics). --floor-forms engine
-scalar scalar_poly adds the same floor with the state as six (B,) arrays, and with polynomial
-sin/cos: what the state layout and the trigonometry cost apart from the hybrid machinery.
+shards each chunk over them; with --one-device-too the same chunk is also compiled for one of
+those devices and called in turns with the N-device program, and the row gets its speed-up
+over one device (`over_one_device`, the median of the rounds' ratios) and whether their
+results are equal bit for bit (`one_device_same_results`). Prints one JSON object per line
+(machine first); times are medians with min and max over the repeats, each call fenced by
+block_until_ready; compile time is lower().compile() on its own. The engine and its floors
+are called in turns (each round calls each once, the floors FLOOR_CALLS times), and each ratio
+engine / floor is the median of the rounds' ratios. The ratio engine / floor is the cost per
+run-step of the hybrid machinery (guards, events, supervisor, references, metrics).
+--floor-forms engine scalar scalar_poly adds the same floor with the state as six (B,) arrays,
+and with polynomial sin/cos: what the state layout and the trigonometry cost apart from the
+hybrid machinery.
 --law-floors ff tl (one device) adds the floor under the take-off's own FF and TL-tilt laws,
 evaluated as the engine's flow evaluates them (four RK4 stages and the step's end), without
 the sample, the supervisor, the noise, the guards, events or metrics
@@ -61,9 +66,15 @@ def main():
                     help="the floor's formulations (benchmarks/_common.floor_compiled)")
     ap.add_argument("--law-floors", nargs="*", default=[], choices=["ff", "tl"],
                     help="floors under the engine's own laws (one device only)")
+    ap.add_argument("--one-device-too", action="store_true",
+                    help="with --devices N > 1: also the same chunk on one of the N devices, "
+                         "called in turns with the N-device program")
     args = ap.parse_args()
     if args.law_floors and args.devices != 1:
         raise SystemExit("throughput.py: --law-floors runs on one device (--devices 1), got "
+                         f"--devices {args.devices}")
+    if args.one_device_too and args.devices < 2:
+        raise SystemExit("throughput.py: --one-device-too compares with --devices N > 1, got "
                          f"--devices {args.devices}")
     import jax
 
@@ -100,6 +111,12 @@ def main():
             # time the mean.
             calls = {("engine", un): (lambda cp=cp: jax.block_until_ready(cp(idx, u)))
                      for un, cp, _ in progs}
+            if args.one_device_too:  # the first unroll's chunk on device 0 alone, in turns
+                fn1, _ = make_chunk_fn(cfg, 1, unroll=args.unroll[0])
+                t0 = time.perf_counter()
+                one = fn1.lower(idx, u).compile()
+                t_compile_one = time.perf_counter() - t0
+                calls["one_device"] = lambda one=one: jax.block_until_ready(one(idx, u))
             floors, laws = [], []
             if not args.no_floor:
                 p = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)),
@@ -133,6 +150,21 @@ def main():
                        "run_s_min": round(lo, 4), "run_s_max": round(hi, 4),
                        "run_steps_per_s": round(steps / med), "runs_per_s": round(B / med, 1),
                        "rounds": args.repeats}
+                if args.one_device_too and unroll == args.unroll[0]:
+                    t1 = timed["one_device"][0]
+                    a, b = timed[("engine", unroll)][1], timed["one_device"][1]
+                    row.update({
+                        "one_device_compile_s": round(t_compile_one, 2),
+                        "one_device_run_s_median": round(statistics.median(t1), 4),
+                        "one_device_run_steps_per_s": round(steps / statistics.median(t1)),
+                        # N devices' speed-up over one, the median of the rounds' ratios
+                        "over_one_device": round(statistics.median(
+                            c.paired_ratios(ts, steps, t1, steps)), 3),
+                        # without FMA contraction the split chunk equals one device's
+                        "one_device_same_results": all(
+                            np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+                            for x, y in zip(jax.tree_util.tree_leaves(a),
+                                            jax.tree_util.tree_leaves(b)))})
                 if unroll != args.unroll[0]:  # its speed-up over the first, per round
                     row[f"over_unroll_{args.unroll[0]}"] = round(statistics.median(
                         c.paired_ratios(ts, steps, ts_first, steps)), 3)

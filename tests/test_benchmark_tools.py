@@ -224,23 +224,49 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
            "law_floor_tl_finite": False}
     stretch = {"bench": "stretch", "precision": "float64", "batch": 2048, "devices": 1,
                "start": 1.0, "end": 1.5, "steps": 500, "us_per_step": 1438.0,
-               "ns_per_run_step": 702.1, "tilts": 0, "lift_offs": 2040, "ff_latches": 2041}
+               "ns_per_run_step": 702.1, "ns_per_run_step_min": 650.0,
+               "ns_per_run_step_max": 810.5, "over_law_floor_ff": 1.9,
+               "over_law_floor_tl": 2.21, "tilts": 0, "lift_offs": 2040, "ff_latches": 2041}
     floor = {"bench": "stretch_law_floor", "precision": "float64", "batch": 2048, "law": "tl",
              "steps": 2048, "ns_per_run_step": 317.0}
-    # the stretch's two chunks: their fastest calls 0.9 s and 1.25 s apart by 500 steps of
-    # 2048 runs: 0.35 s / 500 = 700 µs a step, / 2048 = 341.8 ns a run-step
-    chunks = [{"bench": "stretch_chunk", "t_final": t, "run_s_min": m}
-              for t, m in ((1.0, 0.9), (1.5, 1.25))]
+    # a two-device row with its one-device program timed in turns
+    pair = {**_THROUGHPUT_ROW, "devices": 2, "batch": 4096, "over_one_device": 1.83,
+            "one_device_run_steps_per_s": 1119000, "one_device_compile_s": 21.5,
+            "one_device_same_results": True}
     data = {("throughput_1dev", "throughput"): [row], ("stretches_f64", "stretch"): [stretch],
             ("stretches_f64", "stretch_law_floor"): [floor],
-            ("stretches_f64", "stretch_chunk"): chunks}
+            ("throughput_2dev", "throughput"): [pair]}
     text = _render(data, tmp_path, monkeypatch)
     # the ratios by hand: 20.48 M / 4.096 M = 5.0, 20.48 M / 3.072 M = 6.67; the TL law's
     # end state was not finite, so its rate is marked
     assert ("| float32 | 1024 | 20,480,000 | 4,096,000 | 3,072,000 † | 2,048,000 | 5.0 | 6.7 "
             "| 2.0 | 1.5 |") in text
-    assert "| float64 | 2048 | 1–1.5 | 1,438.0 (700.0) | 702.1 (341.8) | 0 | 2040 | 2041 |" in text
+    # the stretch's rounds' median with their min-max, and its ratios to the law floors
+    assert ("| float64 | 2048 | 1–1.5 | 1,438.0 | 702.1 (650.0–810.5) | 1.9 | 2.21 | 0 | 2040 "
+            "| 2041 |") in text
+    assert ("float32, 4096 runs: 1.83× (one device 1,119,000 run-steps/s, compile 21.5 s; "
+            "results equal bit for bit)") in text
     assert "ns per run-step: float64 TL tilt law 317.0." in text
+
+
+def test_a_stretch_is_its_two_chunks_difference_within_each_round():
+    # Two chunks of 10 runs, 100 and 300 steps, in three rounds; the machine runs 2× slower
+    # in the third round. Steps 0-100 cost 1 µs a run-step and steps 100-300 cost 2 µs, times
+    # the round's slowness: the short chunk takes 1e-3 s, the long one 1e-3 + 4e-3 s.
+    import stretches
+
+    speed = [1.0, 1.0, 2.0]
+    short = [1e-3 * v for v in speed]
+    long_ = [(1e-3 + 4e-3) * v for v in speed]
+    got = stretches.stretch_ns([(100, short), (300, long_)], batch=10)
+    # the first stretch from nothing: 1e-3 s / (100 * 10) = 1000 ns, 2000 in the slow round;
+    # the second: 4e-3 s / (200 * 10) = 2000 ns, 4000 in the slow round
+    assert got[0] == pytest.approx([1000.0, 1000.0, 2000.0], rel=1e-12)
+    assert got[1] == pytest.approx([2000.0, 2000.0, 4000.0], rel=1e-12)
+    # (timed one after the other, the long chunk's fast calls against the short one's slow
+    # round would give 3e-3 s for the second stretch; within a round both see one speed)
+    with pytest.raises(ValueError):  # rounds of unequal count are refused
+        stretches.stretch_ns([(100, short), (300, long_[:2])], batch=10)
 
 
 def test_the_report_opens_with_its_verdicts_and_what_bounds_the_misses(tmp_path, monkeypatch):
