@@ -26,7 +26,7 @@ PROFILES = {
         "throughput_1dev": ["--batches", "256", "1024", "4096", "--repeats", "2",
                             "--floor-forms", "engine", "scalar", "scalar_poly",
                             "--law-floors", "ff", "tl"],
-        "throughput_2dev": ["--batches", "1024", "4096", "--repeats", "2", "--devices", "2",
+        "throughput_2dev": ["--batches", "1024", "4096", "--repeats", "3", "--devices", "2",
                             "--no-floor", "--one-device-too"],
         "throughput_unroll": ["--batches", "1024", "--precision", "float32", "--unroll", "1",
                               "2", "--repeats", "2", "--no-floor"],
@@ -677,13 +677,13 @@ def render(profile):
                     f"{r['share']:.1%} | "
                     f"{r['us_each']} | {r['per_step']} | `{r['from']}` |" for r in top]
     # The step's cost along the maneuver.
-    st = [(rows(n, "stretch"), rows(n, "stretch_law_floor"), rows(n, "stretch_chunk"))
+    st = [(rows(n, "stretch"), rows(n, "stretch_law_floor"))
           for n in ("stretches_f32", "stretches_f64")]
-    if any(s_ for s_, _, _ in st):
+    if any(s_ for s_, _ in st):
         out += ["", "## A step's cost along the take-off (`benchmarks/stretches.py`)", "",
-                "The take-off chunk compiled for each end time and timed (one device, "
-                "medians); a stretch's cost is the difference between two consecutive chunks, "
-                "whose common steps are the same runs with the same noise. Beside it, the "
+                "The take-off chunk compiled for each end time and timed (one device); a "
+                "stretch's cost is the difference between two consecutive chunks, whose common "
+                "steps are the same runs with the same noise. Beside it, its cost over the "
                 "floors under the take-off's own laws at the same batch (the throughput "
                 "section's law floors), and what happens in the stretch (transitions of the "
                 "batch's runs: tilts LL → TL, lift-offs TL → FF; runs whose supervisor latched "
@@ -691,20 +691,28 @@ def render(profile):
                 "set-up and final reduction; marked *). The chunks and the law floors are "
                 "compiled first and called in turns, so a stretch is the difference of its two "
                 "chunks' times within one round, and its ratio to a law floor is taken within "
-                "one round: the median of the rounds (their min–max in brackets):", "",
+                "one round: each figure is the median of the rounds, ns per run-step with the "
+                "rounds' min–max (a law floor whose end state was not finite would be marked "
+                "†):", "",
                 "| precision | batch | stretch [s] | µs per step | ns per run-step | "
                 "× FF law floor | × TL law floor | tilts | lift-offs | FF latches |",
                 "|---|---|---|---|---|---|---|---|---|---|"]
-        for stretch, _, _ in st:
+        for stretch, floors in st:
+            finite = {f["law"]: f.get("finite", True) for f in floors}
+
+            def over(r, law):
+                mark = "" if finite.get(law, True) else " †"
+                return f"{fmt(r.get(f'over_law_floor_{law}'))}{mark}"
             for r in stretch:
                 mark = " *" if r.get("holds_fixed_cost") else ""
+                spread = (f" ({r['ns_per_run_step_min']:,}–{r['ns_per_run_step_max']:,})"
+                          if "ns_per_run_step_min" in r else "")
                 out.append(f"| {r['precision']} | {r['batch']} | "
                            f"{r['start']:g}–{r['end']:g}{mark} | {r['us_per_step']:,} | "
-                           f"{r['ns_per_run_step']:,} ({r['ns_per_run_step_min']:,}–"
-                           f"{r['ns_per_run_step_max']:,}) | {fmt(r.get('over_law_floor_ff'))} | "
-                           f"{fmt(r.get('over_law_floor_tl'))} | {r['tilts']} | "
+                           f"{r['ns_per_run_step']:,}{spread} | {over(r, 'ff')} | "
+                           f"{over(r, 'tl')} | {r['tilts']} | "
                            f"{r['lift_offs']} | {r['ff_latches']} |")
-        floors = [f for _, fs, _ in st for f in fs]
+        floors = [f for _, fs in st for f in fs]
         if floors:
             out += ["", "Law floors at the same batch, ns per run-step: " + "; ".join(
                 f"{f['precision']} {'FF law' if f['law'] == 'ff' else 'TL tilt law'} "

@@ -2,7 +2,7 @@
 floors under its own laws.
 
     python benchmarks/stretches.py [--precision float32] [--batch 2048] [--devices 1]
-                                   [--ends 0.008 0.5 1.0 1.5 2.0] [--repeats 5]
+                                   [--ends 0.008 0.5 1.0 1.5 2.0] [--repeats 9]
 
 A profile (profile_step.py) holds only the chunk's first steps, and the take-off's steps
 differ along it: the tilt in TL under the θ-only law (with, at 0.0115 s, the one step where
@@ -56,6 +56,26 @@ def stretch_ns(chunks, batch):
     return out
 
 
+def stretch_costs(chunks, batch, law_ns=None):
+    """Each stretch's cost from its chunks' times in turns: chunks as for `stretch_ns`, law_ns
+    {law: [ns per run-step of that law floor in each round]}; a list of dicts, one per
+    stretch: its steps, µs per step and ns per run-step (the median over the rounds, the
+    latter with the rounds' min and max), and `over_law_floor_<law>`, the median over the
+    rounds of the stretch's ns per run-step over the law floor's in the same round."""
+    out, prev_steps = [], 0
+    for (steps, _), ns in zip(chunks, stretch_ns(chunks, batch), strict=True):
+        med = statistics.median(ns)
+        row = {"steps": steps - prev_steps, "us_per_step": round(med * batch / 1e3, 1),
+               "ns_per_run_step": round(med, 1), "ns_per_run_step_min": round(min(ns), 1),
+               "ns_per_run_step_max": round(max(ns), 1)}
+        for law, per in (law_ns or {}).items():
+            row[f"over_law_floor_{law}"] = round(statistics.median(
+                [a / b for a, b in zip(ns, per, strict=True)]), 2)
+        out.append(row)
+        prev_steps = steps
+    return out
+
+
 def main():
     from profile_step import takeoff_chunk
 
@@ -67,7 +87,8 @@ def main():
                     help="host CPU devices the chunk is sharded over")
     ap.add_argument("--ends", type=float, nargs="+", default=[0.008, 0.5, 1.0, 1.5, 2.0],
                     help="end times of the chunks [s], increasing; the stretches lie between")
-    ap.add_argument("--repeats", type=int, default=5, help="timed calls per chunk")
+    ap.add_argument("--repeats", type=int, default=9,
+                    help="timed rounds (each calls every chunk and law floor once)")
     args = ap.parse_args()
     ends = args.ends
     if (args.batch <= 0 or args.devices <= 0 or args.repeats <= 0 or not ends
@@ -129,24 +150,16 @@ def main():
             return int(np.sum((t_latch >= lo) & (t_latch < hi)))
         return int(np.sum(kept & (tr_from == frm) & (tr_to == to) & (tr_t >= lo) & (tr_t < hi)))
 
-    per_round = stretch_ns([(steps, timed[("chunk", end)][0]) for end, steps, _ in chunks], B)
-    prev_steps, start = 0, 0.0
-    for (end, steps, _), ns in zip(chunks, per_round):
-        n = steps - prev_steps
-        row = {"bench": "stretch", "precision": args.precision, "batch": B, "devices": n_dev,
-               "start": start, "end": end, "steps": n,
-               "us_per_step": round(statistics.median(ns) * B / 1e3, 1),
-               "ns_per_run_step": round(statistics.median(ns), 1),
-               "ns_per_run_step_min": round(min(ns), 1),
-               "ns_per_run_step_max": round(max(ns), 1),
-               "tilts": count(start, end, LL, TL), "lift_offs": count(start, end, TL, FF),
-               "ff_latches": count(start, end), "holds_fixed_cost": start == 0.0,
-               "rounds": args.repeats}
-        for which, per in law_ns.items():  # the stretch over the law floor, round by round
-            row[f"over_law_floor_{which}"] = round(statistics.median(
-                [a / b for a, b in zip(ns, per)]), 2)
-        c.emit(row)
-        prev_steps, start = steps, end
+    costs = stretch_costs([(steps, timed[("chunk", end)][0]) for end, steps, _ in chunks], B,
+                          law_ns)
+    start = 0.0
+    for (end, _, _), cost in zip(chunks, costs):
+        c.emit({"bench": "stretch", "precision": args.precision, "batch": B, "devices": n_dev,
+                "start": start, "end": end, **cost,
+                "tilts": count(start, end, LL, TL), "lift_offs": count(start, end, TL, FF),
+                "ff_latches": count(start, end), "holds_fixed_cost": start == 0.0,
+                "rounds": args.repeats})
+        start = end
     for which, lsteps in laws:
         c.emit({"bench": "stretch_law_floor", "precision": args.precision, "batch": B,
                 "law": which, "steps": lsteps,

@@ -41,6 +41,29 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 FLOOR_CALLS = 3
 
 
+def one_device_fields(ts, t_one, steps, t_compile_one, out, out_one):
+    """The row's fields for the one-device program called in turns with the N-device one:
+    ts and t_one their times [s] in each round, `steps` run-steps a call, out and out_one
+    their last results (PyTrees of arrays). over_one_device is N devices' speed-up over one,
+    the median of the rounds' ratios; one_device_same_results whether every output is equal
+    bit for bit (NaN equal to NaN), as it must be without FMA contraction."""
+    import _common
+    import jax
+    import numpy as np
+
+    la, ta = jax.tree_util.tree_flatten(out)
+    lb, tb = jax.tree_util.tree_flatten(out_one)
+    same = ta == tb and all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+                            for x, y in zip(la, lb, strict=True))
+    med = statistics.median(t_one)
+    return {"one_device_compile_s": round(t_compile_one, 2),
+            "one_device_run_s_median": round(med, 4),
+            "one_device_run_steps_per_s": round(steps / med),
+            "over_one_device": round(statistics.median(
+                _common.paired_ratios(ts, steps, t_one, steps)), 3),
+            "one_device_same_results": bool(same)}
+
+
 def main():
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -107,8 +130,6 @@ def main():
                 t0 = time.perf_counter()
                 compiled = fn.lower(idx, u).compile()
                 progs.append((unroll, compiled, time.perf_counter() - t0))
-            # A floor call is short (tens of ms): each round calls it FLOOR_CALLS times, its
-            # time the mean.
             calls = {("engine", un): (lambda cp=cp: jax.block_until_ready(cp(idx, u)))
                      for un, cp, _ in progs}
             if args.one_device_too:  # the first unroll's chunk on device 0 alone, in turns
@@ -118,6 +139,8 @@ def main():
                 t_compile_one = time.perf_counter() - t0
                 calls["one_device"] = lambda one=one: jax.block_until_ready(one(idx, u))
             floors, laws = [], []
+            # A floor call is short (tens of ms): each round calls it FLOOR_CALLS times, its
+            # time the mean.
             if not args.no_floor:
                 p = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,)),
                                            paper_params(dtype))
@@ -151,20 +174,9 @@ def main():
                        "run_steps_per_s": round(steps / med), "runs_per_s": round(B / med, 1),
                        "rounds": args.repeats}
                 if args.one_device_too and unroll == args.unroll[0]:
-                    t1 = timed["one_device"][0]
-                    a, b = timed[("engine", unroll)][1], timed["one_device"][1]
-                    row.update({
-                        "one_device_compile_s": round(t_compile_one, 2),
-                        "one_device_run_s_median": round(statistics.median(t1), 4),
-                        "one_device_run_steps_per_s": round(steps / statistics.median(t1)),
-                        # N devices' speed-up over one, the median of the rounds' ratios
-                        "over_one_device": round(statistics.median(
-                            c.paired_ratios(ts, steps, t1, steps)), 3),
-                        # without FMA contraction the split chunk equals one device's
-                        "one_device_same_results": all(
-                            np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
-                            for x, y in zip(jax.tree_util.tree_leaves(a),
-                                            jax.tree_util.tree_leaves(b)))})
+                    row.update(one_device_fields(
+                        ts, timed["one_device"][0], steps, t_compile_one,
+                        timed[("engine", unroll)][1], timed["one_device"][1]))
                 if unroll != args.unroll[0]:  # its speed-up over the first, per round
                     row[f"over_unroll_{args.unroll[0]}"] = round(statistics.median(
                         c.paired_ratios(ts, steps, ts_first, steps)), 3)

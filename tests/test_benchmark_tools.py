@@ -227,8 +227,9 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
                "ns_per_run_step": 702.1, "ns_per_run_step_min": 650.0,
                "ns_per_run_step_max": 810.5, "over_law_floor_ff": 1.9,
                "over_law_floor_tl": 2.21, "tilts": 0, "lift_offs": 2040, "ff_latches": 2041}
+    # the TL law floor's end state was not finite: the stretch's ratio to it is marked
     floor = {"bench": "stretch_law_floor", "precision": "float64", "batch": 2048, "law": "tl",
-             "steps": 2048, "ns_per_run_step": 317.0}
+             "steps": 2048, "ns_per_run_step": 317.0, "finite": False}
     # a two-device row with its one-device program timed in turns
     pair = {**_THROUGHPUT_ROW, "devices": 2, "batch": 4096, "over_one_device": 1.83,
             "one_device_run_steps_per_s": 1119000, "one_device_compile_s": 21.5,
@@ -242,7 +243,7 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     assert ("| float32 | 1024 | 20,480,000 | 4,096,000 | 3,072,000 † | 2,048,000 | 5.0 | 6.7 "
             "| 2.0 | 1.5 |") in text
     # the stretch's rounds' median with their min-max, and its ratios to the law floors
-    assert ("| float64 | 2048 | 1–1.5 | 1,438.0 | 702.1 (650.0–810.5) | 1.9 | 2.21 | 0 | 2040 "
+    assert ("| float64 | 2048 | 1–1.5 | 1,438.0 | 702.1 (650.0–810.5) | 1.9 | 2.21 † | 0 | 2040 "
             "| 2041 |") in text
     assert ("float32, 4096 runs: 1.83× (one device 1,119,000 run-steps/s, compile 21.5 s; "
             "results equal bit for bit)") in text
@@ -267,6 +268,33 @@ def test_a_stretch_is_its_two_chunks_difference_within_each_round():
     # round would give 3e-3 s for the second stretch; within a round both see one speed)
     with pytest.raises(ValueError):  # rounds of unequal count are refused
         stretches.stretch_ns([(100, short), (300, long_[:2])], batch=10)
+    # a law floor at 500 ns a run-step, 1000 in the slow round: the second stretch costs 4× it
+    # in every round; its µs per step is 2000 ns × 10 runs = 20 µs
+    law = [500.0, 500.0, 1000.0]
+    costs = stretches.stretch_costs([(100, short), (300, long_)], 10, {"tl": law})
+    assert [c["steps"] for c in costs] == [100, 200]
+    assert costs[1]["us_per_step"] == pytest.approx(20.0)
+    assert (costs[1]["ns_per_run_step_min"], costs[1]["ns_per_run_step_max"]) == (2000.0, 4000.0)
+    assert costs[0]["over_law_floor_tl"] == pytest.approx(2.0)
+    assert costs[1]["over_law_floor_tl"] == pytest.approx(4.0)
+
+
+def test_the_one_device_program_in_turns_gives_the_speed_up_and_compares_the_results():
+    import throughput
+
+    out = {"err": np.array([0.1, np.nan]), "n": np.array([1, 2])}
+    # per round, one device takes 2×, 1.5× and 2.2× the two devices' time: the median 2
+    f = throughput.one_device_fields([1.0, 2.0, 1.0], [2.0, 3.0, 2.2], 1000, 20.0, out,
+                                     {"err": np.array([0.1, np.nan]), "n": np.array([1, 2])})
+    assert f["over_one_device"] == pytest.approx(2.0)
+    assert f["one_device_run_steps_per_s"] == round(1000 / 2.2)  # the median 2.2 s
+    assert f["one_device_same_results"] is True  # NaN where both have NaN is equal
+    other = {"err": np.array([0.1, np.nan]), "n": np.array([1, 3])}
+    assert throughput.one_device_fields([1.0], [2.0], 1, 0.0, out, other)[
+        "one_device_same_results"] is False
+    fewer = {"err": np.array([0.1, np.nan])}
+    assert throughput.one_device_fields([1.0], [2.0], 1, 0.0, out, fewer)[
+        "one_device_same_results"] is False
 
 
 def test_the_report_opens_with_its_verdicts_and_what_bounds_the_misses(tmp_path, monkeypatch):
