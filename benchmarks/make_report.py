@@ -540,13 +540,25 @@ def render(profile):
         def pair_row(r):
             same = ("equal bit for bit" if r.get("one_device_same_results")
                     else "NOT equal")
-            return (f"{r['precision']}, {r['batch']} runs: {r['over_one_device']}× "
+            text = (f"{r['precision']}, {r['batch']} runs: {r['over_one_device']}× "
                     f"(one device {r['one_device_run_steps_per_s']:,} run-steps/s, compile "
                     f"{r['one_device_compile_s']} s; results {same})")
+            if r.get("share_runs"):
+                share = ("equal" if r.get("share_same_results") else "NOT equal")
+                text += (f" = {r['share_over_full']}× from the batch's size (one device at "
+                         f"{r['share_runs']} runs against {r['batch']}) and "
+                         f"{r['split_over_share']}× from the split (its results {share} to "
+                         "the first runs')")
+            return text
         out += ["", f"{pair[0]['devices']} devices against one, in turns (`--one-device-too`: "
-                "the same chunk also compiled for one of the process's devices and the two "
-                "programs called in turns, the speed-up the median of the rounds' ratios; the "
-                "one-device rows above come from another process, minutes away): "
+                "the same chunk also compiled for one of the process's devices, and at one "
+                "device's share of the batch, and the programs called in turns, each speed-up "
+                "the median of the rounds' ratios; the one-device rows above come from another "
+                "process, minutes away). The speed-up is the product of what one device gains "
+                "from running a share of the batch instead of the whole and of the split's "
+                f"({pair[0]['devices']}× for a perfect split, each device running its share as "
+                "fast as one device alone), each the median of its own rounds' ratios, so the product is "
+                "near the speed-up, not equal to it: "
                 + "; ".join(pair_row(r) for r in pair) + "."]
     tu = rows("throughput_unroll", "throughput")
     if tu:

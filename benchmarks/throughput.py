@@ -10,7 +10,10 @@ unroll and device count; compile time apart.
 shards each chunk over them; with --one-device-too the same chunk is also compiled for one of
 those devices and called in turns with the N-device program, and the row gets its speed-up
 over one device (`over_one_device`, the median of the rounds' ratios) and whether their
-results are equal bit for bit (`one_device_same_results`). Prints one JSON object per line
+results are equal bit for bit (`one_device_same_results`); the one-device program is also
+timed at one device's share of the batch (B / N runs, in the same turns), which splits that
+speed-up into the batch size's effect on one device and the split itself
+(`one_device_fields`). Prints one JSON object per line
 (machine first); times are medians with min and max over the repeats, each call fenced by
 block_until_ready; compile time is lower().compile() on its own. The engine and its floors
 are called in turns (each round calls each once, the floors FLOOR_CALLS times), and each ratio
@@ -41,27 +44,57 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 FLOOR_CALLS = 3
 
 
-def one_device_fields(ts, t_one, steps, t_compile_one, out, out_one):
-    """The row's fields for the one-device program called in turns with the N-device one:
-    ts and t_one their times [s] in each round, `steps` run-steps a call, out and out_one
-    their last results (PyTrees of arrays). over_one_device is N devices' speed-up over one,
-    the median of the rounds' ratios; one_device_same_results whether every output is equal
-    bit for bit (NaN equal to NaN), as it must be without FMA contraction."""
-    import _common
+def _same(a, b):
+    """Whether two PyTrees of arrays have one structure and equal leaves bit for bit (NaN
+    equal to NaN)."""
     import jax
     import numpy as np
 
-    la, ta = jax.tree_util.tree_flatten(out)
-    lb, tb = jax.tree_util.tree_flatten(out_one)
-    same = ta == tb and all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
-                            for x, y in zip(la, lb, strict=True))
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    return bool(ta == tb and all(np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+                                 for x, y in zip(la, lb, strict=True)))
+
+
+def one_device_fields(ts, t_one, steps, t_compile_one, out, out_one, share=None):
+    """The row's fields for the one-device program called in turns with the N-device one:
+    ts and t_one their times [s] in each round, `steps` run-steps a call, out and out_one
+    their last results (PyTrees of arrays, leading axis the runs). over_one_device is N
+    devices' speed-up over one, the median of the rounds' ratios; one_device_same_results
+    whether every output is equal bit for bit (NaN equal to NaN), as it must be without FMA
+    contraction.
+
+    share = (times [s] in each round, compile [s], last result): the one-device program at
+    one device's share of the batch (its first B/N runs), in the same turns. Then
+    share_over_full is one device's runs/s at the share over its runs/s at the whole batch
+    (what the batch's size alone does on one device), split_over_share the N-device
+    program's runs/s over the share's (N for a perfect split: N devices each running a
+    share as fast as one device alone), both medians of the rounds' ratios, and
+    share_same_results whether the share's results are the N-device program's first B/N."""
+    import _common
+    import jax
+
     med = statistics.median(t_one)
-    return {"one_device_compile_s": round(t_compile_one, 2),
-            "one_device_run_s_median": round(med, 4),
-            "one_device_run_steps_per_s": round(steps / med),
-            "over_one_device": round(statistics.median(
-                _common.paired_ratios(ts, steps, t_one, steps)), 3),
-            "one_device_same_results": bool(same)}
+    f = {"one_device_compile_s": round(t_compile_one, 2),
+         "one_device_run_s_median": round(med, 4),
+         "one_device_run_steps_per_s": round(steps / med),
+         "over_one_device": round(statistics.median(
+             _common.paired_ratios(ts, steps, t_one, steps)), 3),
+         "one_device_same_results": _same(out, out_one)}
+    if share is not None:
+        t_share, t_compile_share, out_share = share
+        n = jax.tree_util.tree_leaves(out_share)[0].shape[0]
+        runs = jax.tree_util.tree_leaves(out)[0].shape[0]
+        f.update({
+            "share_runs": n, "share_compile_s": round(t_compile_share, 2),
+            "share_run_s_median": round(statistics.median(t_share), 4),
+            "share_over_full": round(statistics.median(
+                _common.paired_ratios(t_share, n, t_one, runs)), 3),
+            "split_over_share": round(statistics.median(
+                _common.paired_ratios(ts, runs, t_share, n)), 3),
+            "share_same_results": _same(jax.tree_util.tree_map(lambda x: x[:n], out),
+                                        out_share)})
+    return f
 
 
 def main():
@@ -138,6 +171,13 @@ def main():
                 one = fn1.lower(idx, u).compile()
                 t_compile_one = time.perf_counter() - t0
                 calls["one_device"] = lambda one=one: jax.block_until_ready(one(idx, u))
+                # and at one device's share of the batch, its first B / N runs
+                h = B // n_dev
+                t0 = time.perf_counter()
+                half = fn1.lower(idx[:h], u[:h]).compile()
+                t_compile_share = time.perf_counter() - t0
+                calls["one_device_share"] = lambda half=half, h=h: jax.block_until_ready(
+                    half(idx[:h], u[:h]))
             floors, laws = [], []
             # A floor call is short (tens of ms): each round calls it FLOOR_CALLS times, its
             # time the mean.
@@ -176,7 +216,9 @@ def main():
                 if args.one_device_too and unroll == args.unroll[0]:
                     row.update(one_device_fields(
                         ts, timed["one_device"][0], steps, t_compile_one,
-                        timed[("engine", unroll)][1], timed["one_device"][1]))
+                        timed[("engine", unroll)][1], timed["one_device"][1],
+                        share=(timed["one_device_share"][0], t_compile_share,
+                               timed["one_device_share"][1])))
                 if unroll != args.unroll[0]:  # its speed-up over the first, per round
                     row[f"over_unroll_{args.unroll[0]}"] = round(statistics.median(
                         c.paired_ratios(ts, steps, ts_first, steps)), 3)

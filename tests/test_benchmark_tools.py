@@ -233,7 +233,8 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     # a two-device row with its one-device program timed in turns
     pair = {**_THROUGHPUT_ROW, "devices": 2, "batch": 4096, "over_one_device": 1.83,
             "one_device_run_steps_per_s": 1119000, "one_device_compile_s": 21.5,
-            "one_device_same_results": True}
+            "one_device_same_results": True, "share_runs": 2048, "share_over_full": 1.1,
+            "split_over_share": 1.66, "share_same_results": True}
     data = {("throughput_1dev", "throughput"): [row], ("stretches_f64", "stretch"): [stretch],
             ("stretches_f64", "stretch_law_floor"): [floor],
             ("throughput_2dev", "throughput"): [pair]}
@@ -246,7 +247,9 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     assert ("| float64 | 2048 | 1–1.5 | 1,438.0 | 702.1 (650.0–810.5) | 1.9 | 2.21 † | 0 | 2040 "
             "| 2041 |") in text
     assert ("float32, 4096 runs: 1.83× (one device 1,119,000 run-steps/s, compile 21.5 s; "
-            "results equal bit for bit)") in text
+            "results equal bit for bit) = 1.1× from the batch's size (one device at 2048 runs "
+            "against 4096) and 1.66× from the split (its results equal to the first runs')"
+            ) in text
     assert "ns per run-step: float64 TL tilt law 317.0." in text
 
 
@@ -295,6 +298,21 @@ def test_the_one_device_program_in_turns_gives_the_speed_up_and_compares_the_res
     fewer = {"err": np.array([0.1, np.nan])}
     assert throughput.one_device_fields([1.0], [2.0], 1, 0.0, out, fewer)[
         "one_device_same_results"] is False
+    # the share: one device runs the first 2 of 4 runs in 1 s, the whole batch in 2.2 s, the
+    # two devices the whole batch in 1 s: the batch's size alone gives one device
+    # (2 / 1) / (4 / 2.2) = 1.1x, and the split 2x the share's runs/s (a perfect split)
+    out4 = {"err": np.array([0.1, np.nan, 0.3, 0.4]), "n": np.array([1, 2, 3, 4])}
+    share = ([1.0], 3.0, {"err": np.array([0.1, np.nan])})
+    f = throughput.one_device_fields([1.0], [2.2], 4, 0.0, out4, out4, share=share)
+    assert f["share_runs"] == 2
+    assert f["share_over_full"] == pytest.approx(1.1)
+    assert f["split_over_share"] == pytest.approx(2.0)
+    assert f["share_same_results"] is False  # the share lacks the "n" output
+    # the share's results are the first two runs': equal; the last two's would not be
+    for runs, same in ((slice(0, 2), True), (slice(2, 4), False)):
+        share = ([1.0], 3.0, {k: v[runs] for k, v in out4.items()})
+        assert throughput.one_device_fields([1.0], [2.2], 4, 0.0, out4, out4, share=share)[
+            "share_same_results"] is same
 
 
 def test_the_report_opens_with_its_verdicts_and_what_bounds_the_misses(tmp_path, monkeypatch):
