@@ -26,7 +26,7 @@ PROFILES = {
         "throughput_1dev": ["--batches", "256", "1024", "4096", "--repeats", "2",
                             "--floor-forms", "engine", "scalar", "scalar_poly",
                             "--law-floors", "ff", "tl"],
-        "throughput_2dev": ["--batches", "1024", "4096", "--repeats", "3", "--devices", "2",
+        "throughput_2dev": ["--batches", "1024", "4096", "--repeats", "5", "--devices", "2",
                             "--no-floor", "--one-device-too"],
         "throughput_unroll": ["--batches", "1024", "--precision", "float32", "--unroll", "1",
                               "2", "--repeats", "2", "--no-floor"],
@@ -545,7 +545,7 @@ def render(profile):
                     f"{r['one_device_compile_s']} s; results {same})")
             if r.get("share_runs"):
                 share = ("equal" if r.get("share_same_results") else "NOT equal")
-                text += (f" = {r['share_over_full']}× from the batch's size (one device at "
+                text += (f" ≈ {r['share_over_full']}× from the batch's size (one device at "
                          f"{r['share_runs']} runs against {r['batch']}) and "
                          f"{r['split_over_share']}× from the split (its results {share} to "
                          "the first runs')")
@@ -556,9 +556,9 @@ def render(profile):
                 "the median of the rounds' ratios; the one-device rows above come from another "
                 "process, minutes away). The speed-up is the product of what one device gains "
                 "from running a share of the batch instead of the whole and of the split's "
-                f"({pair[0]['devices']}× for a perfect split, each device running its share as "
-                "fast as one device alone), each the median of its own rounds' ratios, so the product is "
-                "near the speed-up, not equal to it: "
+                f"({pair[0]['devices']}× for a perfect split, each device running its share "
+                "as fast as one device alone), each the median of its own rounds' ratios, so "
+                "the product is near the speed-up, not equal to it: "
                 + "; ".join(pair_row(r) for r in pair) + "."]
     tu = rows("throughput_unroll", "throughput")
     if tu:

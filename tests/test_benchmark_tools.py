@@ -247,7 +247,7 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     assert ("| float64 | 2048 | 1–1.5 | 1,438.0 | 702.1 (650.0–810.5) | 1.9 | 2.21 † | 0 | 2040 "
             "| 2041 |") in text
     assert ("float32, 4096 runs: 1.83× (one device 1,119,000 run-steps/s, compile 21.5 s; "
-            "results equal bit for bit) = 1.1× from the batch's size (one device at 2048 runs "
+            "results equal bit for bit) ≈ 1.1× from the batch's size (one device at 2048 runs "
             "against 4096) and 1.66× from the split (its results equal to the first runs')"
             ) in text
     assert "ns per run-step: float64 TL tilt law 317.0." in text
