@@ -554,11 +554,12 @@ def render(profile):
                 "the same chunk also compiled for one of the process's devices, and at one "
                 "device's share of the batch, and the programs called in turns, each speed-up "
                 "the median of the rounds' ratios; the one-device rows above come from another "
-                "process, minutes away). The speed-up is the product of what one device gains "
-                "from running a share of the batch instead of the whole and of the split's "
+                "process, at another time: the Machine section gives when). The speed-up is "
+                "the product of what one device gains from running a share of the batch "
+                "instead of the whole and of the split's "
                 f"({pair[0]['devices']}× for a perfect split, each device running its share "
                 "as fast as one device alone), each the median of its own rounds' ratios, so "
-                "the product is near the speed-up, not equal to it: "
+                "the product is near the speed-up (within a few per cent), not equal to it: "
                 + "; ".join(pair_row(r) for r in pair) + "."]
     tu = rows("throughput_unroll", "throughput")
     if tu:
@@ -891,9 +892,19 @@ def render(profile):
             out.append(f"\nExtrapolated 1,000,000 runs: {ex[0]['predicted_s']:.0f} s.")
         sd = rows("scaling", "scaling_devices")
         if sd:
-            out += ["", "| host CPU devices | runs | wall [s] | runs/s |", "|---|---|---|---|"]
-            out += [f"| {r['devices']} | {r['runs']} | {r['wall_s']} | {r['runs_per_s']} |"
-                    for r in sd]
+            over = next((k for k in sd[0] if k.startswith("over_")), None)
+            base = over.split("_")[1] if over else None
+            out += ["", "The device counts' sweeps, each a fresh CLI process on a warm cache"
+                    + (f", called in turns ({sd[0].get('rounds')} rounds, the order rotated; "
+                       f"the speed-up over {base} device(s) is the median of the rounds' "
+                       "ratios)" if over else "") + ":", "",
+                    "| host CPU devices | runs | wall [s]: median (min–max) | runs/s | "
+                    f"× {base or 1} device(s) |", "|---|---|---|---|---|"]
+            def wall(r):
+                return (f"{r['wall_s']} ({r['wall_s_min']}–{r['wall_s_max']})"
+                        if "wall_s_min" in r else f"{r['wall_s']}")
+            out += [f"| {r['devices']} | {r['runs']} | {wall(r)} | "
+                    f"{r['runs_per_s']} | {fmt(r.get(over)) if over else '—'} |" for r in sd]
         fig, ax = plt.subplots(figsize=(5, 3.2))
         ax.loglog([r["runs"] for r in sr], [r["wall_s"] for r in sr], marker="o", label="wall [s]")
         ax.loglog([r["runs"] for r in sr], [r["peak_rss_mib"] for r in sr], marker="s",

@@ -2,7 +2,7 @@
 should be linear, memory flat), and versus the number of host CPU devices.
 
     python benchmarks/scaling.py [--runs 1000 10000 100000] [--devices 1 2 4]
-                                 [--device-runs 4000] [--chunk 4096]
+                                 [--device-runs 4000] [--device-rounds 3] [--chunk 4096]
 
 Each point is a fresh `python -m quadhybrid.cli sweep` process on the nominal take-off sweep
 (float32) into a temporary directory, with the CLI's persistent compilation cache in a fresh
@@ -10,7 +10,11 @@ directory shared by the points (so compile time, reported by the first point, do
 pollute the others: they measure what a user's later sweeps cost); peak RSS
 is the child's ru_maxrss (os.wait4). Predicted time = fixed cost + computed runs / marginal
 rate, fitted on the points but the largest (when there are three or more, so the largest
-checks the prediction); computed runs count the padded last chunk. Prints JSON lines.
+checks the prediction); computed runs count the padded last chunk. The device counts'
+sweeps are run in turns (one untimed round that compiles each count's program, then
+--device-rounds rounds of one sweep per count, the order rotated); each count's wall time is
+the median of its rounds, and its speed-up over the first count (`over_<first>_devices`)
+the median of the rounds' ratios. Prints JSON lines.
 
 The issue's 1,000,000-run check: `python benchmarks/scaling.py --runs 4096 16384 1000000
 --devices` (about half an hour on 2 cores).
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -57,9 +62,16 @@ def main():
                     help="host CPU device counts, each a sweep of --device-runs runs (none: skip)")
     ap.add_argument("--device-runs", type=int, default=4000,
                     help="runs of each device-count sweep")
+    ap.add_argument("--device-rounds", type=int, default=3,
+                    help="timed rounds of the device-count sweeps, called in turns")
     ap.add_argument("--chunk", type=int, default=4096,
                     help="the sweeps' chunk size")
     args = ap.parse_args()
+    if (min(args.runs) <= 0 or args.device_runs <= 0 or args.device_rounds <= 0
+            or args.chunk <= 0 or any(d <= 0 for d in args.devices)):
+        raise SystemExit("scaling.py: --runs, --devices, --device-runs, --device-rounds and "
+                         f"--chunk must be positive, got {args.runs}, {args.devices}, "
+                         f"{args.device_runs}, {args.device_rounds}, {args.chunk}")
     import _common as c
 
     c.emit({"bench": "machine", **c.machine()})
@@ -102,14 +114,35 @@ def main():
             if points[-1][0] < 1_000_000:
                 c.emit({"bench": "scaling_extrapolation", "runs": 1_000_000,
                         "predicted_s": round(fixed + computed(1_000_000) / rate, 1)})
-        for d in args.devices:
-            e = dict(env, QUADHYBRID_CPU_DEVICES=str(d))
-            sweep(cfg_text, min(args.chunk, args.device_runs), args.chunk, e, tmp)  # compile
-            wall, rss = sweep(cfg_text, args.device_runs, args.chunk, e, tmp)
-            c.emit({"bench": "scaling_devices", "devices": d, "runs": args.device_runs,
-                    "wall_s": round(wall, 2), "runs_per_s": round(args.device_runs / wall, 1),
-                    "peak_rss_mib": round(rss)})
+        # The device counts in turns (`_common.in_turns`): one untimed round compiles each
+        # count's program into the cache, then every round runs one sweep of each count, the
+        # order rotated, and each count's speed-up over the first is the median of the
+        # rounds' ratios (a sweep takes seconds, the machine's speed drifts over minutes).
+        if args.devices:
+            rss = {}
 
+            def call(d):
+                def run():
+                    wall, peak = sweep(cfg_text, args.device_runs, args.chunk,
+                                       dict(env, QUADHYBRID_CPU_DEVICES=str(d)), tmp)
+                    rss.setdefault(d, []).append(peak)
+                    return wall
+                return run
+            timed = c.in_turns({d: call(d) for d in args.devices}, args.device_rounds,
+                               warmup=1)
+            first = timed[args.devices[0]][0]
+            for d in args.devices:
+                ts = timed[d][0]
+                med = statistics.median(ts)
+                c.emit({"bench": "scaling_devices", "devices": d, "runs": args.device_runs,
+                        "wall_s": round(med, 2), "wall_s_min": round(min(ts), 2),
+                        "wall_s_max": round(max(ts), 2),
+                        "runs_per_s": round(args.device_runs / med, 1),
+                        # the highest of the timed sweeps (the untimed first one compiles)
+                        "peak_rss_mib": round(max(rss[d][1:])), "rounds": args.device_rounds,
+                        f"over_{args.devices[0]}_devices": round(statistics.median(
+                            c.paired_ratios(ts, args.device_runs, first, args.device_runs)),
+                            3)})
 
 if __name__ == "__main__":
     main()

@@ -253,6 +253,20 @@ def test_the_report_tables_the_law_floors_and_the_stretches(tmp_path, monkeypatc
     assert "ns per run-step: float64 TL tilt law 317.0." in text
 
 
+def test_the_report_tables_the_device_counts_timed_in_turns(tmp_path, monkeypatch):
+    runs = {"bench": "scaling_runs", "runs": 4000, "chunk": 4096, "wall_s": 9.0,
+            "peak_rss_mib": 900, "runs_per_s": 444.4}
+    devs = [{"bench": "scaling_devices", "devices": d, "runs": 4096, "wall_s": w,
+             "wall_s_min": lo, "wall_s_max": hi, "runs_per_s": round(4096 / w, 1),
+             "peak_rss_mib": 900, "rounds": 3, "over_1_devices": o}
+            for d, w, lo, hi, o in ((1, 16.0, 15.0, 18.0, 1.0), (2, 9.0, 8.5, 9.9, 1.78))]
+    text = _render({("scaling", "scaling_runs"): [runs], ("scaling", "scaling_devices"): devs},
+                   tmp_path, monkeypatch)
+    assert "called in turns (3 rounds" in text
+    assert "the speed-up over 1 device(s)" in text
+    assert "| 2 | 4096 | 9.0 (8.5–9.9) | 455.1 | 1.78 |" in text
+
+
 def test_a_stretch_is_its_two_chunks_difference_within_each_round():
     # Two chunks of 10 runs, 100 and 300 steps, in three rounds; the machine runs 2× slower
     # in the third round. Steps 0-100 cost 1 µs a run-step and steps 100-300 cost 2 µs, times
