@@ -4,6 +4,7 @@ unroll and device count; compile time apart.
 
     python benchmarks/throughput.py [--batches 256 1024 4096] [--precision float32 float64]
                                     [--unroll 1] [--devices N] [--one-device-too]
+                                    [--also-devices K ...]
                                     [--t-final 2.0] [--repeats 3]
 
 --devices N splits the host CPU into N XLA devices (one per core is the CLI's default) and
@@ -13,7 +14,8 @@ over one device (`over_one_device`, the median of the rounds' ratios) and whethe
 results are equal bit for bit (`one_device_same_results`); the one-device program is also
 timed at one device's share of the batch (B / N runs, in the same turns), which splits that
 speed-up into the batch size's effect on one device and the split itself
-(`one_device_fields`). Prints one JSON object per line
+(`one_device_fields`). --also-devices K... does the same for the first K of the N devices
+(`over_K_devices`). Prints one JSON object per line
 (machine first); times are medians with min and max over the repeats, each call fenced by
 block_until_ready; compile time is lower().compile() on its own. The engine and its floors
 are called in turns (each round calls each once, the floors FLOOR_CALLS times), and each ratio
@@ -125,10 +127,17 @@ def main():
     ap.add_argument("--one-device-too", action="store_true",
                     help="with --devices N > 1: also the same chunk on one of the N devices, "
                          "called in turns with the N-device program")
+    ap.add_argument("--also-devices", type=int, nargs="*", default=[],
+                    help="with --devices N: also the chunk on the first K < N of the devices, "
+                         "for each K given, called in turns with the N-device program")
     args = ap.parse_args()
     if args.law_floors and args.devices != 1:
         raise SystemExit("throughput.py: --law-floors runs on one device (--devices 1), got "
                          f"--devices {args.devices}")
+    if any(not 1 < k < args.devices for k in args.also_devices):
+        raise SystemExit("throughput.py: --also-devices takes counts between 1 and --devices "
+                         f"{args.devices} (exclusive; 1 is --one-device-too), got "
+                         f"{args.also_devices}")
     if args.one_device_too and args.devices < 2:
         raise SystemExit("throughput.py: --one-device-too compares with --devices N > 1, got "
                          f"--devices {args.devices}")
@@ -178,6 +187,10 @@ def main():
                 t_compile_share = time.perf_counter() - t0
                 calls["one_device_share"] = lambda half=half, h=h: jax.block_until_ready(
                     half(idx[:h], u[:h]))
+            for k in args.also_devices:  # the chunk on the first k devices, in turns
+                fk, _ = make_chunk_fn(cfg, k, unroll=args.unroll[0])
+                ck = fk.lower(idx, u).compile()
+                calls[("devices", k)] = lambda ck=ck: jax.block_until_ready(ck(idx, u))
             floors, laws = [], []
             # A floor call is short (tens of ms): each round calls it FLOOR_CALLS times, its
             # time the mean.
@@ -219,6 +232,14 @@ def main():
                         timed[("engine", unroll)][1], timed["one_device"][1],
                         share=(timed["one_device_share"][0], t_compile_share,
                                timed["one_device_share"][1])))
+                for k in (args.also_devices if unroll == args.unroll[0] else []):
+                    tk, outk = timed[("devices", k)]
+                    # N devices' speed-up over k of them, per round; their results equal
+                    row[f"over_{k}_devices"] = round(statistics.median(
+                        c.paired_ratios(ts, steps, tk, steps)), 3)
+                    row[f"{k}_devices_run_s_median"] = round(statistics.median(tk), 4)
+                    row[f"{k}_devices_same_results"] = _same(timed[("engine", unroll)][1],
+                                                             outk)
                 if unroll != args.unroll[0]:  # its speed-up over the first, per round
                     row[f"over_unroll_{args.unroll[0]}"] = round(statistics.median(
                         c.paired_ratios(ts, steps, ts_first, steps)), 3)

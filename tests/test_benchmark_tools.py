@@ -662,3 +662,16 @@ def test_profile_step_refuses_a_trace_start_outside_the_call():
                            text=True, timeout=120, env=dict(os.environ, PYTHONPATH=repo))
         assert r.returncode != 0 and f"got {share}" in r.stderr, r.stderr
         assert '"bench"' not in r.stdout
+
+
+def test_throughput_refuses_device_counts_it_cannot_compare():
+    import subprocess
+
+    script = os.path.join(REPO, "benchmarks", "throughput.py")
+    for args, said in ((["--devices", "2", "--also-devices", "2"], "got [2]"),
+                       (["--devices", "4", "--also-devices", "1"], "got [1]"),
+                       (["--devices", "1", "--one-device-too"], "got --devices 1")):
+        r = subprocess.run([sys.executable, script, *args], capture_output=True, text=True,
+                           timeout=120, env=dict(os.environ, PYTHONPATH=REPO))
+        assert r.returncode != 0 and said in r.stderr, r.stderr
+        assert '"bench"' not in r.stdout  # refused before the machine line
