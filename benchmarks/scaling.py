@@ -128,8 +128,9 @@ def main():
                     rss.setdefault(d, []).append(peak)
                     return wall
                 return run
+            warmup = 1  # the untimed round: each count's first sweep compiles
             timed = c.in_turns({d: call(d) for d in args.devices}, args.device_rounds,
-                               warmup=1)
+                               warmup=warmup)
             first = timed[args.devices[0]][0]
             for d in args.devices:
                 ts = timed[d][0]
@@ -139,7 +140,7 @@ def main():
                         "wall_s_max": round(max(ts), 2),
                         "runs_per_s": round(args.device_runs / med, 1),
                         # the highest of the timed sweeps (the untimed first one compiles)
-                        "peak_rss_mib": round(max(rss[d][1:])), "rounds": args.device_rounds,
+                        "peak_rss_mib": round(max(rss[d][warmup:])), "rounds": args.device_rounds,
                         f"over_{args.devices[0]}_devices": round(statistics.median(
                             c.paired_ratios(ts, args.device_runs, first, args.device_runs)),
                             3)})

@@ -14,8 +14,9 @@ over one device (`over_one_device`, the median of the rounds' ratios) and whethe
 results are equal bit for bit (`one_device_same_results`); the one-device program is also
 timed at one device's share of the batch (B / N runs, in the same turns), which splits that
 speed-up into the batch size's effect on one device and the split itself
-(`one_device_fields`). --also-devices K... does the same for the first K of the N devices
-(`over_K_devices`). Prints one JSON object per line
+(`one_device_fields`). --also-devices K... compiles the chunk for the first K of the N
+devices too and calls it in the same turns (`over_K_devices`, the N-device speed-up over K
+devices; no share). Prints one JSON object per line
 (machine first); times are medians with min and max over the repeats, each call fenced by
 block_until_ready; compile time is lower().compile() on its own. The engine and its floors
 are called in turns (each round calls each once, the floors FLOOR_CALLS times), and each ratio
