@@ -675,3 +675,15 @@ def test_throughput_refuses_device_counts_it_cannot_compare():
                            timeout=120, env=dict(os.environ, PYTHONPATH=REPO))
         assert r.returncode != 0 and said in r.stderr, r.stderr
         assert '"bench"' not in r.stdout  # refused before the machine line
+
+
+def test_probe_subset_refuses_counts_that_are_not_positive():
+    import subprocess
+
+    script = os.path.join(REPO, "benchmarks", "probe_subset.py")
+    for args, said in ((["--rounds", "0"], "got [1, 2, 4], 4096, 0, 3"),
+                       (["--process-devices", "1", "-2"], "got [1, -2]")):
+        r = subprocess.run([sys.executable, script, *args], capture_output=True, text=True,
+                           timeout=120, env=dict(os.environ, PYTHONPATH=REPO))
+        assert r.returncode != 0 and said in r.stderr, r.stderr
+        assert '"bench"' not in r.stdout
