@@ -99,6 +99,13 @@ def engine_metrics(out):
             "status": np.asarray(out["status"])}
 
 
+def compile_timed(fn, *args):
+    """(fn.lower(*args).compile(), its wall time [s]): a compile timed on its own."""
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    return compiled, time.perf_counter() - t0
+
+
 def timed(fn, repeats=3, warmup=0):
     """Median, min, max wall time [s] of fn() over `repeats` calls (fn blocks itself), after
     `warmup` untimed calls (a compiled program's first call also pays for its buffers)."""

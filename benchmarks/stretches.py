@@ -37,7 +37,6 @@ import argparse
 import os
 import statistics
 import sys
-import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -115,9 +114,8 @@ def main():
     for end in ends:
         if end != ends[0]:
             fn, sim = c.make_chunk_fn(c.takeoff_config(B, args.precision, t_final=end), n_dev)
-        t0 = time.perf_counter()
-        compiled = fn.lower(idx, u).compile()
-        chunks.append((end, sim.n_steps, time.perf_counter() - t0))
+        compiled, t_compile = c.compile_timed(fn, idx, u)
+        chunks.append((end, sim.n_steps, t_compile))
         calls[("chunk", end)] = lambda cp=compiled: jax.block_until_ready(cp(idx, u))
     laws = []
     if n_dev == 1:

@@ -38,7 +38,6 @@ import argparse
 import os
 import statistics
 import sys
-import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
@@ -170,27 +169,21 @@ def main():
             progs = []
             for unroll in args.unroll:
                 fn, sim = make_chunk_fn(cfg, n_dev, unroll=unroll)
-                t0 = time.perf_counter()
-                compiled = fn.lower(idx, u).compile()
-                progs.append((unroll, compiled, time.perf_counter() - t0))
+                progs.append((unroll, *c.compile_timed(fn, idx, u)))
             calls = {("engine", un): (lambda cp=cp: jax.block_until_ready(cp(idx, u)))
                      for un, cp, _ in progs}
             if args.one_device_too:  # the first unroll's chunk on device 0 alone, in turns
                 fn1, _ = make_chunk_fn(cfg, 1, unroll=args.unroll[0])
-                t0 = time.perf_counter()
-                one = fn1.lower(idx, u).compile()
-                t_compile_one = time.perf_counter() - t0
+                one, t_compile_one = c.compile_timed(fn1, idx, u)
                 calls["one_device"] = lambda one=one: jax.block_until_ready(one(idx, u))
                 # and at one device's share of the batch, its first B / N runs
                 h = B // n_dev
-                t0 = time.perf_counter()
-                half = fn1.lower(idx[:h], u[:h]).compile()
-                t_compile_share = time.perf_counter() - t0
+                half, t_compile_share = c.compile_timed(fn1, idx[:h], u[:h])
                 calls["one_device_share"] = lambda half=half, h=h: jax.block_until_ready(
                     half(idx[:h], u[:h]))
             for k in args.also_devices:  # the chunk on the first k devices, in turns
                 fk, _ = make_chunk_fn(cfg, k, unroll=args.unroll[0])
-                ck = fk.lower(idx, u).compile()
+                ck, _ = c.compile_timed(fk, idx, u)
                 calls[("devices", k)] = lambda ck=ck: jax.block_until_ready(ck(idx, u))
             floors, laws = [], []
             # A floor call is short (tens of ms): each round calls it FLOOR_CALLS times, its
