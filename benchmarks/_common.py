@@ -75,15 +75,18 @@ def run_inputs(cfg, indices):
 
 
 def engine(cfg, n_devices=1):
-    """(compiled chunk fn, SimConfig): the engine's sweep program for chunks of cfg.chunk."""
+    """(compiled chunk fn, SimConfig, compile time [s]): the engine's sweep program for
+    chunks of cfg.chunk, compiled for the indices and (B, 0) placeholder `chunk_args`
+    gives."""
     fn, sim = make_chunk_fn(cfg, n_devices)
-    B = cfg.chunk
+    compiled, seconds = compile_timed(fn, *chunk_args(cfg))
+    return compiled, sim, seconds
+
+
+def chunk_args(cfg):
+    """(indices (B,) int32, u (B, 0)) of a chunk of cfg.chunk runs in cfg's precision."""
     dtype = jnp.float64 if cfg.precision == "float64" else jnp.float32
-    idx = jnp.arange(B, dtype=jnp.int32)
-    u = jnp.zeros((B, 0), dtype)
-    t0 = time.perf_counter()
-    compiled = fn.lower(idx, u).compile()
-    return compiled, sim, time.perf_counter() - t0
+    return jnp.arange(cfg.chunk, dtype=jnp.int32), jnp.zeros((cfg.chunk, 0), dtype)
 
 
 def engine_metrics(out):

@@ -34,14 +34,10 @@ def child(args):
     configure(args.child)
     import _common as c
     import jax
-    import jax.numpy as jnp
 
-    B = args.batch
-    cfg = c.takeoff_config(B, args.precision)
-    fn, _ = c.make_chunk_fn(cfg, 1)
-    dtype = jnp.float64 if args.precision == "float64" else jnp.float32
-    idx, u = jnp.arange(B, dtype=jnp.int32), jnp.zeros((B, 0), dtype)
-    compiled = fn.lower(idx, u).compile()
+    cfg = c.takeoff_config(args.batch, args.precision)
+    compiled, _, _ = c.engine(cfg, 1)
+    idx, u = c.chunk_args(cfg)
     med, lo, hi, _ = c.timed(lambda: jax.block_until_ready(compiled(idx, u)), args.calls,
                              warmup=1)
     print(json.dumps({"machine": c.machine(), "process_devices": len(jax.local_devices()),
