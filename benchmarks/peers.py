@@ -71,7 +71,6 @@ def main():
 
     configure(args.devices)  # as the CLI: this many CPU devices, no FMA contraction
     import _common as c
-    import jax.numpy as jnp
     import numpy as np
     import peer_numpy
 
@@ -80,16 +79,12 @@ def main():
     n_dev = len(jax.local_devices())
     cfg = c.takeoff_config(B, args.precision, t_final=args.t_final)
     n_steps = int(round(cfg.t_final / cfg.dt))
-    dtype = jnp.float64 if args.precision == "float64" else jnp.float32
     inp = c.run_inputs(cfg, range(B))
     from quadhybrid.sweep import make_chunk_fn
 
     fn, _ = make_chunk_fn(cfg, n_dev)
-    idx = jnp.arange(B, dtype=jnp.int32)
-    u = jnp.zeros((B, 0), dtype)
-    t0 = time.perf_counter()
-    compiled = fn.lower(idx, u).compile()
-    t_compile = time.perf_counter() - t0
+    idx, u = c.chunk_args(cfg)
+    compiled, t_compile = c.compile_timed(fn, idx, u)
     np_dtype = np.float64 if args.precision == "float64" else np.float32
     # The vectorised runners, timed in turns (`_common.in_turns`): each speed-up is the median
     # of the per-round ratios, so that the machine's drift over the minutes they take is in

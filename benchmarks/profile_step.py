@@ -147,15 +147,13 @@ def takeoff_chunk(precision, batch, devices, t_final=2.0):
     configure(devices)
     import _common as c
     import jax
-    import jax.numpy as jnp
 
     c.emit({"bench": "machine", **c.machine()})
     n_dev = len(jax.local_devices())
     B = -(-batch // n_dev) * n_dev
     cfg = c.takeoff_config(B, precision, t_final=t_final)
     fn, sim = c.make_chunk_fn(cfg, n_dev)
-    dtype = jnp.float64 if precision == "float64" else jnp.float32
-    return c, fn, sim, jnp.arange(B, dtype=jnp.int32), jnp.zeros((B, 0), dtype)
+    return (c, fn, sim, *c.chunk_args(cfg))
 
 
 def profiled(call, who, after_s=0.0, wait=None):
