@@ -621,7 +621,7 @@ def contact_height_nominal(theta, params: Params):
     return contact_height(theta, params, params.nominal.beta_bar)
 
 
-@jax.jit
+@trig.jit
 def tracking_errors(ctrl, traj, params: Params):
     """Tracking errors of a simulated single run: (err (n+1, 6), x_ref (n+1, 6), u_ref (n+1, 2)).
 

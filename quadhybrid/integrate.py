@@ -74,7 +74,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import model
+from . import model, trig
 from .model import (FF, LL, TL, flow_ff, foot_heights, force_z, ll_state, theta_max,
                     tl_accelerations, tl_state, to_com, torque_contact)
 from .model import flow_fused as flow
@@ -195,8 +195,9 @@ def _clip(u, params):
 # are jitted, so that JAX traces each once per signature and the calls share it; XLA inlines
 # the calls before it optimises, so the runs' results are the same bits (its fusion may differ
 # by a few kernels) and only tracing is shorter (by a third or more, benchmarks/HISTORY.md).
+# trig.jit, not jax.jit: a trace is kept per trigonometry choice (trig.use_library).
 
-@jax.jit
+@trig.jit
 def _sense(ctx, t, mode, xi, u_prev):
     return ctx.sensor(ctx.draw, t, mode, xi, u_prev, ctx.params)
 
@@ -206,7 +207,7 @@ def _laws(controller) -> int:
     return int(getattr(type(controller), "laws", 1))
 
 
-@functools.partial(jax.jit, static_argnames="law")
+@trig.jit(static_argnames="law")
 def _control(ctx, t, md, meas, cstate, law=None):
     """The controller's output, clipped; law (a static int) evaluates that law alone."""
     c = ctx.controller
@@ -227,7 +228,7 @@ def _sample(ctx, t, mode, xi, u_prev, cstate):
     return _control(ctx, t, md, meas, cstate), cstate
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
+@trig.jit(static_argnums=(0, 1))
 def _observe(monitor, law, t, ctrl, run, params):
     """monitor.observe(law, t, ctrl, run, params) (sweep.Metrics), traced once per law."""
     return monitor.observe(law, t, ctrl, run, params)
@@ -271,12 +272,12 @@ def by_law(controller, cstate, live, fn, *args):
 
 # --- Flow -------------------------------------------------------------------------------------
 
-@jax.jit
+@trig.jit
 def _project_ll(xi, params):
     return ll_state(xi[0], xi[1], params)
 
 
-@jax.jit
+@trig.jit
 def _project_tl(xi, params):
     return tl_state(xi[0], xi[1], xi[4], xi[5], params)
 
@@ -352,7 +353,7 @@ def _rk4_stages(f, t, xi, h, k1=None):
     return xi + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
-_FLOWS = tuple(map(jax.jit, model.FLOWS))  #: model.FLOWS, each traced once (see `_sense`)
+_FLOWS = tuple(map(trig.jit, model.FLOWS))  #: model.FLOWS, each traced once (see `_sense`)
 
 
 def _flow_by_mode(modes, live, xi, u, params):
@@ -395,7 +396,7 @@ def _torque_tol(xi, params):
     return 64 * jnp.finfo(xi.dtype).eps * v.m * v.g * v.ell
 
 
-@jax.jit
+@trig.jit
 def _surfaces_ll(xi, u, params):  # F_Z (-> FF), F_τ beyond rounding (-> TL)
     th = xi[4]
     fz = force_z(th, u, params)
@@ -403,13 +404,13 @@ def _surfaces_ll(xi, u, params):  # F_Z (-> FF), F_τ beyond rounding (-> TL)
     return jnp.stack([fz, ft, -jnp.ones_like(fz)])
 
 
-@jax.jit
+@trig.jit
 def _surfaces_tl(xi, u, params):  # F_Z (-> FF), −θ (-> LL), θ − θ_max (overturn)
     th = xi[4]
     return jnp.stack([force_z(th, u, params), -th, th - theta_max(params.vehicle)])
 
 
-@jax.jit
+@trig.jit
 def _surfaces_ff(xi, u, params):  # −(height of the lowest foot) (contact)
     low, _, _ = _lowest_foot(xi, params)
     none = -jnp.ones_like(low)
@@ -1161,7 +1162,7 @@ def _simulate_batch_impl(cfg, params, mode0, xi0, controller, sensor, keys, dxi0
     return _finish_trajectory(cfg, params, runs, rec, controller, sensor, keys)
 
 
-_simulate_batch_jit = jax.jit(_simulate_batch_impl, static_argnums=0)
+_simulate_batch_jit = trig.jit(_simulate_batch_impl, static_argnums=0)
 
 
 def batch_tree(tree, batch, dtype):

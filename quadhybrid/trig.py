@@ -25,6 +25,7 @@ angles has long since overturned. inf and NaN give NaN. Derivatives are exact id
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 
 import jax
@@ -32,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library", "library",
-           "using_library"]
+           "using_library", "jit"]
 
 _LIBRARY = os.environ.get("QUADHYBRID_POLY_TRIG", "0") != "1"
 
@@ -59,6 +60,34 @@ def library(flag: bool):
         yield
     finally:
         use_library(before)
+
+
+def jit(fn=None, **kwargs):
+    """`jax.jit(fn, **kwargs)` whose traces are kept per choice of `use_library`, as a
+    decorator too (`@jit` or `@jit(static_argnames=...)`).
+
+    The engine jits its inner functions so that a program traces each once per signature
+    (integrate.py). jax.jit's cache does not see this module's choice, so a plain jit traced
+    under one choice would hand the same trace to a later program traced under the other:
+    that program would hold both kinds of sin and cos. Here each choice has its own jit, of
+    its own function object (JAX keeps traces per function, shared by the jits of one)."""
+    if fn is None:
+        return functools.partial(jit, **kwargs)
+
+    def jitted_for(flag):
+        @functools.wraps(fn)
+        def traced(*args, **kw):
+            return fn(*args, **kw)
+        return jax.jit(traced, **kwargs)
+
+    jitted = {flag: jitted_for(flag) for flag in (True, False)}
+
+    @functools.wraps(fn)
+    def call(*args, **kw):
+        return jitted[_LIBRARY](*args, **kw)
+
+    call._cache_size = lambda: jitted[_LIBRARY]._cache_size()  # the current choice's traces
+    return call
 
 
 # π/2 split in three parts whose leading parts have trailing zero bits (k * part exact).

@@ -512,6 +512,27 @@ def test_a_chunk_program_traces_the_trigonometry_chosen_when_it_was_made():
     assert " sin " in text and " cos " in text
 
 
+def test_a_chunk_program_made_after_another_choice_holds_only_its_own_trigonometry():
+    # The engine's inner functions are jitted (integrate.py), and jax.jit's cache does not see
+    # trig's choice: a program made under the polynomials after one made under the library
+    # functions must not take the library's traces of those functions (trig.jit keeps one
+    # per choice). Traced only, not compiled: no sin or cos primitive anywhere in its jaxpr
+    # (the inner functions' jaxprs print inside it), and the other way round no polynomial.
+    from quadhybrid import trig
+    from quadhybrid.sweep import make_chunk_fn
+
+    cfg = parse_config(SMALL.format(chunk=4))
+    args = (jnp.arange(4, dtype=jnp.int32), {a: jnp.ones(4, jnp.float32) for a in AXES})
+    texts = {}
+    for lib in (True, False, True):
+        with trig.library(lib):
+            prog, _ = make_chunk_fn(cfg, 1, given=True)
+            texts[lib] = str(prog.trace(*args).jaxpr)
+    assert " sin " in texts[True] and " cos " in texts[True]
+    assert " sin " not in texts[False] and " cos " not in texts[False]
+    assert " round " in texts[False] and " round " not in texts[True]  # the reduction by π/2
+
+
 def test_same_results_and_replays_on_four_devices(reference_sweep, tmp_path, cache_env):
     # The reference's config (chunk 16) on four forced devices (4 runs each) against the
     # reference on one device: every column, bit for bit (the CLI compiles without FMA
