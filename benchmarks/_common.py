@@ -173,7 +173,16 @@ def machine():
     return {"device_kind": dev.device_kind, "platform": dev.platform,
             "devices": len(jax.devices()), "jax": jax.__version__,
             "cpu": platform.machine(), "cpu_model": cpu_model(),
-            "cpu_count": os.cpu_count(), "python": platform.python_version()}
+            "cpu_count": os.cpu_count(), "python": platform.python_version(),
+            "trig": trig_choice()}
+
+
+def trig_choice():
+    """The trigonometry later traces take (quadhybrid.trig): "by precision" (the default:
+    the library's in float32, the polynomials in float64), "library" or "polynomials"."""
+    from quadhybrid import trig
+
+    return {None: "by precision", True: "library", False: "polynomials"}[trig.using_library()]
 
 
 def emit(obj):
@@ -194,7 +203,9 @@ def floor_compiled(n_steps, dt, dtype, params, xi0, form="engine"):
     the state as six (B,) arrays, one per component (model.flow_ff's vector is unstacked at
     once, and XLA folds the stack away). "scalar_poly": that, with trig's polynomial sin/cos
     (trig.library(False) while tracing). The two scalar forms measure what the state
-    layout and the library trigonometry cost on this machine."""
+    layout and the library trigonometry cost on this machine. "engine" and "scalar" take
+    the trigonometry chosen when called (by default by precision: in float64 the
+    polynomials, so "scalar" and "scalar_poly" are then the same program)."""
     from jax import lax
 
     from quadhybrid import model

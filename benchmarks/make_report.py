@@ -100,6 +100,9 @@ MILLION = {"throughput_1m_before": _RATE_1M,
 LARGE = {"throughput_2dev_large": ["--batches", "16384", "65536", "--repeats", "2",
                                    "--devices", "2", "--no-floor"]}
 THROUGHPUT_2DEV = ("throughput_2dev", "throughput_2dev_large")
+#: the trigonometry of a section whose machine line does not record it (before session 34,
+#: the library's functions in both precisions)
+TRIG_UNRECORDED = "library (not recorded, before session 34)"
 
 
 def run_all(profile, million=False, only=None, large=False):
@@ -490,17 +493,22 @@ def render(profile):
     out += ["## Machine", "", f"- device: {mach.get('device_kind')} ({mach.get('platform')}), "
             f"JAX {mach.get('jax')}, Python {mach.get('python')}, CPU {mach.get('cpu')}"
             f"{', ' + mach['cpu_model'] if mach.get('cpu_model') else ''}",
+            f"- trigonometry (quadhybrid.trig): {mach.get('trig', TRIG_UNRECORDED)}",
             _cores_line()]
-    # Sections run on another CPU (results kept from another session's machine) say so.
+    # Sections run on another CPU (results kept from another session's machine), or under
+    # another trigonometry, say so.
     unrecorded = "CPU not recorded"
-    cpu_of = {name: m[0].get("cpu_model", unrecorded) for name in SCRIPTS
-              if (m := [r for r in load(name) if r.get("bench") == "machine"])}
-    cpus = {}
-    for name, cpu in cpu_of.items():
-        cpus.setdefault(cpu, []).append(name)
-    if len(cpus) > 1:
-        out += ["- the sections' JSON lines come from different (or unrecorded) CPUs: "
-                + "; ".join(f"{cpu}: {', '.join(names)}" for cpu, names in cpus.items())]
+    machines = {name: m[0] for name in SCRIPTS
+                if (m := [r for r in load(name) if r.get("bench") == "machine"])}
+    cpu_of = {name: m.get("cpu_model", unrecorded) for name, m in machines.items()}
+    for field, missing, what in (("cpu_model", unrecorded, "different (or unrecorded) CPUs"),
+                                 ("trig", TRIG_UNRECORDED, "different trigonometry choices")):
+        groups = {}
+        for name, m in machines.items():
+            groups.setdefault(m.get(field, missing), []).append(name)
+        if len(groups) > 1:
+            out += [f"- the sections' JSON lines come from {what}: "
+                    + "; ".join(f"{k}: {', '.join(v)}" for k, v in groups.items())]
     out += [written_line(SCRIPTS), ""]
     # The verdicts and what bounds each miss first; the tables they come from after them.
     out += ["## Targets of issue 5, measured in this report", "",

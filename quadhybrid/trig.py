@@ -1,13 +1,20 @@
-"""sin, cos, tan, exp and atan2 for the engine: XLA's library functions by default, or explicit
-polynomial arithmetic in jnp (opt-in: QUADHYBRID_POLY_TRIG=1 in the environment, or
-use_library(False)).
+"""sin, cos, tan, exp and atan2 for the engine: XLA's library functions, or explicit
+polynomial arithmetic in jnp. By default the choice goes by precision: the library's in
+float32, the polynomials in float64. QUADHYBRID_POLY_TRIG=0 in the environment (or
+use_library(True)) takes the library's in both, =1 (use_library(False)) the polynomials.
 
-Why the polynomials exist: written as multiplies and adds, a result depends only on IEEE
-arithmetic, not on how XLA implements its library functions (which changes with the XLA
-version and the instruction set). They are not what makes a sweep independent of its device
-count: that was FMA contraction, and the CLI turns it off (quadhybrid.devices; with it off
-the library functions agree on 1 and 4 devices too). They are opt-in because they cost
-compile time (a sweep program: 47 s instead of 21 s on 2 CPU cores) for an 8 % faster run.
+Why float64 takes the polynomials: with XLA's library sin and cos the float64 engine runs
+1.5-1.6x slower (a take-off chunk of 2048 runs, the two traced after jax.clear_caches() and
+called in turns: benchmarks/HISTORY.md, session 34); the TL law's floor alone, 5x. In float32
+the library's are fast (the FF law's floor runs 0.74x as fast with the polynomials, the
+engine 1.13x faster), and the polynomials cost compile time in both (a take-off chunk program:
+about 38-40 s instead of 21-23 s on 2 CPU cores), so float32 keeps the library's.
+
+Written as multiplies and adds, a polynomial's result depends only on IEEE arithmetic, not on
+how XLA implements its library functions (which changes with the XLA version and the
+instruction set). They are not what makes a sweep independent of its device count: that was
+FMA contraction, and the CLI turns it off (quadhybrid.devices; with it off the library
+functions agree on 1 and 4 devices too).
 
 Accuracy of exp (Cephes exp/expf, Cody–Waite reduction by ln 2): within 2 ulp (float64) and
 1 ulp (float32); atan2 (Cephes atan/atanf with quadrant logic): 1 ulp and 3 ulp.
@@ -19,7 +26,8 @@ float64 result for float32). Beyond that range accuracy degrades gracefully; a r
 angles has long since overturned. inf and NaN give NaN. Derivatives are exact identities
 (d sin = cos dx), through `jax.custom_jvp`.
 
-`use_library(flag)` chooses at trace time (later traces only).
+`use_library(flag)` chooses at trace time (later traces only); `jit` keeps a jitted
+function's traces per choice.
 """
 
 from __future__ import annotations
@@ -35,20 +43,41 @@ import numpy as np
 __all__ = ["sin", "cos", "tan", "sincos", "exp", "atan2", "use_library", "library",
            "using_library", "jit"]
 
-_LIBRARY = os.environ.get("QUADHYBRID_POLY_TRIG", "0") != "1"
+_CHOICES = {"0": True, "1": False, "": None}  # QUADHYBRID_POLY_TRIG -> use_library's flag
 
 
-def use_library(flag: bool) -> None:
-    """Trace jnp's library functions (True, the default) or the polynomials (False); affects
-    later traces only."""
+def _from_environment():
+    value = os.environ.get("QUADHYBRID_POLY_TRIG", "")
+    if value not in _CHOICES:
+        raise ValueError(f"QUADHYBRID_POLY_TRIG={value!r}: expected 0 (the library functions), "
+                         "1 (the polynomials) or unset (by precision)")
+    return _CHOICES[value]
+
+
+_LIBRARY = _from_environment()
+
+
+def use_library(flag) -> None:
+    """Trace jnp's library functions (True), the polynomials (False) or choose by precision
+    (None, the default: the library's in float32, the polynomials in float64); affects later
+    traces only."""
     global _LIBRARY
-    _LIBRARY = bool(flag)
+    if flag not in (True, False, None):
+        raise ValueError(f"use_library({flag!r}): expected True, False or None")
+    _LIBRARY = flag
 
 
-def using_library() -> bool:
-    """The choice later traces take (part of what a stored program depends on:
-    program_cache.trace_settings)."""
+def using_library():
+    """The choice later traces take: True, False or None (by precision); part of what a
+    stored program depends on (program_cache.trace_settings)."""
     return _LIBRARY
+
+
+def _library_for(dtype) -> bool:
+    """Whether an array of dtype takes the library's function under the current choice."""
+    if not jnp.issubdtype(dtype, jnp.floating):
+        return True
+    return dtype != jnp.float64 if _LIBRARY is None else _LIBRARY
 
 
 @contextlib.contextmanager
@@ -80,7 +109,7 @@ def jit(fn=None, **kwargs):
             return fn(*args, **kw)
         return jax.jit(traced, **kwargs)
 
-    jitted = {flag: jitted_for(flag) for flag in (True, False)}
+    jitted = {flag: jitted_for(flag) for flag in (True, False, None)}
 
     @functools.wraps(fn)
     def call(*args, **kw):
@@ -127,7 +156,7 @@ def _sincos_poly(x):
 def sincos(x):
     """(sin x, cos x) of a floating array (any shape)."""
     x = jnp.asarray(x)
-    if _LIBRARY or not jnp.issubdtype(x.dtype, jnp.floating):
+    if _library_for(x.dtype):
         return jnp.sin(x), jnp.cos(x)
     return _sincos_p(x)
 
@@ -147,13 +176,13 @@ def _sincos_jvp(primals, tangents):
 def sin(x):
     """sin x (see the module docstring)."""
     x = jnp.asarray(x)
-    return jnp.sin(x) if _LIBRARY else sincos(x)[0]
+    return jnp.sin(x) if _library_for(x.dtype) else sincos(x)[0]
 
 
 def cos(x):
     """cos x (see the module docstring)."""
     x = jnp.asarray(x)
-    return jnp.cos(x) if _LIBRARY else sincos(x)[1]
+    return jnp.cos(x) if _library_for(x.dtype) else sincos(x)[1]
 
 
 def tan(x):
@@ -225,7 +254,7 @@ def _exp_jvp(primals, tangents):
 def exp(x):
     """e**x (library exp, or Cephes' exp as polynomial arithmetic)."""
     x = jnp.asarray(x)
-    if _LIBRARY or not jnp.issubdtype(x.dtype, jnp.floating):
+    if _library_for(x.dtype):
         return jnp.exp(x)
     return _exp_p(x)
 
@@ -279,6 +308,6 @@ def atan2(y, x):
     """The angle of (x, y) in (−π, π] (library arctan2, or Cephes' atan with quadrants)."""
     y, x = jnp.asarray(y), jnp.asarray(x)
     dtype = jnp.result_type(y, x)
-    if _LIBRARY or not jnp.issubdtype(dtype, jnp.floating):
+    if _library_for(dtype):
         return jnp.arctan2(y, x)
     return _atan2_p(y.astype(dtype), x.astype(dtype))

@@ -145,8 +145,13 @@ def floor_inputs():
 
 def test_the_floor_forms_compute_the_same_rollout(floor_inputs):
     p, xi0 = floor_inputs
-    compiled = {form: _common.floor_compiled(40, 1e-3, jnp.float64, p, xi0, form)
-                for form in _common.FLOOR_FORMS}
+    from quadhybrid import trig
+
+    # under the library's functions (float64's default is the polynomials), so that the
+    # scalar forms differ in their trigonometry alone
+    with trig.library(True):
+        compiled = {form: _common.floor_compiled(40, 1e-3, jnp.float64, p, xi0, form)
+                    for form in _common.FLOOR_FORMS}
     ends = {form: np.asarray(fn(p, xi0)) for form, fn in compiled.items()}
     # the polynomial form really is one: no library sine or cosine in its program
     text = compiled["scalar_poly"].as_text()
@@ -343,6 +348,24 @@ def test_the_report_opens_with_its_verdicts_and_what_bounds_the_misses(tmp_path,
     # misses by 10 / 3 = 3.33×
     verdict = next(line for line in text.splitlines() if line.startswith("| engine ≤ 3×"))
     assert verdict.endswith("| missed by 3.33× |")
+
+
+def test_the_report_names_the_trigonometry_and_the_sections_run_under_another(tmp_path,
+                                                                            monkeypatch):
+    # The machine lines record trig's choice (from session 34); a section whose line does not
+    # was run under the library's functions, and a report mixing the two says which is which.
+    import make_report
+
+    lines = {"throughput_1dev": [{"bench": "machine", "cpu_model": "X", "trig": "by precision"}],
+             "peers_f64": [{"bench": "machine", "cpu_model": "X"}]}
+    monkeypatch.setattr(make_report, "load", lambda name: lines.get(name, []))
+    text = _render({("throughput_1dev", "throughput"): [_THROUGHPUT_ROW]}, tmp_path,
+                   monkeypatch)
+    assert "- trigonometry (quadhybrid.trig): by precision\n" in text
+    [line] = [x for x in text.splitlines() if "different trigonometry choices" in x]
+    assert line.endswith("by precision: throughput_1dev; "
+                         f"{make_report.TRIG_UNRECORDED}: peers_f64")
+    assert "different (or unrecorded) CPUs" not in text  # both on CPU X
 
 
 def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_path,
@@ -677,13 +700,18 @@ def test_throughput_refuses_device_counts_it_cannot_compare():
         assert '"bench"' not in r.stdout  # refused before the machine line
 
 
-def test_probe_subset_refuses_counts_that_are_not_positive():
+@pytest.mark.parametrize("script, args, said", [
+    ("probe_subset.py", ["--rounds", "0"], "got [1, 2, 4], 4096, 0, 3"),
+    ("probe_subset.py", ["--process-devices", "1", "-2"], "got [1, -2]"),
+    ("probe_trig.py", ["--batch", "0"], "--batch 0"),
+    ("probe_trig.py", ["--t-final", "nan"], "--t-final nan"),
+    ("probe_trig.py", ["--choices", "poly", "poly"], "names one twice"),
+])
+def test_the_probes_refuse_bad_counts_before_any_result(script, args, said):
     import subprocess
 
-    script = os.path.join(REPO, "benchmarks", "probe_subset.py")
-    for args, said in ((["--rounds", "0"], "got [1, 2, 4], 4096, 0, 3"),
-                       (["--process-devices", "1", "-2"], "got [1, -2]")):
-        r = subprocess.run([sys.executable, script, *args], capture_output=True, text=True,
-                           timeout=120, env=dict(os.environ, PYTHONPATH=REPO))
-        assert r.returncode != 0 and said in r.stderr, r.stderr
-        assert '"bench"' not in r.stdout
+    r = subprocess.run([sys.executable, os.path.join(REPO, "benchmarks", script), *args],
+                       capture_output=True, text=True, timeout=120,
+                       env=dict(os.environ, PYTHONPATH=REPO))
+    assert r.returncode != 0 and said in r.stderr, r.stderr
+    assert '"bench"' not in r.stdout

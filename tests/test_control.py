@@ -138,10 +138,15 @@ def test_the_flat_tilt_root_is_localised_closer_than_an_exact_newton_step(paper_
     # copies the engine's arithmetic) and differ by rounding only (5e-16 s when this was
     # written). The bar, 1e-9 s, is a thousandth of the Newton bar below (~1e-6 s): t0 is
     # then exact enough to judge the engine's 12-iteration time against it.
-    conv = takeoff(event_iters=60)
-    assert transitions(conv) == transitions(paper_takeoff)
+    # The same operations means the library's cos, numpy's: at a triple root one ulp of F_τ
+    # moves the root by about (ulp / c)^(1/3), and under float64's default, the polynomials
+    # (quadhybrid.trig), the 60-iteration time was 1.5e-7 s off scipy's.
+    with qh.trig.library(True):
+        conv = takeoff(event_iters=60)
+        twelve = takeoff()
+    assert transitions(conv) == transitions(twelve) == transitions(paper_takeoff)
     assert abs(float(conv.transitions.t[0]) - t0) < 1e-9
-    assert abs(float(paper_takeoff.transitions.t[0]) - t0) < (2 / 3) * (b - t0)
+    assert abs(float(twelve.transitions.t[0]) - t0) < (2 / 3) * (b - t0)
 
 
 def test_paper_takeoff_stays_in_documented_tube(paper_takeoff):

@@ -5,6 +5,7 @@ import os
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from _jaxprs import equations
 from quadhybrid import trig
@@ -32,10 +33,39 @@ def test_polynomial_derivative_is_the_exact_identity_and_switch_works():
         assert g == trig.cos(0.3)                      # d sin = cos dx, exactly
         assert np.isnan(float(trig.sin(jnp.inf))) and np.isnan(float(trig.cos(jnp.nan)))
         assert abs(float(trig.tan(0.7)) - np.tan(0.7)) <= 4 * np.spacing(1.0)
-    # the default is the library's (QUADHYBRID_POLY_TRIG unset): its primitive is traced
-    # (the values alone agree to an ulp and could not tell the two apart)
-    if os.environ.get("QUADHYBRID_POLY_TRIG", "0") != "1":
-        assert trig.using_library() and "sin" in _primitives(trig.sin, jnp.asarray(0.3))
+    # the default (QUADHYBRID_POLY_TRIG unset) chooses by precision
+    if os.environ.get("QUADHYBRID_POLY_TRIG", "") == "":
+        assert trig.using_library() is None
+
+
+def test_by_precision_float32_takes_the_library_and_float64_the_polynomials():
+    # The primitives traced tell the choice (the values alone agree to an ulp and could not
+    # tell the two apart); a jitted function keeps a trace per choice (trig.jit), so after the
+    # library's trace of it, the by-precision float64 trace is still the polynomials'.
+    lib = {"sin", "cos", "exp", "atan2"}
+    x32, x64 = jnp.asarray(0.3, jnp.float32), jnp.asarray(0.3, jnp.float64)
+    f = trig.jit(lambda x: (trig.sin(x), trig.cos(x), trig.exp(x), trig.atan2(x, x)))
+    with trig.library(True):
+        assert lib <= _primitives(f, x64)
+    with trig.library(None):
+        assert lib <= _primitives(f, x32)
+        assert not _primitives(f, x64) & lib
+        assert not _primitives(trig.tan, x64) & (lib | {"tan"})
+        s64 = f(x64)
+    # the float64 polynomials agree with numpy's library values to a few ulp (module docstring)
+    for got, want in zip(s64, (np.sin(0.3), np.cos(0.3), np.exp(0.3), np.arctan2(0.3, 0.3))):
+        assert abs(float(got) - want) <= 4 * np.spacing(want)
+
+
+def test_a_choice_other_than_the_three_is_refused(monkeypatch):
+    with pytest.raises(ValueError, match="use_library"):
+        trig.use_library("yes")
+    monkeypatch.setenv("QUADHYBRID_POLY_TRIG", "true")
+    with pytest.raises(ValueError, match="QUADHYBRID_POLY_TRIG='true'"):
+        trig._from_environment()
+    for value, flag in (("0", True), ("1", False), ("", None)):
+        monkeypatch.setenv("QUADHYBRID_POLY_TRIG", value)
+        assert trig._from_environment() is flag
 
 
 def _primitives(fn, *args):
