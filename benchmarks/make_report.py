@@ -49,6 +49,8 @@ PROFILES = {
         "stretches_f64": ["--precision", "float64", "--batch", "2048"],
         "compile_1dev": ["--precision", "float32", "--batch", "1024", "--devices", "1"],
         "compile_2dev": ["--precision", "float32", "--batch", "1024", "--devices", "2"],
+        "trig_f64": ["--precision", "float64", "--batch", "2048", "--law-floors", "tl", "ff"],
+        "trig_f32": ["--precision", "float32", "--batch", "2048", "--law-floors", "tl", "ff"],
     },
     "full": {
         "throughput_1dev": ["--batches", "256", "1024", "4096", "16384", "65536",
@@ -74,6 +76,8 @@ PROFILES = {
         "stretches_f64": ["--precision", "float64", "--batch", "4096"],
         "compile_1dev": ["--precision", "float32", "--batch", "4096", "--devices", "1"],
         "compile_2dev": ["--precision", "float32", "--batch", "4096", "--devices", "2"],
+        "trig_f64": ["--precision", "float64", "--batch", "4096", "--law-floors", "tl", "ff"],
+        "trig_f32": ["--precision", "float32", "--batch", "4096", "--law-floors", "tl", "ff"],
     },
 }
 SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py",
@@ -84,7 +88,8 @@ SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py
            "profile_f64": "profile_step.py", "stretches_f32": "stretches.py",
            "stretches_f64": "stretches.py", "compile_1dev": "profile_compile.py",
            "compile_2dev": "profile_compile.py", "throughput_2dev_large": "throughput.py",
-           "throughput_1m_before": "throughput.py", "throughput_1m_after": "throughput.py"}
+           "throughput_1m_before": "throughput.py", "throughput_1m_after": "throughput.py",
+           "trig_f64": "probe_trig.py", "trig_f32": "probe_trig.py"}
 # The issue's 1,000,000-run sweep (6-9 min on 2 cores): --million adds it to a profile; its
 # fitted prediction takes the two smaller points only. The throughput that predicts it, the
 # sweep's program (float32, 4096-run chunks, 2 devices), is timed just before and just
@@ -470,6 +475,32 @@ def _cores_line():
             "XLA CPU device per core by default.")
 
 
+def trig_section(trig_rows):
+    """The lines of the trigonometry table (`probe_trig.py` rows), or [] without rows."""
+    if not trig_rows:
+        return []
+    out = ["", "## The trigonometry's choice (`benchmarks/probe_trig.py`)", "",
+           "The take-off chunk (one device) and the law floors compiled under each choice of "
+           "`quadhybrid.trig` (XLA's library sin, cos, exp and atan2, or the polynomials), "
+           "each traced after `jax.clear_caches()`, and called in turns; each speed-up is the "
+           "median of the rounds' ratios over the library's program of the same kind. The "
+           "default takes the polynomials in float64 and the library's functions in float32 "
+           "(session 34, from this probe).", "",
+           "| precision | batch | program | choice | compile [s] | ns per run-step: median "
+           "(min–max) | × the library's | same transitions; max Δ tube error |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in trig_rows:
+        same = ("—" if "same_transitions" not in r else
+                f"{'yes' if r['same_transitions'] else 'NO'}; {fmt_e(r['max_err_diff'])}")
+        out.append(f"| {r['precision']} | {r['batch']} | {r['program'].replace('_', ' ')} | "
+                   f"{r['choice']} | {fmt(r.get('compile_s'))} | "
+                   f"{r['ns_per_run_step']:,.0f} "
+                   f"({_span([r['ns_min'], r['ns_max']], form=lambda x: f'{x:,.0f}')}) | "
+                   f"{fmt(r.get('speedup_over_library'))} "
+                   f"({_span([r['speedup_min'], r['speedup_max']])}) | {same} |")
+    return out
+
+
 def render(profile):
     import matplotlib
 
@@ -763,6 +794,8 @@ def render(profile):
                        f"{spmd} | {s1(r['hlo_passes_s'])} | {s1(r['backend_s'])} | "
                        f"{s1(r['thunk_emit_s'])} | "
                        f"{s1(r['fusion_compile_thread_s'])} ({r['fusions']}) |")
+    # The trigonometry's choice.
+    out += trig_section(rows("trig_f64", "probe_trig") + rows("trig_f32", "probe_trig"))
     # Peers.
     out += ["", "## Against the peers (same closed loop, dt, inputs and metrics)", "",
             "The engine, numpy and diffrax are called in turns (`peers.py`: each round calls "

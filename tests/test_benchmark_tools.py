@@ -368,6 +368,24 @@ def test_the_report_names_the_trigonometry_and_the_sections_run_under_another(tm
     assert "different (or unrecorded) CPUs" not in text  # both on CPU X
 
 
+def test_the_report_tables_the_trigonometry_choices(tmp_path, monkeypatch):
+    # probe_trig.py's rows: the library's program and the polynomials' 1.6× faster, whose
+    # speed-up, spread and comparison of results the table shows as given
+    base = {"bench": "probe_trig", "precision": "float64", "batch": 2048, "steps": 2000,
+            "rounds": 5, "program": "engine"}
+    lib = dict(base, choice="library", compile_s=23.2, ns_per_run_step=850.0, ns_min=813.0,
+               ns_max=905.0, speedup_over_library=1.0, speedup_min=1.0, speedup_max=1.0)
+    poly = dict(base, choice="poly", compile_s=39.8, ns_per_run_step=541.0, ns_min=452.0,
+                ns_max=585.0, speedup_over_library=1.613, speedup_min=1.459,
+                speedup_max=1.797, same_transitions=False, max_err_diff=1.3e-15)
+    text = _render({("throughput_1dev", "throughput"): [_THROUGHPUT_ROW],
+                    ("trig_f64", "probe_trig"): [lib, poly]}, tmp_path, monkeypatch)
+    assert "## The trigonometry's choice" in text
+    assert "| float64 | 2048 | engine | library | 23.2 | 850 (813–905) | 1 (1) | — |" in text
+    assert ("| float64 | 2048 | engine | poly | 39.8 | 541 (452–585) | 1.61 (1.46–1.8) | "
+            "NO; 1.3e-15 |") in text
+
+
 def test_the_report_tables_each_float32_runner_against_the_float64_solution(tmp_path,
                                                                              monkeypatch):
     def peers(runner, runs_per_s):
