@@ -532,14 +532,16 @@ def render(profile):
     machines = {name: m[0] for name in SCRIPTS
                 if (m := [r for r in load(name) if r.get("bench") == "machine"])}
     cpu_of = {name: m.get("cpu_model", unrecorded) for name, m in machines.items()}
-    for field, missing, what in (("cpu_model", unrecorded, "different (or unrecorded) CPUs"),
-                                 ("trig", TRIG_UNRECORDED, "different trigonometry choices")):
+    for field, missing, what, after in (
+            ("cpu_model", unrecorded, "different (or unrecorded) CPUs", ""),
+            ("trig", TRIG_UNRECORDED, "different trigonometry choices",
+             " (a float32 program is the same under both: the library's functions)")):
         groups = {}
         for name, m in machines.items():
             groups.setdefault(m.get(field, missing), []).append(name)
         if len(groups) > 1:
             out += [f"- the sections' JSON lines come from {what}: "
-                    + "; ".join(f"{k}: {', '.join(v)}" for k, v in groups.items())]
+                    + "; ".join(f"{k}: {', '.join(v)}" for k, v in groups.items()) + after]
     out += [written_line(SCRIPTS), ""]
     # The verdicts and what bounds each miss first; the tables they come from after them.
     out += ["## Targets of issue 5, measured in this report", "",

@@ -363,8 +363,8 @@ def test_the_report_names_the_trigonometry_and_the_sections_run_under_another(tm
                    monkeypatch)
     assert "- trigonometry (quadhybrid.trig): by precision\n" in text
     [line] = [x for x in text.splitlines() if "different trigonometry choices" in x]
-    assert line.endswith("by precision: throughput_1dev; "
-                         f"{make_report.TRIG_UNRECORDED}: peers_f64")
+    assert (f"by precision: throughput_1dev; {make_report.TRIG_UNRECORDED}: peers_f64 (a "
+            "float32 program is the same under both") in line
     assert "different (or unrecorded) CPUs" not in text  # both on CPU X
 
 
