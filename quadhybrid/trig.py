@@ -6,8 +6,8 @@ use_library(True)) takes the library's in both, =1 (use_library(False)) the poly
 Why float64 takes the polynomials: with XLA's library sin and cos the float64 engine runs
 1.5-1.7x slower (a take-off chunk of 2048 runs, the two traced after jax.clear_caches() and
 called in turns: benchmarks/probe_trig.py, session 34); the TL law's floor alone, 5x. In
-float32 the library's are fast (the FF law's floor runs 0.75x as fast with the polynomials,
-the engine 1.08-1.13x faster), and the polynomials cost compile time in both (a take-off
+float32 the polynomials gain little (the engine 1.08-1.13x faster; the TL law's floor 2.8x
+faster, but the FF law's 0.75x as fast), and they cost compile time in both (a take-off
 chunk program: 37-40 s instead of 21-23 s on 2 CPU cores), so float32 keeps the library's.
 
 Written as multiplies and adds, a polynomial's result depends only on IEEE arithmetic, not on
