@@ -149,14 +149,21 @@ def test_root_is_refused_an_out_under_proc(tmp_path):
     assert r.stdout == ""
 
 
-@pytest.mark.parametrize("value", ["abc", "0"])
-def test_a_bad_device_count_in_the_environment_is_a_clear_error(value, tmp_path):
-    env = dict(os.environ, QUADHYBRID_CPU_DEVICES=value)
+@pytest.mark.parametrize("name, value, said", [
+    ("QUADHYBRID_CPU_DEVICES", "abc", "must be a whole number >= 1"),
+    ("QUADHYBRID_CPU_DEVICES", "0", "must be a whole number >= 1"),
+    ("QUADHYBRID_POLY_TRIG", "yes", "expected 0 (the library functions), 1 (the polynomials)"),
+])
+def test_a_bad_setting_in_the_environment_is_a_clear_error(name, value, said, tmp_path):
+    env = dict(os.environ, **{name: value})
     env.pop("XLA_FLAGS", None)  # a device count there would take precedence
-    r = subprocess.run([sys.executable, "-m", "quadhybrid.cli", "simulate", "drop"], cwd=REPO,
-                       env=env, capture_output=True, text=True, timeout=300)
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "quadhybrid.cli", "simulate", "drop", "--out",
+                        str(out)], cwd=REPO, env=env, capture_output=True, text=True,
+                       timeout=300)
     assert r.returncode == 2 and r.stdout == ""
-    assert f"QUADHYBRID_CPU_DEVICES={value!r}: must be a whole number >= 1" in r.stderr
+    assert f"{name}={value!r}: {said}" in r.stderr
+    assert not out.exists()
 
 
 def test_the_default_is_one_cpu_device_per_core():
