@@ -61,9 +61,45 @@ LONGEST_FIRST = ("test_sweep.py", "test_control.py", "test_integrate.py", "test_
                  "test_claims.py")
 
 
+# The trigonometry the in-process tests trace (quadhybrid.trig). By default the library's sin
+# and cos in both precisions, not the shipped by-precision choice (float64: the polynomials):
+# a float64 program with the polynomials compiles 15-20 s longer, and the in-process tests'
+# float64 programs then take about 200 worker seconds more (test_control.py and
+# test_integrate.py: 556 against 348 s, session 35). What these tests check (closed forms,
+# convergence orders, gradients, invariances) holds under either; the polynomials themselves
+# are checked in test_trig.py, the float64 engine under them against the library's in
+# test_control.py (`test_float64_polynomial_trigonometry_gives_the_library_runs`), and the CLI
+# tests' subprocesses run the shipped choice (they read QUADHYBRID_POLY_TRIG, left as it is).
+# `--trig precision` (or poly) runs the in-process tests under the other choices; a
+# QUADHYBRID_POLY_TRIG set in the environment is the default instead of library.
+TRIG_CHOICES = {"library": True, "poly": False, "precision": None}
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--trig", choices=sorted(TRIG_CHOICES), default=None,
+        help="the in-process tests' sin/cos: library (the default, unless QUADHYBRID_POLY_TRIG "
+             "is set), poly, or precision (the shipped choice: the polynomials in float64)")
+
+
 def pytest_configure(config):
     if hasattr(config.option, "loadscopereorder"):  # pytest-xdist's: keep the order below
         config.option.loadscopereorder = False
+    from quadhybrid import trig
+
+    choice = config.getoption("--trig")
+    if choice is not None:
+        trig.use_library(TRIG_CHOICES[choice])
+    elif os.environ.get("QUADHYBRID_POLY_TRIG", "") == "":
+        trig.use_library(True)
+    # else: trig read QUADHYBRID_POLY_TRIG on import
+
+
+def pytest_report_header(config):
+    from quadhybrid import trig
+
+    names = {v: k for k, v in TRIG_CHOICES.items()}
+    return f"quadhybrid in-process trigonometry: {names[trig.using_library()]} (--trig)"
 
 
 def pytest_collection_modifyitems(config, items):

@@ -314,6 +314,43 @@ def test_the_batched_update_is_each_runs_update(maneuver, dtype):
             assert not switched.any()
 
 
+def test_float64_polynomial_trigonometry_gives_the_library_runs():
+    # The shipped float64 programs trace the polynomial sin/cos (quadhybrid.trig, by
+    # precision); this suite's other in-process tests trace the library's (conftest.py,
+    # --trig). The same 64 noisy take-offs under both: every mode, phase, count, switch and
+    # status equal; states and inputs within 1e-11: each sin/cos differs by at most 2 ulp of
+    # 1 between the two (test_trig.py), and 2,000 steps of a few ulp each give ~1e-12 if the
+    # closed loop contracted nothing, ten times that for the inputs' gains (measured: 1.8e-15
+    # and 5e-14). The lift-off, a transversal crossing, within 1e-9 s (measured: the same
+    # time). The tilt's F_τ crosses zero at a flat triple root, where the recorded time is a
+    # Newton step from a final bracket of width <= 1 ms / 2^6 (12 safeguarded iterations, a
+    # halving at least every other): each time is within 2/3 of that of the root (the flat-tilt
+    # test above), so the two within 2e-5 s (measured: 6.9e-7 s; one ulp of F_τ there moves
+    # the root by ~1e-7 s). (The library's runs are the other take-off tests' program.)
+    def run():
+        return qh.simulate_batch(P.replace(lam_h=jnp.linspace(6.0, 12.0, B_TO)), qh.LL,
+                                 XI_LANDED, C.Takeoff(), T_TO, DT,
+                                 sensor=NoisySensor(uniform=0.5), keys=batch_keys(5))
+
+    with qh.trig.library(True):
+        lib = run()
+    with qh.trig.library(None):
+        poly = run()
+    assert poly.xi.dtype == jnp.float64
+    n = np.asarray(lib.transitions.count)
+    assert n.min() >= 2 and np.all(np.asarray(lib.transitions.q_to)[:, :2] == [qh.TL, qh.FF])
+    t_lib, t_poly = np.asarray(lib.transitions.t), np.asarray(poly.transitions.t)
+    assert np.max(np.abs(t_lib[:, 0] - t_poly[:, 0])) <= 2e-5       # the tilt, LL -> TL
+    assert np.max(np.abs(t_lib[:, 1] - t_poly[:, 1])) <= 1e-9       # the lift-off, TL -> FF
+    for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(lib),
+                            jax.tree_util.tree_leaves(poly)):
+        name, x, y = jax.tree_util.keystr(path), np.asarray(x), np.asarray(y)
+        if x.dtype.kind != "f":
+            np.testing.assert_array_equal(x, y, err_msg=name)
+        elif "transitions" not in name:
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-11, err_msg=name)
+
+
 def test_a_run_does_not_depend_on_the_laws_or_modes_of_its_batch_mates():
     # The engine runs, per step, only the laws some run of the batch is in (integrate.by_law),
     # and, in the flow, only the modes (integrate._by_mode).

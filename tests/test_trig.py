@@ -1,6 +1,5 @@
 """The polynomial sin/cos/tan (quadhybrid/trig.py, opt-in) against numpy's libm."""
 
-import os
 
 import jax
 import jax.numpy as jnp
@@ -33,9 +32,6 @@ def test_polynomial_derivative_is_the_exact_identity_and_switch_works():
         assert g == trig.cos(0.3)                      # d sin = cos dx, exactly
         assert np.isnan(float(trig.sin(jnp.inf))) and np.isnan(float(trig.cos(jnp.nan)))
         assert abs(float(trig.tan(0.7)) - np.tan(0.7)) <= 4 * np.spacing(1.0)
-    # the default (QUADHYBRID_POLY_TRIG unset) chooses by precision
-    if os.environ.get("QUADHYBRID_POLY_TRIG", "") == "":
-        assert trig.using_library() is None
 
 
 def test_by_precision_float32_takes_the_library_and_float64_the_polynomials():
