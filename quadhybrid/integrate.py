@@ -733,8 +733,9 @@ def _newton_point(cfg, newton, b, gi, gdot, k, args):
     """The Newton point b − g_k(b)/ġ on the event's surface k: gi its value at b (with its
     derivative ∂g_k/∂p), gdot the slope's value (`_localize`'s difference quotient; inf: no
     step, the value is b), args `_dense`'s. Its derivative is the implicit function
-    theorem's, dτ/dp = −(∂g_k/∂p)/ġ_k(b), with ġ_k(b) the dense output's exact rate (a jvp,
-    under `newton`, the Newton iteration; zero where that rate is zero or not finite). Only a
+    theorem's at the Newton point τ, dτ/dp = −(∂g_k/∂p)/ġ_k, both of the dense output at τ
+    (jvps, under `newton`, the Newton iteration; zero where that rate is zero or not finite;
+    until session 35 at b, off by O(b − τ)). Only a
     program that differentiates traces that rate: a sweep's does not hold the dense output's
     jvp (an eighth of its program)."""
     return b - gi / lax.stop_gradient(gdot)
@@ -743,15 +744,25 @@ def _newton_point(cfg, newton, b, gi, gdot, k, args):
 @_newton_point.defjvp
 def _newton_point_jvp(cfg, primals, tangents):
     newton, b, gi, gdot, k, args = primals
-    dgi = tangents[2]
+    dgi, dargs = tangents[2], tangents[5]
+    tau = b - gi / gdot
+    # The implicit function theorem at the Newton point τ, not at b: g_k's partial derivative
+    # and rate there (both jvps of the dense output). At b they would be off by
+    # O(b − τ) (g's curvature times the bracket's one-sided width, up to 1e-6 relative and
+    # more on a 1 ms step); at τ, within O((b − τ)²) of the crossing, by its square.
+    at = jnp.where(jnp.isfinite(tau), tau, b)  # no step (gdot = inf): τ = b
 
-    def rate():
-        return jax.jvp(lambda tt: _dense(cfg, args, tt)[1][k], (b,), (jnp.ones_like(b),))[1]
+    def derivatives():
+        def g(tt, a):
+            return _dense(cfg, a, tt)[1][k]
+        rate = jax.jvp(lambda tt: g(tt, args), (at,), (jnp.ones_like(at),))[1]
+        partial = jax.jvp(lambda a: g(at, a), (args,), (dargs,))[1]
+        return rate, partial
 
-    r = lax.cond(newton, rate, lambda: jnp.ones_like(b))
+    r, dg = lax.cond(newton, derivatives, lambda: (jnp.ones_like(b), 0 * dgi))
     ok = jnp.isfinite(r) & (jnp.abs(r) > 0)
     # b carries no derivative: the bracket is found on stop_gradient values
-    return b - gi / gdot, jnp.where(ok, -dgi / jnp.where(ok, r, 1), 0 * dgi)
+    return tau, jnp.where(ok, -dg / jnp.where(ok, r, 1), 0 * dgi)
 
 
 class _EventCarry(NamedTuple):

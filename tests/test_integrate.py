@@ -136,6 +136,26 @@ def test_touchdown_time_and_final_state_gradients_match_finite_differences():
     assert jac[0, 0] > 0  # more drag, slower fall, later touchdown
 
 
+def test_touchdown_time_derivative_is_the_crossings_even_from_a_wide_bracket():
+    # The event time's derivative is the implicit function theorem's, −(∂g/∂p)/ġ, taken at
+    # the Newton point τ (integrate._newton_point). With 2 Illinois iterations instead of 12
+    # the bracket's right end b stays ~1e-5 s from the crossing; taken at b, the derivative
+    # was off by g's curvature times that, 3.5e-4 relative here (and by 2.7e-6 under JAX
+    # 0.12.1 even at 12 iterations, where its final bracket ended farther from the root).
+    # At τ, within O((b − τ)²) of the crossing, it is about as far off as τ itself: τ is 4.7e-8
+    # s from the closed form's crossing (t_c ~ 0.77 s) and dt_c/dβ = 1 / ż(t_c) within 5.5e-8
+    # relative; 1e-6 is the 12-iteration test's bar above.
+    def touchdown(beta):
+        return _drop(params=P.replace(beta=beta), event_iters=2).transitions.t[0]
+
+    t, dt_dbeta = jax.jit(lambda b: jax.jvp(touchdown, (b,), (jnp.ones_like(b),)))(
+        jnp.asarray(1.0))
+    t_c, z, _, _ = drop_closed_form(2.0, 0.5)
+    assert abs(float(t) - t_c) < 1e-7  # the wide bracket's Newton point (12 iterations: 6e-15)
+    zd = (z(t_c + 1e-7) - z(t_c - 1e-7)) / 2e-7  # as in the test above
+    assert float(dt_dbeta) == pytest.approx(1 / zd, rel=1e-6)
+
+
 def test_vmap_equals_loop_and_batch_equals_loop():
     lam_z = jnp.asarray([0.5, 1.0, 2.0])
     z0 = jnp.asarray([1.5, 2.0, 2.5])
