@@ -421,7 +421,7 @@ def test_a_stored_program_is_read_back_untraced_and_computes_the_same(tmp_path):
     program_cache.set_directory(str(store))
     try:
         assert get(args)[1] is False and len(traces) == 1
-        assert len(list(store.iterdir())) == 1
+        [path] = store.iterdir()  # the program of (args, "k"), damaged below
         exp, stored = get(args)
         assert stored and len(traces) == 1  # read back
         np.testing.assert_array_equal(np.asarray(jax.jit(exp.call)(*args)["y"]), want)
@@ -430,7 +430,9 @@ def test_a_stored_program_is_read_back_untraced_and_computes_the_same(tmp_path):
         with trig.library(not trig.using_library()):
             assert get(args)[1] is False
         assert len(traces) == 4 and len(list(store.iterdir())) == 4
-        [path] = [p for p in store.iterdir() if p.read_bytes() == bytes(exp.serialize())]
+        # (not found by its bytes: another key's export of the same function can be the same
+        # bytes, as under JAX 0.12)
+        assert path.read_bytes() == bytes(exp.serialize())
         path.write_bytes(b"not a program")
         with pytest.warns(program_cache.ProgramCacheWarning, match="not a stored program"):
             exp, stored = get(args)
