@@ -639,8 +639,9 @@ def _localize(cfg, ctx, run: RunState, t, xi, h):
     evaluations). The Newton step moves by less than the bracket width. Its slope's value is
     the surface's difference quotient over the bracket's last eighth, [b − (b − a)/8, b] (one
     evaluation more, at b − (b − a)/8), and its derivative is the implicit function
-    theorem's, dτ/dp = −(∂g/∂p)/ġ, with ġ = dg/dτ of the dense output exact (`_newton_point`:
-    a jvp that only a differentiating program traces; the flow's rate at ξ(b) instead is off
+    theorem's at the Newton point, dτ/dp = −(∂g/∂p)/ġ, with ġ = dg/dτ of the dense output
+    exact (`_newton_point`:
+    jvps that only a differentiating program traces; the flow's rate at ξ(τ) instead is off
     by the derivative of RK4's local error, which is not small where the flow is singular, as
     TL's is at θ_max). Until session 29 the step's value took that exact slope too: a jvp of
     the dense output in every program, an eighth of a sweep's compiled program. The
@@ -702,9 +703,10 @@ def _localize(cfg, ctx, run: RunState, t, xi, h):
         d = b_fin - b_m
         gdot = (sg(gi) - s_m[idx_n]) / jnp.where(d > 0, d, 1)
         good = jnp.isfinite(gdot) & (jnp.abs(gdot) > 0) & (d > 0)
+        lo, hi = a_fin - width, b_fin + width  # where the Newton point is kept
         tau_n = _newton_point(cfg, newton, b_fin, gi, jnp.where(good, gdot, jnp.inf), idx_n,
-                              args)
-        use = (tau_n >= a_fin - width) & (tau_n <= b_fin + width) & ~start
+                              args, sg(lo), sg(hi))
+        use = (tau_n >= lo) & (tau_n <= hi) & ~start
         tau_n = jnp.clip(jnp.where(use, tau_n, b_fin + 0 * gi), zero, h_sg)
         tau = jnp.where(newton, tau_n, tau)
         idx = jnp.where(newton, idx_n, idx)
@@ -729,13 +731,15 @@ def _dense(cfg, args, tau, start=False):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _newton_point(cfg, newton, b, gi, gdot, k, args):
-    """The Newton point b − g_k(b)/ġ on the event's surface k: gi its value at b (with its
-    derivative ∂g_k/∂p), gdot the slope's value (`_localize`'s difference quotient; inf: no
-    step, the value is b), args `_dense`'s. Its derivative is the implicit function
-    theorem's at the Newton point τ, dτ/dp = −(∂g_k/∂p)/ġ_k, both of the dense output at τ
-    (jvps, under `newton`, the Newton iteration; zero where that rate is zero or not finite;
-    until session 35 at b, off by O(b − τ)). Only a
+def _newton_point(cfg, newton, b, gi, gdot, k, args, lo, hi):
+    """The Newton point b − g_k(b)/ġ on the event's surface k: gi its value at b, gdot the
+    slope's value (`_localize`'s difference quotient; inf: no step, the value is b), args
+    `_dense`'s, [lo, hi] where the caller keeps the point. Its derivative is the implicit
+    function theorem's at the Newton point τ, dτ/dp = −(∂g_k/∂p)/ġ_k, both of the dense output
+    at τ (jvps, under `newton`, the Newton iteration; zero where that rate is zero or not
+    finite; until session 35 at b, off by O(b − τ)). A point outside [lo, hi] (not kept: on a
+    step with no crossing it can lie far outside the step) takes them at b instead, so that no
+    linearisation is taken where the dense output may overflow. Only a
     program that differentiates traces that rate: a sweep's does not hold the dense output's
     jvp (an eighth of its program)."""
     return b - gi / lax.stop_gradient(gdot)
@@ -743,14 +747,14 @@ def _newton_point(cfg, newton, b, gi, gdot, k, args):
 
 @_newton_point.defjvp
 def _newton_point_jvp(cfg, primals, tangents):
-    newton, b, gi, gdot, k, args = primals
+    newton, b, gi, gdot, k, args, lo, hi = primals
     dgi, dargs = tangents[2], tangents[5]
     tau = b - gi / gdot
     # The implicit function theorem at the Newton point τ, not at b: g_k's partial derivative
     # and rate there (both jvps of the dense output). At b they would be off by
     # O(b − τ) (g's curvature times the bracket's one-sided width, up to 1e-6 relative and
     # more on a 1 ms step); at τ, within O((b − τ)²) of the crossing, by its square.
-    at = jnp.where(jnp.isfinite(tau), tau, b)  # no step (gdot = inf): τ = b
+    at = jnp.where(jnp.isfinite(tau) & (tau >= lo) & (tau <= hi), tau, b)  # gdot = inf: b
 
     def derivatives():
         def g(tt, a):

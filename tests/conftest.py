@@ -61,8 +61,9 @@ LONGEST_FIRST = ("test_sweep.py", "test_control.py", "test_integrate.py", "test_
                  "test_claims.py")
 
 
-# The trigonometry the in-process tests trace (quadhybrid.trig). By default the library's sin
-# and cos in both precisions, not the shipped by-precision choice (float64: the polynomials):
+# The trigonometry the in-process tests trace (quadhybrid.trig). By default the library's sin,
+# cos, exp and atan2 in both precisions, not the shipped by-precision choice (float64: the
+# polynomials):
 # a float64 program with the polynomials compiles 15-20 s longer, and the in-process tests'
 # float64 programs then take about 200 worker seconds more (test_control.py and
 # test_integrate.py: 556 against 348 s, session 35). What these tests check (closed forms,

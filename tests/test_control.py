@@ -318,15 +318,17 @@ def test_float64_polynomial_trigonometry_gives_the_library_runs():
     # The shipped float64 programs trace the polynomial sin/cos (quadhybrid.trig, by
     # precision); this suite's other in-process tests trace the library's (conftest.py,
     # --trig). The same 64 noisy take-offs under both: every mode, phase, count, switch and
-    # status equal; states and inputs within 1e-11: each sin/cos differs by at most 2 ulp of
-    # 1 between the two (test_trig.py), and 2,000 steps of a few ulp each give ~1e-12 if the
-    # closed loop contracted nothing, ten times that for the inputs' gains (measured: 1.8e-15
-    # and 5e-14). The lift-off, a transversal crossing, within 1e-9 s (measured: the same
-    # time). The tilt's F_τ crosses zero at a flat triple root, where the recorded time is a
-    # Newton step from a final bracket of width <= 1 ms / 2^6 (12 safeguarded iterations, a
-    # halving at least every other): each time is within 2/3 of that of the root (the flat-tilt
-    # test above), so the two within 2e-5 s (measured: 6.9e-7 s; one ulp of F_τ there moves
-    # the root by ~1e-7 s). (The library's runs are the other take-off tests' program.)
+    # status equal; states and inputs within 1e-11: each sin, cos, exp and atan2 differs by a
+    # few ulp of 1 between the two (each is within a few ulp of numpy's: test_trig.py), and
+    # 2,000 steps of a few ulp each give ~1e-12 if the closed loop contracted nothing, which
+    # leaves the inputs' gains a factor 10 (measured: 1.8e-15 and 5.2e-14). The lift-off, a
+    # transversal crossing, and any later transition within 1e-9 s (measured: the same time).
+    # The tilt's F_τ crosses zero at a flat triple root, where the recorded time is a Newton
+    # point that the engine keeps only within a bracket's width w of the final bracket [a, b]
+    # (integrate._localize), w <= 1 ms / 2^6 after 12 safeguarded iterations (a halving at
+    # least every other): each time within 2 w of the root, so the two within 4 w = 6.25e-5 s,
+    # and 7e-5 s with the root's own move (one ulp of F_τ there moves it by ~1e-7 s; measured:
+    # 6.9e-7 s). (The library's runs are the other take-off tests' program.)
     def run():
         return qh.simulate_batch(P.replace(lam_h=jnp.linspace(6.0, 12.0, B_TO)), qh.LL,
                                  XI_LANDED, C.Takeoff(), T_TO, DT,
@@ -340,8 +342,8 @@ def test_float64_polynomial_trigonometry_gives_the_library_runs():
     n = np.asarray(lib.transitions.count)
     assert n.min() >= 2 and np.all(np.asarray(lib.transitions.q_to)[:, :2] == [qh.TL, qh.FF])
     t_lib, t_poly = np.asarray(lib.transitions.t), np.asarray(poly.transitions.t)
-    assert np.max(np.abs(t_lib[:, 0] - t_poly[:, 0])) <= 2e-5       # the tilt, LL -> TL
-    assert np.max(np.abs(t_lib[:, 1] - t_poly[:, 1])) <= 1e-9       # the lift-off, TL -> FF
+    assert np.max(np.abs(t_lib[:, 0] - t_poly[:, 0])) <= 7e-5       # the tilt, LL -> TL
+    np.testing.assert_allclose(t_lib[:, 1:], t_poly[:, 1:], rtol=0, atol=1e-9)  # lift-off, ...
     for (path, x), y in zip(jax.tree_util.tree_leaves_with_path(lib),
                             jax.tree_util.tree_leaves(poly)):
         name, x, y = jax.tree_util.keystr(path), np.asarray(x), np.asarray(y)
