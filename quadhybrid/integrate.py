@@ -640,11 +640,11 @@ def _localize(cfg, ctx, run: RunState, t, xi, h):
     the surface's difference quotient over the bracket's last eighth, [b − (b − a)/8, b] (one
     evaluation more, at b − (b − a)/8), and its derivative is the implicit function
     theorem's at the Newton point, dτ/dp = −(∂g/∂p)/ġ, with ġ = dg/dτ of the dense output
-    exact (`_newton_point`:
-    jvps that only a differentiating program traces; the flow's rate at ξ(τ) instead is off
-    by the derivative of RK4's local error, which is not small where the flow is singular, as
-    TL's is at θ_max). Until session 29 the step's value took that exact slope too: a jvp of
-    the dense output in every program, an eighth of a sweep's compiled program. The
+    exact (`_newton_point`: jvps that only a differentiating program traces; the flow's rate
+    at ξ(τ) instead is off by the derivative of RK4's local error, which is not small where
+    the flow is singular, as TL's is at θ_max). Until session 29 the step's value took that
+    exact slope too: a jvp of the dense output in every program, an eighth of a sweep's
+    compiled program. The
     difference quotient lands as close to the dense output's crossing or closer: the level
     drop's touchdown (benchmarks/accuracy.py) at every dt and iteration count, and the
     take-off's flat LL -> TL root (F_τ rising like t³), 2.6e-7 s from it against 5.8e-7 s.
@@ -751,9 +751,10 @@ def _newton_point_jvp(cfg, primals, tangents):
     dgi, dargs = tangents[2], tangents[5]
     tau = b - gi / gdot
     # The implicit function theorem at the Newton point τ, not at b: g_k's partial derivative
-    # and rate there (both jvps of the dense output). At b they would be off by
-    # O(b − τ) (g's curvature times the bracket's one-sided width, up to 1e-6 relative and
-    # more on a 1 ms step); at τ, within O((b − τ)²) of the crossing, by its square.
+    # and rate there (both jvps of the dense output). At b they would be off by O(b − τ),
+    # g's curvature times that distance (the level drop's dt_c/dλz: 7.6e-6 relative under JAX
+    # 0.12.1 at 12 iterations, 1.9e-3 at 2); at τ, within O((b − τ)²) of the crossing, about
+    # as far off as τ itself.
     at = jnp.where(jnp.isfinite(tau) & (tau >= lo) & (tau <= hi), tau, b)  # gdot = inf: b
 
     def derivatives():
