@@ -314,6 +314,14 @@ def test_the_batched_update_is_each_runs_update(maneuver, dtype):
             assert not switched.any()
 
 
+def noisy_takeoffs(**kw):
+    """The B_TO noisy take-offs (λH from 6 to 12, uniform noise 0.5 N, keys of seed 5) that
+    several tests share, one compiled program; kw go to simulate_batch."""
+    return qh.simulate_batch(P.replace(lam_h=jnp.linspace(6.0, 12.0, B_TO)), qh.LL, XI_LANDED,
+                             C.Takeoff(), T_TO, DT, sensor=NoisySensor(uniform=0.5),
+                             keys=batch_keys(5), **kw)
+
+
 def test_float64_polynomial_trigonometry_gives_the_library_runs():
     # The shipped float64 programs trace the polynomial sin/cos (quadhybrid.trig, by
     # precision); this suite's other in-process tests trace the library's (conftest.py,
@@ -329,15 +337,10 @@ def test_float64_polynomial_trigonometry_gives_the_library_runs():
     # least every other): each time within 2 w of the root, so the two within 4 w = 6.25e-5 s,
     # and 7e-5 s with the root's own move (one ulp of F_τ there moves it by ~1e-7 s; measured:
     # 6.9e-7 s). (The library's runs are the other take-off tests' program.)
-    def run():
-        return qh.simulate_batch(P.replace(lam_h=jnp.linspace(6.0, 12.0, B_TO)), qh.LL,
-                                 XI_LANDED, C.Takeoff(), T_TO, DT,
-                                 sensor=NoisySensor(uniform=0.5), keys=batch_keys(5))
-
     with qh.trig.library(True):
-        lib = run()
+        lib = noisy_takeoffs()
     with qh.trig.library(None):
-        poly = run()
+        poly = noisy_takeoffs()
     assert poly.xi.dtype == jnp.float64
     n = np.asarray(lib.transitions.count)
     assert n.min() >= 2 and np.all(np.asarray(lib.transitions.q_to)[:, :2] == [qh.TL, qh.FF])
@@ -404,10 +407,7 @@ def test_the_carried_input_is_the_law_evaluated_afresh(maneuver):
     # switches falls at the sample after an event, which re-evaluates anyway).
     # (The carried runs are the other tests' compiled programs.)
     if maneuver == "takeoff":
-        def run(**kw):
-            return qh.simulate_batch(P.replace(lam_h=jnp.linspace(6.0, 12.0, B_TO)), qh.LL,
-                                     XI_LANDED, C.Takeoff(), T_TO, DT,
-                                     sensor=NoisySensor(uniform=0.5), keys=batch_keys(5), **kw)
+        run = noisy_takeoffs
     else:
         def run(**kw):
             return qh.simulate(P, qh.FF, XI_HOVER, C.Landing(), T_LAND, DT, sensor=NoisySensor(),
