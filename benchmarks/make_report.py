@@ -89,7 +89,8 @@ SCRIPTS = {"throughput_1dev": "throughput.py", "throughput_2dev": "throughput.py
            "stretches_f64": "stretches.py", "compile_1dev": "profile_compile.py",
            "compile_2dev": "profile_compile.py", "throughput_2dev_large": "throughput.py",
            "throughput_1m_before": "throughput.py", "throughput_1m_after": "throughput.py",
-           "trig_f64": "probe_trig.py", "trig_f32": "probe_trig.py"}
+           "trig_f64": "probe_trig.py", "trig_f32": "probe_trig.py",
+           "throughput_gpu": "throughput.py"}
 # The issue's 1,000,000-run sweep (6-9 min on 2 cores): --million adds it to a profile; its
 # fitted prediction takes the two smaller points only. The throughput that predicts it, the
 # sweep's program (float32, 4096-run chunks, 2 devices), is timed just before and just
@@ -105,12 +106,18 @@ MILLION = {"throughput_1m_before": _RATE_1M,
 LARGE = {"throughput_2dev_large": ["--batches", "16384", "65536", "--repeats", "2",
                                    "--devices", "2", "--no-floor"]}
 THROUGHPUT_2DEV = ("throughput_2dev", "throughput_2dev_large")
+# The throughput on a GPU (--gpu; throughput.py refuses to time it on a CPU). Sized for the
+# device machine some sessions are lent (15 minutes of device time in all, its start-up
+# included): four programs of the GPU's own batch sizes, each compiled apart, with the floor.
+GPU = {"throughput_gpu": ["--batches", "16384", "131072", "--repeats", "3", "--require-gpu"]}
+#: the sections measured on this report's CPU (the Machine section's lines count these)
+CPU_SECTIONS = tuple(name for name in SCRIPTS if name not in GPU)
 #: the trigonometry of a section whose machine line does not record it (before session 34,
 #: the library's functions in both precisions)
 TRIG_UNRECORDED = "library (not recorded, before session 34)"
 
 
-def run_all(profile, million=False, only=None, large=False):
+def run_all(profile, million=False, only=None, large=False, gpu=False):
     """Run the profile's benchmarks (only those named in `only`, if given), each writing
     results/<name>.jsonl; a failed one stops the run and leaves the others' files as they
     were."""
@@ -118,7 +125,7 @@ def run_all(profile, million=False, only=None, large=False):
     env = dict(os.environ, PYTHONPATH=os.path.dirname(HERE) + os.pathsep
                + os.environ.get("PYTHONPATH", ""))
     todo = {**PROFILES[profile], **(MILLION if million else {}),
-            **(LARGE if large and profile == "quick" else {})}
+            **(LARGE if large and profile == "quick" else {}), **(GPU if gpu else {})}
     for name in only or ():
         if name not in todo:
             raise SystemExit(f"make_report.py: --only {name!r} is not a benchmark of the "
@@ -461,10 +468,10 @@ def targets(get=None):
 def _cores_line():
     """The machine's core count as the sections recorded it when measured (older results did
     not record it: then the rendering machine's, said so)."""
-    counts = {name: m[0]["cpu_count"] for name in SCRIPTS
+    counts = {name: m[0]["cpu_count"] for name in CPU_SECTIONS
               if (m := [r for r in load(name) if r.get("bench") == "machine"])
               and m[0].get("cpu_count")}
-    with_lines = [name for name in SCRIPTS if load(name)]
+    with_lines = [name for name in CPU_SECTIONS if load(name)]
     if not counts:
         return (f"- {os.cpu_count()} cores (counted when rendering: the results did not "
                 "record it); the CLI runs one XLA CPU device per core by default.")
@@ -473,6 +480,32 @@ def _cores_line():
     return (f"- {n} cores (recorded by {len(counts)} of the {len(with_lines)} sections; "
             f"{'the others predate the record' if rest else 'all of them'}); the CLI runs one "
             "XLA CPU device per core by default.")
+
+
+def gpu_section(machine_rows, gpu_rows):
+    """The lines of the GPU's throughput table (`throughput.py --require-gpu` on a GPU:
+    results/throughput_gpu.jsonl, brought back from the machine that ran it), or the line
+    saying how to measure it."""
+    command = "`python benchmarks/make_report.py --quick --gpu --only throughput_gpu`"
+    head = ["", "## On a GPU (`benchmarks/throughput.py --require-gpu`)", ""]
+    if not gpu_rows:
+        return head + [f"Not measured: no GPU was lent to a session so far. {command} on a "
+                       "machine with one measures it (throughput.py refuses to time this "
+                       "section on a CPU)."]
+    m = (machine_rows or [{}])[0]
+    out = head + [f"The same throughput script and take-off sweep on {m.get('device_kind')} "
+                  f"({m.get('platform')}; JAX {m.get('jax')}, Python {m.get('python')}, "
+                  f"host CPU {m.get('cpu_model', m.get('cpu'))}, {m.get('cpu_count')} cores; "
+                  f"trigonometry {m.get('trig', TRIG_UNRECORDED)}), by {command}. The "
+                  "CPU's targets above are not judged on it.", "",
+                  "| precision | batch | compile [s] | run [s]: median (min–max) | run-steps/s "
+                  "| runs/s | floor run-steps/s | engine / floor |",
+                  "|---|---|---|---|---|---|---|---|"]
+    for r in gpu_rows:
+        out.append(f"| {r['precision']} | {r['batch']} | {r['compile_s']} | {_run_spread(r)} | "
+                   f"{r['run_steps_per_s']:,} | {r['runs_per_s']} | "
+                   f"{fmt(r.get('floor_run_steps_per_s'))} | {fmt(r.get('engine_over_floor'))} |")
+    return out
 
 
 def trig_section(trig_rows):
@@ -529,7 +562,7 @@ def render(profile):
     # Sections run on another CPU (results kept from another session's machine), or under
     # another trigonometry, say so.
     unrecorded = "CPU not recorded"
-    machines = {name: m[0] for name in SCRIPTS
+    machines = {name: m[0] for name in CPU_SECTIONS
                 if (m := [r for r in load(name) if r.get("bench") == "machine"])}
     cpu_of = {name: m.get("cpu_model", unrecorded) for name, m in machines.items()}
     for field, missing, what, after in (
@@ -677,6 +710,7 @@ def render(profile):
                        f"{law(r, 'tl')} | {r['run_steps_per_s']:,} | {over(fl, ff_)} | "
                        f"{over(fl, tl_)} | {over(r.get('engine_over_law_floor_ff'), 1)} | "
                        f"{over(r.get('engine_over_law_floor_tl'), 1)} |")
+    out += gpu_section(rows("throughput_gpu", "machine"), rows("throughput_gpu", "throughput"))
     # Where a step's time goes.
     prof = [(rows(n, "profile"), rows(n, "profile_class"), rows(n, "profile_top"))
             for n in ("profile_f32", "profile_f64")]
@@ -1003,6 +1037,8 @@ def main():
     ap.add_argument("--large", action="store_true",
                     help="quick profile: also the 2-device throughput at batches 16384 and "
                          "65536 (≈ 20 min here)")
+    ap.add_argument("--gpu", action="store_true",
+                    help="also the throughput on a GPU (throughput_gpu; refused on a CPU)")
     ap.add_argument("--only", nargs="+", metavar="NAME",
                     help="run only these benchmarks (e.g. profile_f32 throughput_1dev), then "
                          "render from their new and the others' kept results")
@@ -1011,7 +1047,7 @@ def main():
     if args.from_results and args.only:
         raise SystemExit("make_report.py: --from-results runs nothing; drop --only")
     if not args.from_results:
-        run_all(profile, args.million, args.only, args.large)
+        run_all(profile, args.million, args.only, args.large, args.gpu)
     render(profile)
 
 

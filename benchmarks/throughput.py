@@ -5,7 +5,7 @@ unroll and device count; compile time apart.
     python benchmarks/throughput.py [--batches 256 1024 4096] [--precision float32 float64]
                                     [--unroll 1] [--devices N] [--one-device-too]
                                     [--also-devices K ...]
-                                    [--t-final 2.0] [--repeats 3]
+                                    [--t-final 2.0] [--repeats 3] [--require-gpu]
 
 --devices N splits the host CPU into N XLA devices (one per core is the CLI's default) and
 shards each chunk over them; with --one-device-too the same chunk is also compiled for one of
@@ -30,6 +30,8 @@ evaluated as the engine's flow evaluates them (four RK4 stages and the step's en
 the sample, the supervisor, the noise, the guards, events or metrics
 (benchmarks/_common.law_floor_compiled): engine / law floor is the cost of the hybrid
 machinery beyond the controller, law floor / floor that of the controller.
+On a GPU the script runs unchanged (the chunk on JAX's default device; --devices only splits
+a CPU); --require-gpu refuses to time anything on a CPU.
 """
 
 from __future__ import annotations
@@ -130,6 +132,9 @@ def main():
     ap.add_argument("--also-devices", type=int, nargs="*", default=[],
                     help="with --devices N: also the chunk on the first K < N of the devices, "
                          "for each K given, called in turns with the N-device program")
+    ap.add_argument("--require-gpu", action="store_true",
+                    help="refuse, before timing anything, unless JAX's default backend is a "
+                         "GPU (make_report's GPU section: no CPU rows under a GPU's heading)")
     args = ap.parse_args()
     if args.law_floors and args.devices != 1:
         raise SystemExit("throughput.py: --law-floors runs on one device (--devices 1), got "
@@ -146,6 +151,10 @@ def main():
     from quadhybrid.devices import configure
 
     configure(args.devices)  # as the CLI: this many CPU devices, no FMA contraction
+    if args.require_gpu and jax.default_backend() not in ("gpu", "cuda", "rocm"):
+        raise SystemExit(f"throughput.py: --require-gpu, but JAX's default backend here is "
+                         f"{jax.default_backend()!r} ({jax.devices()[0].device_kind}): "
+                         "nothing timed")
     import _common as c
     import jax.numpy as jnp
     import numpy as np

@@ -718,6 +718,38 @@ def test_throughput_refuses_device_counts_it_cannot_compare():
         assert '"bench"' not in r.stdout  # refused before the machine line
 
 
+@pytest.mark.skipif(jax.default_backend() != "cpu", reason="checks the refusal on a CPU")
+def test_throughput_refuses_to_time_the_gpu_section_on_a_cpu():
+    import subprocess
+
+    r = subprocess.run([sys.executable, os.path.join(REPO, "benchmarks", "throughput.py"),
+                        "--require-gpu", "--batches", "8"], capture_output=True, text=True,
+                       timeout=120, env=dict(os.environ, PYTHONPATH=REPO))
+    assert r.returncode != 0 and "backend here is 'cpu'" in r.stderr, r.stderr
+    assert '"bench"' not in r.stdout  # not even the machine line: nothing to mistake for rows
+
+
+def test_the_report_tables_the_gpu_rows_under_their_device(tmp_path, monkeypatch):
+    # without rows: the section says how to measure it
+    assert "--gpu --only throughput_gpu` on a machine with one" in _render({}, tmp_path,
+                                                                            monkeypatch)
+    machine = {"bench": "machine", "device_kind": "NVIDIA H100 80GB HBM3", "platform": "gpu",
+               "jax": "0.11.2", "python": "3.12.3", "cpu": "x86_64", "cpu_count": 16,
+               "trig": "by precision"}
+    row = {**_THROUGHPUT_ROW, "batch": 65536, "compile_s": 61.2, "run_s_median": 0.5,
+           "run_s_min": 0.45, "run_s_max": 0.6, "run_steps_per_s": 262144000,
+           "runs_per_s": 131072.0, "floor_run_steps_per_s": 1310720000,
+           "engine_over_floor": 5.2}
+    text = _render({("throughput_gpu", "machine"): [machine],
+                    ("throughput_gpu", "throughput"): [row]}, tmp_path, monkeypatch)
+    gpu = text[text.index("## On a GPU"):]
+    assert "on NVIDIA H100 80GB HBM3 (gpu; JAX 0.11.2" in gpu
+    assert ("| float32 | 65536 | 61.2 | 0.5 (0.45–0.6) | 262,144,000 | 131072.0 | 1310720000 "
+            "| 5.2 |") in gpu
+    # and not among the CPU's throughput rows
+    assert "| float32 | 65536 | 1 |" not in text[:text.index("## On a GPU")]
+
+
 @pytest.mark.parametrize("script, args, said", [
     ("probe_subset.py", ["--rounds", "0"], "got [1, 2, 4], 4096, 0, 3"),
     ("probe_subset.py", ["--process-devices", "1", "-2"], "got [1, -2]"),
