@@ -26,9 +26,9 @@ def _setup_jax(precision: str):
 def _compile_cache() -> None:
     """Turn on JAX's persistent compilation cache, so that a sweep program compiled once (tens
     of seconds on a small CPU) is read back from disk by the next run of the same program: the
-    static config (`SweepConfig.static_key`: all but the uncertainty axes, run count,
-    sampling, worst and claim; the seed is part of it) and devices, whatever the uncertainty
-    spec (its sampled values enter as inputs: sweep.sweep_chunk_fn). The cache is keyed by the
+    static config (`SweepConfig.static_key`: all but the uncertainty axes, seed, run count,
+    sampling, worst and claim) and devices, whatever the uncertainty spec and seed (the
+    sampled values and the seed enter as inputs: sweep.sweep_chunk_fn). The cache is keyed by the
     program, the XLA flags and the JAX version, so a hit runs the very same compiled code
     (the same bits). Where: QUADHYBRID_CACHE_DIR, else $XDG_CACHE_HOME/quadhybrid/xla (or
     ~/.cache/quadhybrid/xla); QUADHYBRID_CACHE_DIR=off turns it off. A JAX_COMPILATION_CACHE_DIR

@@ -107,9 +107,10 @@ class SweepConfig:
 
     def static_key(self) -> str:
         """Digest of what the compiled simulation depends on: everything but the uncertainty
-        axes, the run count and the claim rule (those enter as traced values or host logic)."""
+        axes, the seed, the run count and the claim rule (those enter as traced values or
+        host logic: `sweep.with_seed`)."""
         d = self.normalized()
-        for k in ("axes", "runs", "claim", "worst", "sampling", "name"):
+        for k in ("axes", "seed", "runs", "claim", "worst", "sampling", "name"):
             d.pop(k)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 

@@ -9,10 +9,11 @@ alone, so results do not depend on the chunk size, the position in the chunk or 
 devices. No trajectory is kept.
 The CLI runs its chunks through `sweep_chunk_fn`: the runs' uncertain values are sampled by a
 small program of their own (`make_sampler`) and enter the simulation program as inputs
-(`make_chunk_fn(..., given=True)`), which then depends on the static config alone; that
-program runs as a `jax.export.Exported`, which `program_cache` may keep on disk, so that a
-later process neither traces nor compiles it. `run_curves` re-simulates one run of a sweep
-with its trajectory kept (the report's worst-run plots, `replay --plot`) the same way.
+(`make_chunk_fn(..., given=True)`), with the seed (`with_seed`), so that program depends on
+the static config alone, not on the uncertainty spec or the seed; it runs as a
+`jax.export.Exported`, which `program_cache` may keep on disk, so that a later process neither
+traces nor compiles it. `run_curves` re-simulates one run of a sweep with its trajectory kept
+(the report's worst-run plots, `replay --plot`) the same way.
 
 Runs are laid out cell-major: run i belongs to grid cell i // runs and is the (i % runs)-th
 Monte-Carlo sample of that cell.
@@ -40,7 +41,7 @@ from .params import paper_params
 from .signals import NoisySensor
 
 __all__ = ["Metrics", "make_chunk_fn", "sweep_chunk_fn", "make_sampler", "sample_parameters",
-           "build_run_inputs", "qmc_table", "run_curves", "RunCurves",
+           "build_run_inputs", "with_seed", "SEED", "qmc_table", "run_curves", "RunCurves",
            "intended_sequences", "analyse_transitions", "METRIC_COLUMNS"]
 
 
@@ -109,9 +110,10 @@ def sample_parameters(cfg: SweepConfig, index, u_qmc=None):
     return out
 
 
-def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None):
+def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None, seed=None):
     """(params, controller, sensor, mode0, xi0, dxi0, sim key, sampled dict) of run `index`;
-    `sampled` (axis name -> value) replaces the config's sampling when given."""
+    `sampled` (axis name -> value) replaces the config's sampling when given, `seed` (a
+    uint32 scalar, traced or not) the config's seed in the run's key."""
     dtype = _dtype(cfg)
     s = sample_parameters(cfg, index, u_qmc) if sampled is None else {
         k: jnp.asarray(v, dtype) for k, v in sampled.items()}
@@ -137,8 +139,32 @@ def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None):
     ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), ctrl)
     xi0 = jnp.stack([zero, zero, z0, zero, th0, zero])
     dxi0 = jnp.stack([s["init_x"], zero, s["init_z"], zero, s["init_theta"], s["init_theta_dot"]])
-    sim_key = jax.random.fold_in(jax.random.fold_in(jax.random.key(cfg.seed), index), 0)
+    seed = cfg.seed if seed is None else seed
+    sim_key = jax.random.fold_in(jax.random.fold_in(jax.random.key(seed), index), 0)
     return params, ctrl, sensor, mode0, xi0, dxi0, sim_key, s
+
+
+#: The key of a program's inputs (`with_seed`) that holds the seed, beside the axis names.
+SEED = "seed"
+
+
+def with_seed(cfg: SweepConfig, sampled: dict) -> dict:
+    """The inputs of a `make_chunk_fn(..., given=True)` program (and of `run_curves`'s): the
+    sampled values (axis name -> (B,) or scalar) and the config's seed under `SEED`, as
+    uint32 of their shape. As an input, not a constant of the program, the seed leaves a
+    sweep's compiled program the same for every seed (`SweepConfig.static_key`): a sweep
+    of the same config under another seed compiles nothing. key(uint32 s) is key(s) for every
+    seed the config allows (32 bits), so the runs are those of the seed as a constant."""
+    shape = np.shape(next(iter(sampled.values())))
+    return {**sampled, SEED: jnp.full(shape, cfg.seed, jnp.uint32)}
+
+
+def _split_seed(inputs: dict):
+    """(sampled values, seed) of a given=True program's inputs (`with_seed`)."""
+    if SEED not in inputs:
+        raise ValueError(f"the program's inputs hold no {SEED!r}: build them with "
+                         "sweep.with_seed(cfg, sampled)")
+    return {k: v for k, v in inputs.items() if k != SEED}, inputs[SEED]
 
 
 _TL_GAINS = ("kp_alpha", "kd_alpha", "kp_theta", "kd_theta")
@@ -301,7 +327,7 @@ def _sample_runs(cfg: SweepConfig, sampler, table, idx):
     samples them, by `sampler` (make_sampler) from their rows of `table` (qmc_table)."""
     u = np.zeros((len(idx), 0)) if table is None else table[np.asarray(idx) % cfg.runs]
     i = jnp.asarray(idx, jnp.int32)
-    return i, sampler(i, jnp.asarray(u, _dtype(cfg)))
+    return i, with_seed(cfg, sampler(i, jnp.asarray(u, _dtype(cfg))))
 
 
 class RunCurves(NamedTuple):
@@ -362,10 +388,11 @@ def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
 def _make_curves_fn(cfg: SweepConfig):
     lib = trig.using_library()  # as in _make_chunk_fn
 
-    def curves(index, sampled):
+    def curves(index, inputs):
+        sampled, seed = _split_seed(inputs)
         with trig.library(lib):
             params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(
-                cfg, index, sampled=sampled)
+                cfg, index, sampled=sampled, seed=seed)
             traj = simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,
                             key=key, dxi0=dxi0, hold=cfg.hold, zoh=cfg.hold > 1)
             err, x_ref, u_ref = tracking_errors(ctrl, traj, params)
@@ -431,11 +458,12 @@ def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1, given: bool = False, unr
     """The compiled chunk function: (indices (B,), u_qmc (B, d)) -> dict of per-run arrays;
     u_qmc holds the quasi-random points of the runs (d = 0 for plain random sampling).
 
-    given=True: the function takes (indices (B,), sampled) instead, `sampled` a dict axis name
-    -> (B,) values (every name of AXES), so the uncertainty enters as traced values: configs
-    that differ only in their axes share one compiled program (`SweepConfig.static_key`; the
-    claims' bisections and property tests rely on it). Run i's noise key is still
-    fold_in(key(seed), i), so a run given its sampled values equals the sweep's run i.
+    given=True: the function takes (indices (B,), inputs) instead, `inputs` a dict axis name
+    -> (B,) values (every name of AXES) and the seed, (B,) uint32 (`with_seed`), so the
+    uncertainty and the seed enter as traced values: configs that differ only in their axes
+    or seed share one compiled program (`SweepConfig.static_key`; the claims' bisections and
+    property tests rely on it). Run i's noise key is still fold_in(key(seed), i), so a run
+    given its sampled values equals the sweep's run i.
 
     With n_devices > 1 the chunk is split over a 1-D mesh of the local devices with
     `shard_map`, each device running its share with its own (local) event conditions.
@@ -461,8 +489,10 @@ def _make_chunk_fn(cfg: SweepConfig, n_devices: int, given: bool, unroll: int = 
 
     def _local(indices, u_qmc):
         B = indices.shape[0]
-        if given:  # u_qmc is the dict of sampled values
-            inputs = jax.vmap(lambda i, s: build_run_inputs(cfg, i, sampled=s))(indices, u_qmc)
+        if given:  # u_qmc is the dict of sampled values and the seed (`with_seed`)
+            vals, seeds = _split_seed(u_qmc)
+            inputs = jax.vmap(lambda i, s, sd: build_run_inputs(cfg, i, sampled=s, seed=sd))(
+                indices, vals, seeds)
         elif not use_qmc:  # u_qmc is a (B, 0) placeholder
             inputs = jax.vmap(lambda i: build_run_inputs(cfg, i))(indices)
         else:

@@ -30,7 +30,7 @@ from quadhybrid.config import AXES, load_config
 from quadhybrid.integrate import Status
 from quadhybrid.runner import chunk_rows
 from quadhybrid.stats import runs_for_bound, upper_bound
-from quadhybrid.sweep import make_chunk_fn, sample_parameters
+from quadhybrid.sweep import make_chunk_fn, sample_parameters, with_seed
 
 CLAIMS_DIR = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "claims"
 B = 32  # runs per hypothesis example: one call of one compiled program
@@ -94,8 +94,8 @@ def evaluate(cfg, example):
     fn = _FNS[key]
     idx = np.arange(offset, offset + B, dtype=np.int32)
     dtype = jnp.float32 if cfg.precision == "float32" else jnp.float64
-    out = jax.device_get(fn(jnp.asarray(idx), {k: jnp.asarray(v, dtype)
-                                                for k, v in sampled.items()}))
+    out = jax.device_get(fn(jnp.asarray(idx), with_seed(cfg, {
+        k: jnp.asarray(v, dtype) for k, v in sampled.items()})))
     rows = chunk_rows(cfg, idx, out)
     return rows, claims.property_holds(claims.claim_rule(cfg)["property"], rows, cfg)
 
@@ -346,8 +346,8 @@ def test_the_carried_input_gives_the_metrics_of_the_law_evaluated_afresh(monkeyp
     monkeypatch.setattr(sweep, "SimConfig", functools.partial(SimConfig, carry_output=False))
     fresh = sweep._make_chunk_fn(cfg, 1, True)[0]
     rng = np.random.default_rng(4)
-    sampled = {a.name: jnp.asarray(rng.uniform(*bounds(a), size=B), jnp.float32)
-               for a in cfg.axes}
+    sampled = with_seed(cfg, {a.name: jnp.asarray(rng.uniform(*bounds(a), size=B), jnp.float32)
+                              for a in cfg.axes})
     idx = jnp.arange(B, dtype=jnp.int32)
     a, b = (jax.device_get(f(idx, sampled)) for f in (carried, fresh))
     assert (np.asarray(a["switches"]) >= 2).all()  # every run switched law twice

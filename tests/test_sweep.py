@@ -14,6 +14,7 @@ import sys
 import textwrap
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pyarrow.parquet as pq
@@ -496,6 +497,14 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
     assert f"worst_run_{k}.png" in (out / "report.md").read_text()
 
 
+def _four_runs_inputs(cfg):
+    """(indices, inputs) of a 4-run given=True chunk program: every axis 1, cfg's seed."""
+    from quadhybrid.sweep import with_seed
+
+    return (jnp.arange(4, dtype=jnp.int32),
+            with_seed(cfg, {a: jnp.ones(4, jnp.float32) for a in AXES}))
+
+
 def test_a_chunk_program_traces_the_trigonometry_chosen_when_it_was_made():
     # The program's memo and a stored program's key hold trig's choice when make_chunk_fn is
     # called (program_cache.trace_settings), so a trace taken later, under another choice,
@@ -506,7 +515,7 @@ def test_a_chunk_program_traces_the_trigonometry_chosen_when_it_was_made():
     cfg = parse_config(SMALL.format(chunk=4))
     with trig.library(True):  # made under the library functions, whatever the environment's
         prog, _ = make_chunk_fn(cfg, 1, given=True)
-    args = (jnp.arange(4, dtype=jnp.int32), {a: jnp.ones(4, jnp.float32) for a in AXES})
+    args = _four_runs_inputs(cfg)
     with trig.library(False):
         text = str(prog.trace(*args).jaxpr)
     assert " sin " in text and " cos " in text
@@ -522,7 +531,7 @@ def test_a_chunk_program_made_after_another_choice_holds_only_its_own_trigonomet
     from quadhybrid.sweep import make_chunk_fn
 
     cfg = parse_config(SMALL.format(chunk=4))
-    args = (jnp.arange(4, dtype=jnp.int32), {a: jnp.ones(4, jnp.float32) for a in AXES})
+    args = _four_runs_inputs(cfg)
     texts = {}
     for lib in (True, False, True):
         with trig.library(lib):
@@ -620,6 +629,47 @@ def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, t
     # and every one of their tube errors in x differs.
     assert d["lam_h"][:8] == ref["lam_h"][:8] and d["noise_uniform"][:8] == [0.0] * 8
     assert all(a != b for a, b in zip(d["err_x"][:8], ref["err_x"][:8]))
+
+
+def test_another_seed_reuses_the_compiled_programs(reference_sweep, tmp_path, cache_env,
+                                                   cli_cache_dir):
+    # The seed enters the chunk's and the worst run's programs as an input (sweep.with_seed):
+    # the reference under seed 4 reads both programs back (traces neither, writes no new
+    # one) and gives seed 4's runs: the same bits as seed 4 traced afresh with the cache off,
+    # so no constant of seed 3 is left in the shared programs, and other noise than seed 3's.
+    _, ref, _ = reference_sweep
+    before = {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")}
+    programs = set(os.listdir(cli_cache_dir / "programs"))
+    cfg = write(tmp_path, REFERENCE.replace("seed = 3", "seed = 4"))
+    shared, fresh = tmp_path / "shared", tmp_path / "fresh"
+    r = cli("sweep", str(cfg), "--out", str(shared), env=dict(cache_env, JAX_LOG_COMPILES="1"))
+    assert r.returncode == 0, r.stderr
+    # the two programs' wrappers alone are traced, as in the reference's second run above
+    assert r.stderr.count("Finished tracing local for jit") == 2, r.stderr
+    assert "Finished tracing curves" not in r.stderr, r.stderr
+    assert r.stderr.count("Persistent compilation cache hit for 'jit_local'") == 2, r.stderr
+    assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
+    assert set(os.listdir(cli_cache_dir / "programs")) == programs
+    r = cli("sweep", str(cfg), "--out", str(fresh), env=dict(cache_env, QUADHYBRID_CACHE_DIR="off"))
+    assert r.returncode == 0, r.stderr
+    d = dataset(shared)
+    assert_same(d, dataset(fresh))
+    assert sorted(os.listdir(shared)) == sorted(os.listdir(fresh))  # the same worst run's plot
+    # seed 4's own draws: every sampled λx differs from seed 3's run of the same index
+    assert all(a != b for a, b in zip(d["lam_x"], ref["lam_x"]))
+
+
+def test_a_seed_as_an_input_gives_the_keys_of_the_seed_as_a_constant():
+    # The programs take the seed as uint32 (sweep.with_seed); every seed the config allows,
+    # [0, 2**32 - 1], must give the key the seed as a Python int gives (as sweeps made it
+    # before the seed was an input, and as the sampling still does), under jit and vmap.
+    from quadhybrid.config import SEED_MAX
+
+    seeds = [0, 3, 2**31 - 1, 2**31 + 5, SEED_MAX]
+    want = np.stack([jax.random.key_data(jax.random.key(s)) for s in seeds])
+    as_input = jax.jit(jax.vmap(lambda s: jax.random.key_data(jax.random.key(s))))
+    np.testing.assert_array_equal(as_input(jnp.asarray(seeds, jnp.uint32)), want)
+    assert len({tuple(k) for k in want.tolist()}) == len(seeds)  # five different keys
 
 
 LANDING_F64 = """
