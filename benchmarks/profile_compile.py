@@ -23,10 +23,10 @@ seconds:
   over the compile's threads, which run them in parallel, with `fusions`, their number.
 
 The program is the one throughput.py times (`make_chunk_fn(cfg)`, the sampling inside it);
-the CLI compiles the same simulation with the sampled values as inputs (`sweep_chunk_fn`) and
-a small sampling program apart. JAX's persistent compilation cache is turned off here, so a
-compile is always timed, not a cache read. Span names are XLA's and may change between
-versions; a missing one is reported as null.
+the CLI compiles the same simulation with the sampled values and the seed as inputs
+(`sweep_chunk_fn`) and a small sampling program apart. JAX's persistent compilation cache
+is turned off here, so a compile is always timed, not a cache read. Span names are XLA's
+and may change between versions; a missing one is reported as null.
 This is the measurement behind the report's "what bounds the compile".
 """
 

@@ -294,8 +294,9 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     padded with copies of the last run to one fixed width, cfg.chunk rounded up to a multiple
     of n_devices, so every chunk runs the same compiled program). Their uncertain values are sampled
     by `make_sampler`, then enter the simulation program as inputs (`make_chunk_fn`,
-    given=True), so that program is compiled once per static config (`static_key`): sweeps
-    that differ only in their uncertainty axes, run counts or sampling share it, in this
+    given=True) with the seed (`with_seed`), so that program is compiled once per static
+    config (`static_key`): sweeps that differ only in their uncertainty axes, run counts,
+    sampling or seed share it, in this
     process and through a persistent compilation cache. The CLI's sweep, resume and replay go
     through here."""
     sim = make_chunk_fn(cfg, n_devices, given=True)[1]
@@ -323,8 +324,9 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
 
 
 def _sample_runs(cfg: SweepConfig, sampler, table, idx):
-    """(indices (n,) int32, sampled dict of (n,)): runs `idx` (host ints) sampled as the sweep
-    samples them, by `sampler` (make_sampler) from their rows of `table` (qmc_table)."""
+    """(indices (n,) int32, inputs): runs `idx` (host ints) sampled as the sweep samples them,
+    by `sampler` (make_sampler) from their rows of `table` (qmc_table), the inputs a dict of
+    (n,) values by axis name and the seed, (n,) uint32 under `SEED` (`with_seed`)."""
     u = np.zeros((len(idx), 0)) if table is None else table[np.asarray(idx) % cfg.runs]
     i = jnp.asarray(idx, jnp.int32)
     return i, with_seed(cfg, sampler(i, jnp.asarray(u, _dtype(cfg))))
@@ -363,9 +365,10 @@ class RunCurves(NamedTuple):
 def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
     """Sweep run k's curves (`RunCurves`): its uncertain values sampled as the sweep samples
     them (`make_sampler`), then one run simulated with its trajectory kept. Like the chunk
-    program, the simulation program takes the sampled values as inputs and depends on the
-    static config alone; it runs through the same exported path (`_exported_call`), so a
-    process that finds it in `program_cache`'s store does not trace it (the report's
+    program, the simulation program takes the sampled values and the seed as inputs and
+    depends on the static config alone; it runs through the same exported path
+    (`_exported_call`), so a process that finds it in `program_cache`'s store does not trace
+    it (the report's
     worst-run figures and `replay --plot` both come here). A single run's program, not the
     chunk's: its curves may differ from the sweep's batched metrics in the last bits."""
     digest = cfg.digest()
