@@ -650,11 +650,14 @@ def test_another_seed_reuses_the_compiled_programs(reference_sweep, tmp_path, ca
     assert r.stderr.count("Persistent compilation cache hit for 'jit_local'") == 2, r.stderr
     assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
     assert set(os.listdir(cli_cache_dir / "programs")) == programs
-    r = cli("sweep", str(cfg), "--out", str(fresh), env=dict(cache_env, QUADHYBRID_CACHE_DIR="off"))
+    # afresh: the chunk's program only (no worst run's plot, which the dataset does not hold)
+    plain = write(tmp_path, REFERENCE.replace("seed = 3", "seed = 4").replace(
+        "worst = 1", "worst = 0"), name="plain.toml")
+    r = cli("sweep", str(plain), "--out", str(fresh),
+            env=dict(cache_env, QUADHYBRID_CACHE_DIR="off"))
     assert r.returncode == 0, r.stderr
     d = dataset(shared)
     assert_same(d, dataset(fresh))
-    assert sorted(os.listdir(shared)) == sorted(os.listdir(fresh))  # the same worst run's plot
     # seed 4's own draws: every sampled λx differs from seed 3's run of the same index
     assert all(a != b for a, b in zip(d["lam_x"], ref["lam_x"]))
 
