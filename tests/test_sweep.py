@@ -634,15 +634,15 @@ def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, t
 def test_another_seed_reuses_the_compiled_programs(reference_sweep, tmp_path, cache_env,
                                                    cli_cache_dir):
     # The seed enters the chunk's and the worst run's programs as an input (sweep.with_seed):
-    # the reference under seed 4 reads both programs back (traces neither, writes no new
-    # one) and gives seed 4's runs: the same bits as seed 4 traced afresh with the cache off,
-    # so no constant of seed 3 is left in the shared programs, and other noise than seed 3's.
+    # the reference under seed 4 reads both programs back (traces neither, writes no new one)
+    # and simulates seed 4's runs. (That the programs of two seeds are one program, no
+    # constant of the seed left in them: the test below.)
     _, ref, _ = reference_sweep
     before = {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")}
     programs = set(os.listdir(cli_cache_dir / "programs"))
-    cfg = write(tmp_path, REFERENCE.replace("seed = 3", "seed = 4"))
-    shared, fresh = tmp_path / "shared", tmp_path / "fresh"
-    r = cli("sweep", str(cfg), "--out", str(shared), env=dict(cache_env, JAX_LOG_COMPILES="1"))
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, REFERENCE.replace("seed = 3", "seed = 4"))), "--out",
+            str(out), env=dict(cache_env, JAX_LOG_COMPILES="1"))
     assert r.returncode == 0, r.stderr
     # the two programs' wrappers alone are traced, as in the reference's second run above
     assert r.stderr.count("Finished tracing local for jit") == 2, r.stderr
@@ -650,16 +650,29 @@ def test_another_seed_reuses_the_compiled_programs(reference_sweep, tmp_path, ca
     assert r.stderr.count("Persistent compilation cache hit for 'jit_local'") == 2, r.stderr
     assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
     assert set(os.listdir(cli_cache_dir / "programs")) == programs
-    # afresh: the chunk's program only (no worst run's plot, which the dataset does not hold)
-    plain = write(tmp_path, REFERENCE.replace("seed = 3", "seed = 4").replace(
-        "worst = 1", "worst = 0"), name="plain.toml")
-    r = cli("sweep", str(plain), "--out", str(fresh),
-            env=dict(cache_env, QUADHYBRID_CACHE_DIR="off"))
-    assert r.returncode == 0, r.stderr
-    d = dataset(shared)
-    assert_same(d, dataset(fresh))
+    d = dataset(out)
     # seed 4's own draws: every sampled λx differs from seed 3's run of the same index
     assert all(a != b for a, b in zip(d["lam_x"], ref["lam_x"]))
+
+
+def test_the_programs_of_two_seeds_are_one_program():
+    # The chunk's program (given=True) and the worst run's (sweep._make_curves_fn), each
+    # traced for seeds 3 and 4: the same jaxpr, so nothing in them depends on the config's
+    # seed but the input. The check sees a seed: the chunk's program with the sampling inside
+    # (given=False), where the seed is a constant, differs between the two.
+    from quadhybrid import sweep
+
+    cfgs = [parse_config(SMALL.format(chunk=4).replace("seed = 3", f"seed = {k}"))
+            for k in (3, 4)]
+    chunk = [str(sweep._make_chunk_fn(c, 1, True)[0].trace(*_four_runs_inputs(c)).jaxpr)
+             for c in cfgs]
+    assert chunk[0] == chunk[1]
+    one = [(jnp.int32(0), {k: v[0] for k, v in _four_runs_inputs(c)[1].items()}) for c in cfgs]
+    curves = [str(sweep._make_curves_fn(c).trace(*a).jaxpr) for c, a in zip(cfgs, one)]
+    assert curves[0] == curves[1]
+    placeholder = (jnp.arange(4, dtype=jnp.int32), jnp.zeros((4, 0), jnp.float32))
+    inside = [str(sweep._make_chunk_fn(c, 1, False)[0].trace(*placeholder).jaxpr) for c in cfgs]
+    assert inside[0] != inside[1]
 
 
 def test_a_seed_as_an_input_gives_the_keys_of_the_seed_as_a_constant():
