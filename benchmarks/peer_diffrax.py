@@ -182,8 +182,11 @@ def make_diffrax(cfg, *, max_events=3, max_jumps=6, max_transitions=16, root_fin
     n_steps = int(round(cfg.t_final / cfg.dt))
     M = max_transitions
     base = paper_params(dtype, **dict(cfg.vehicle), **dict(cfg.nominal))
-    ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype),
-                                  Takeoff(design=TakeoffDesign(**dict(cfg.design))))
+    sigma2 = cfg.axis("sigma2")
+    if sigma2.kind != "fixed":
+        raise ValueError("the diffrax peer takes one design.sigma2, not a grid")
+    design = TakeoffDesign(**dict(cfg.design), sigma2=sigma2.values[0])
+    ctrl = jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype), Takeoff(design=design))
     contact_tol = NoisySensor().contact_tol
     tube_t_start = float(cfg.tube_t_start)
     if root_tol is None:

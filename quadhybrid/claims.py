@@ -254,7 +254,7 @@ def replay_snippet(cfg, record: dict) -> str:
     """A TOML config that reproduces one run exactly: the claim's config with every axis fixed
     at the run's sampled values; its run `record['run']` is the run (same index, same noise
     key), so `quadhybrid sweep` then `quadhybrid replay DIR --run K` re-simulates it."""
-    from .config import AXES
+    from .config import DESIGN_AXES, UNCERTAINTY_AXES
 
     k = int(record["run"])
     lines = [f"# counterexample: run {k} of property {claim_rule(cfg)['property']}",
@@ -269,10 +269,11 @@ def replay_snippet(cfg, record: dict) -> str:
             lines.append(f"[{sec}]")
             lines += [f"{a} = {b!r}" for a, b in items]
     lines += ["[design]", f"sigma1 = {cfg.sigma1!r}"] + [f"{a} = {b!r}" for a, b in cfg.design]
+    lines += [f"{a} = {float(record[a])!r}" for a in DESIGN_AXES]
     lines += ["[initial]", f"theta = {cfg.theta0!r}" if cfg.maneuver == "takeoff"
               else f"height = {cfg.height!r}"]
     lines.append("[uncertainty]")
-    lines += [f"{a} = {float(record[a])!r}" for a in AXES]
+    lines += [f"{a} = {float(record[a])!r}" for a in UNCERTAINTY_AXES]
     return "\n".join(lines) + "\n"
 
 

@@ -16,7 +16,10 @@ and the value. The schema (every section but [sweep] is optional):
     [nominal]     overrides of lam_x0, lam_z0, lam_h0, beta_bar
     [design]      overrides of the maneuver's design (TakeoffDesign / LandingDesign fields),
                   plus sigma1: the noise bound of Sec. VI the design assumes (σ2 > σ1 > 0 is
-                  required; the noise actually applied may exceed it, on purpose)
+                  required; the noise actually applied may exceed it, on purpose). sigma2,
+                  the supervisor's threshold, may be a grid axis too ({values = [...]} or
+                  {linspace = [a, b, n]}, every value > sigma1; not a distribution): like the
+                  uncertainty axes it is an input of the compiled program (`DESIGN_AXES`)
     [gains]       overrides of the TL gains (kp_alpha, kd_alpha, kp_theta, kd_theta) and the
                   FF gains of eq. (17) (K1, K2, lam1, lam2, KP, KD, k1, k2)
     [initial]     height [m] (landing: the hover height the approach starts from);
@@ -34,8 +37,8 @@ and the value. The schema (every section but [sweep] is optional):
                   claim sweep (see quadhybrid.claims); its bound counts independent runs, so
                   a config with a [claim] must sample at random (sweep.sampling)
 
-Grid axes form a Cartesian product of cells (in the order above); each cell gets `runs`
-Monte-Carlo runs.
+Grid axes form a Cartesian product of cells (the [uncertainty] axes in the order above, then
+design.sigma2: `AXES`, the last varying fastest); each cell gets `runs` Monte-Carlo runs.
 """
 
 from __future__ import annotations
@@ -47,11 +50,17 @@ import math
 import re
 import tomllib
 
-__all__ = ["ConfigError", "SweepConfig", "Axis", "load_config", "parse_config", "AXES"]
+__all__ = ["ConfigError", "SweepConfig", "Axis", "load_config", "parse_config", "AXES",
+           "DESIGN_AXES", "UNCERTAINTY_AXES"]
 
 AXES = ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform", "noise_gaussian", "noise_bias",
-        "init_x", "init_z", "init_theta", "init_theta_dot")
-INIT_AXES = AXES[7:]
+        "init_x", "init_z", "init_theta", "init_theta_dot", "sigma2")
+INIT_AXES = AXES[7:11]
+#: Axes given in [design], not [uncertainty]: the supervisor threshold σ2 [N] of Sec. VI, a
+#: number or a grid (a design choice, not sampled). An input of the program like the
+#: uncertainty axes, so a grid over it, or a sweep under another σ2, compiles nothing new.
+DESIGN_AXES = ("sigma2",)
+UNCERTAINTY_AXES = tuple(a for a in AXES if a not in DESIGN_AXES)
 _NONNEG_AXES = {"lam_x", "lam_z", "lam_h", "noise_uniform", "noise_gaussian"}
 _MANEUVERS = ("takeoff", "landing")
 _DEFAULT_AXIS = {"lam_x": 1.0, "lam_z": 1.0, "lam_h": 10.0, "beta": 1.0,
@@ -221,12 +230,17 @@ def _known(path, table, allowed):
 _TRUNC_STD = 8  # a truncnormal's interval within this many std of its mean (ndtr(−8) = 6e-16)
 
 
-def _axis(name, value) -> Axis:
-    path = f"uncertainty.{name}"
+def _axis(name, value, section="uncertainty") -> Axis:
+    path = f"{section}.{name}"
     nonneg = name in _NONNEG_AXES
+    if section == "design" and isinstance(value, dict) and "dist" in value:
+        raise _err(path, value, "is a design choice: a number or a grid ({values=[...]}, "
+                   "{linspace=[a, b, n]}), not a distribution")
+    forms = ("a number, {values=[...]} or {linspace=[a, b, n]}" if section == "design" else
+             "a number, {values=[...]}, {linspace=[a, b, n]} or {dist=...}")
     if isinstance(value, list):  # a bare list: the grid form was likely meant
-        raise _err(path, value, "must be a number, {values=[...]}, {linspace=[a, b, n]} or "
-                   f"{{dist=...}} (a grid of these values: {{ values = {value!r} }})")
+        raise _err(path, value, f"must be {forms} (a grid of these values: "
+                   f"{{ values = {value!r} }})")
     if not isinstance(value, dict):
         v = _number(path, value, nonneg=nonneg)
         return Axis(name, "fixed", values=(float(v),))
@@ -286,15 +300,17 @@ def _axis(name, value) -> Axis:
                     f"{m!r} (at most {_TRUNC_STD} allowed): the distribution is all at one end "
                     "there; use a uniform, or a mean and std that reach the interval")
         return Axis(name, "dist", dist=dist, args=tuple(args[k] for k in keys[dist]))
-    raise _err(path, value, "must be a number, {values=[...]}, {linspace=[a, b, n]} or "
-               "{dist=...}")
+    raise _err(path, value, f"must be {forms}")
 
 
 #: Raised whenever a change of the model, the engine or the controllers changes what a config's
-#: runs give. It is part of every digest (`SweepConfig.normalized`), so a directory swept
-#: before such a change is refused ("a different config") instead of resumed with its old
-#: chunks pooled with new ones. 2: the take-off's (α, θ) anchor (session 11).
-RESULTS_VERSION = 2
+#: runs give, or the columns they are written in. It is part of every digest
+#: (`SweepConfig.normalized`), so a directory swept before such a change is refused ("a
+#: different config") instead of resumed with its old chunks pooled with new ones. 2: the
+#: take-off's (α, θ) anchor (session 11); 3: design.sigma2 an axis, a column of the dataset,
+#: and t_tl_law "never" (NaN) for a take-off that latched FF without the (α, θ) law, where
+#: it read 0 s (session 37; the runs themselves are unchanged).
+RESULTS_VERSION = 3
 
 def _effective_vehicle(vehicle: tuple) -> tuple:
     """The [vehicle] overrides with the derived ℓ and F_max they change (`vehicle_fields`),
@@ -520,12 +536,14 @@ def parse_config(text: str, source_name: str = "config", swept: bool = False) ->
     design_fields = [f.name for f in dataclasses.fields(design_cls)]
     dtab = dict(_table("design", raw.get("design", {})))
     sigma1 = float(_number("design.sigma1", dtab.pop("sigma1", 0.5), positive=True))
-    design = overrides_from(dtab, "design", design_fields)
+    sigma2 = _axis("sigma2", dtab.pop("sigma2", design_cls().sigma2), "design")
+    for i, v in enumerate(sigma2.values):
+        if not v > sigma1:
+            where = "design.sigma2" + (f".values[{i}]" if sigma2.kind == "grid" else "")
+            raise ConfigError(f"{where} = {v!r}: must be > design.sigma1 = {sigma1!r} "
+                              "(Sec. VI: σ2 > σ1 > 0)")
+    design = overrides_from(dtab, "design", [f for f in design_fields if f != "sigma2"])
     _check_design(design_cls, dict(design))
-    sigma2 = dict(design).get("sigma2", design_cls().sigma2)
-    if not sigma2 > sigma1:
-        raise ConfigError(f"design.sigma2 = {sigma2!r}: must be > design.sigma1 = {sigma1!r} "
-                          "(Sec. VI: σ2 > σ1 > 0)")
     gains = overrides("gains", _GAINS)
     for k, v in gains:
         if v < 0:
@@ -544,8 +562,13 @@ def parse_config(text: str, source_name: str = "config", swept: bool = False) ->
         design = tuple(sorted(design + (("theta_start", theta0),)))
 
     unc = _table("uncertainty", raw.get("uncertainty", {}))
-    _known("uncertainty", unc, set(AXES))
-    axes = tuple(_axis(n, unc.get(n, _DEFAULT_AXIS[n])) for n in AXES)
+    for n in DESIGN_AXES:
+        if n in unc:
+            raise _err(f"uncertainty.{n}", unc[n], f"is a design choice: give it in [design] "
+                       f"(design.{n}: a number or a grid)")
+    _known("uncertainty", unc, set(UNCERTAINTY_AXES))
+    axes = tuple(_axis(n, unc.get(n, _DEFAULT_AXIS[n])) for n in UNCERTAINTY_AXES) + (sigma2,)
+    assert tuple(a.name for a in axes) == AXES
     # Initial errors that the starting mode cannot carry: landed, only the position moves; in
     # TL, z is fixed by the contact.
     if maneuver == "takeoff":
@@ -602,7 +625,7 @@ def _parse_claim(tab: dict) -> tuple:
         raise ConfigError(f"claim.{orphans[0]}: needs claim.restrict_axis (the axis whose "
                           "restriction it describes)")
     if "restrict_axis" in tab:
-        ax = _one_of("claim.restrict_axis", tab["restrict_axis"], AXES)
+        ax = _one_of("claim.restrict_axis", tab["restrict_axis"], UNCERTAINTY_AXES)
         kind = _one_of("claim.restrict_kind", tab.get("restrict_kind", "halfwidth"),
                        ("halfwidth", "value", "upper"), "must be 'halfwidth', 'value' or 'upper'")
         center = float(_number("claim.restrict_center", tab.get("restrict_center", 0.0)))

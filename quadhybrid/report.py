@@ -316,10 +316,13 @@ def check_claims_output(out_dir: str, force: bool) -> None:
 
 
 def _restriction_text(cfg) -> str:
+    from .config import DESIGN_AXES
+
     parts = []
     for a in cfg.axes:
-        if a.kind == "fixed" and a.values[0] == 0.0 and a.name.startswith(("init", "noise")):
-            continue
+        if a.kind == "fixed" and (a.name in DESIGN_AXES or (
+                a.values[0] == 0.0 and a.name.startswith(("init", "noise")))):
+            continue  # a fixed design choice is not part of the restriction set
         if a.kind == "fixed":
             parts.append(f"{a.name} = {a.values[0]:g}")
         elif a.kind == "grid":

@@ -121,7 +121,7 @@ def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None, seed=Non
     params = base.replace(lam_x=s["lam_x"], lam_z=s["lam_z"], lam_h=s["lam_h"], beta=s["beta"])
     sensor = NoisySensor(uniform=s["noise_uniform"], gaussian=s["noise_gaussian"],
                          bias=s["noise_bias"])
-    design = dict(cfg.design)
+    design = dict(cfg.design, sigma2=s["sigma2"])  # σ2: an axis (config.DESIGN_AXES)
     g = dict(cfg.gains)
     tl_gains = TLGains(**{k: v for k, v in g.items() if k in _TL_GAINS})
     ff_gains = FFGains(**{k: v for k, v in g.items() if k not in _TL_GAINS})
@@ -264,9 +264,12 @@ METRIC_COLUMNS = (
 
 
 def _t_tl_law(cs):
-    """Time the TL (α, θ) law was switched on (take-off; inf if never or for a landing)."""
+    """Time the TL (α, θ) law was (last) switched on (take-off; inf if never or for a
+    landing). The take-off starts in the θ-only law and latches FF at most once, so the law
+    was switched on if the run switched more often than its latch alone."""
     if hasattr(cs, "alpha_anchor"):
-        return jnp.where(cs.switches > 0, cs.alpha_anchor[..., 0], jnp.inf)
+        latched = jnp.isfinite(cs.t_latch).astype(cs.switches.dtype)
+        return jnp.where(cs.switches > latched, cs.alpha_anchor[..., 0], jnp.inf)
     return jnp.full(cs.t_latch.shape, jnp.inf, cs.t_latch.dtype)
 
 

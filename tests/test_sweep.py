@@ -107,6 +107,16 @@ BAD = [
     (BASE + "[design]\nsigma1 = 1.5\nsigma2 = 1.0\n",
      "design.sigma2 = 1.0: must be > design.sigma1 = 1.5"),
     (BASE + "[design]\nkp = 3.0\n", "design.kp: unknown key"),
+    # σ2 may be a grid (an axis, config.DESIGN_AXES): every value above σ1, and no distribution
+    (BASE + "[design]\nsigma1 = 0.5\nsigma2 = { values = [2.0, 0.4] }\n",
+     "design.sigma2.values[1] = 0.4: must be > design.sigma1 = 0.5"),
+    (BASE + "[design]\nsigma2 = { dist = 'uniform', low = 1.0, high = 2.0 }\n",
+     "design.sigma2 = {'dist': 'uniform', 'low': 1.0, 'high': 2.0}: is a design choice: a "
+     "number or a grid"),
+    (BASE + "[design]\nsigma2 = { linspace = [3.0, 1.0, 3] }\n",
+     "design.sigma2.linspace = [3.0, 1.0, 3]: is an inverted range"),
+    (BASE + "[uncertainty]\nsigma2 = 2.0\n",
+     "uncertainty.sigma2 = 2.0: is a design choice: give it in [design]"),
     (BASE + "[vehicle]\nm = -1.0\n", "vehicle.m = -1.0: must be > 0"),
     (BASE + "[vehicle]\ngamma = 2.0\n", "vehicle.gamma = 2.0: must be in (0, pi/2)"),
     (BASE + "[tube]\nx = 0\n", "tube.x = 0: must be > 0"),
@@ -336,7 +346,8 @@ def test_valid_config_parses_grid_and_distributions():
     cfg = parse_config(SMALL.format(chunk=16))
     assert cfg.n_cells == 2 and cfg.total_runs == 48
     assert [a.kind for a in cfg.axes] == ["dist", "fixed", "dist", "fixed", "grid", "fixed",
-                                          "fixed", "fixed", "fixed", "fixed", "fixed"]
+                                          "fixed", "fixed", "fixed", "fixed", "fixed", "fixed"]
+    assert cfg.axis("sigma2").values == (1.0,) and "sigma2" not in dict(cfg.design)
     assert cfg.digest() == parse_config(SMALL.format(chunk=16)).digest()
     assert cfg.digest() != parse_config(SMALL.format(chunk=32)).digest()
 
@@ -653,6 +664,52 @@ def test_another_seed_reuses_the_compiled_programs(reference_sweep, tmp_path, ca
     d = dataset(out)
     # seed 4's own draws: every sampled λx differs from seed 3's run of the same index
     assert all(a != b for a, b in zip(d["lam_x"], ref["lam_x"]))
+
+
+def test_a_grid_over_sigma2_reuses_the_compiled_program_and_latches_in_order(
+        reference_sweep, tmp_path, cache_env, cli_cache_dir):
+    # The supervisor's threshold σ2 is an input of the program (config.DESIGN_AXES): SMALL's
+    # static config with σ2 a grid of five values reads the reference's program back (traces
+    # and compiles no simulation program, writes none). The plant is fixed at the defaults
+    # and noise-free, so a cell's runs are one run, and the cells differ in σ2 alone.
+    before = {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")}
+    programs = set(os.listdir(cli_cache_dir / "programs"))
+    values = [0.6, 1.0, 2.0, 4.0, 10.0]
+    head = SMALL.format(chunk=16).split("[uncertainty]")[0].replace("runs = 24", "runs = 2")
+    text = head.replace("sigma2 = 1.0", f"sigma2 = {{ values = {values} }}")
+    assert (parse_config(text).static_key()
+            == parse_config(SMALL.format(chunk=16)).static_key())
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out),
+            env=dict(cache_env, JAX_LOG_COMPILES="1"))
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("Finished tracing local for jit") == 1, r.stderr
+    assert "Persistent compilation cache hit for 'jit_local'" in r.stderr
+    assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
+    assert set(os.listdir(cli_cache_dir / "programs")) == programs
+    s = json.loads((out / "summary.json").read_text())
+    assert [c["grid"] for c in s["cell_results"]] == [
+        {"sigma2": pytest.approx(v)} for v in values]
+    d = dataset(out)
+    np.testing.assert_allclose(d["sigma2"], np.repeat(values, 2), rtol=6e-8)  # float32's
+    # the two runs of a cell: one run (another index, so another key, but no noise)
+    assert_same({k: v[0::2] for k, v in d.items() if k not in ("run", "sample")},
+                {k: v[1::2] for k, v in d.items() if k not in ("run", "sample")})
+    t_latch = np.asarray(d["t_latch"][0::2])
+    # F_Z = (F1 + F2) cos θ − m g >= −m g = −9.81 N (F_min = 0, |θ| < π/2), so the Sec. VI
+    # test F̂_Z >= −σ2 holds at once for σ2 = 10 N without noise: the latch at the first sample.
+    assert t_latch[-1] == 0.0
+    # The latch is the first sample at which F_Z >= −σ2, and the runs are the same run until
+    # the earliest latch; F_Z >= −a implies F_Z >= −b for a < b, so a larger σ2 never
+    # latches later. The tilt holds F1 + F2 = 5 N (F_Z ≈ −4.8 N) and the approach raises F_Z
+    # to +2 N over t_ramp = 1.2 s, crossing −4, −2, −1 and −0.6 N at distinct samples.
+    assert np.all(np.diff(t_latch) < 0) and t_latch[-2] > 0, t_latch
+    # Until then the same run: the (α, θ) switch in the tilt, before every latch of σ2 <= 4.
+    t_at = np.asarray(d["t_tl_law"][0::2])
+    assert np.all(t_at[:4] == t_at[0]) and t_at[0] < t_latch[3], (t_at, t_latch)
+    # σ2 = 10 N latches FF at t = 0, before the tilt could reach θ_on (θ(0) = 0): the
+    # (α, θ) law was never on, and its time is "never" (NaN), not the latch's 0 s.
+    assert d["mode_sequence"][-1] == "LL>FF" and np.isnan(t_at[-1]), (t_at, d["mode_sequence"])
 
 
 def test_the_programs_of_two_seeds_are_one_program():
