@@ -7,7 +7,9 @@ sweep's per-run records (`runner.chunk_rows`, the Parquet columns). The properti
   prop1_tl_tracking   Prop. 1: while the TL (α, θ) law is active (take-off, from its switch-on
                       to the supervisor's FF latch), the tracking error stays in the ε-tube,
                       θ < π/2 − γ − ε_θ, and the mode does not change (no lift-off before the
-                      latch, nothing spurious, no overturn).
+                      latch, nothing spurious, no overturn). A run that never switched the
+                      law on gives no evidence for it and counts as a violation (its errors
+                      under the law are NaN).
   prop2_ff_tracking   Prop. 2: in FF under eq. (17), the run stays in FF, the ε-tube holds after
                       the transient (tube.t_start) and the x error converges (final |x̃| <=
                       tube.x / 5).
@@ -17,7 +19,8 @@ sweep's per-run records (`runner.chunk_rows`, the Parquet columns). The properti
                       the ε-tube on θ̃ after lift-off is Prop. 2's business (drag mismatch
                       makes it fail, see the take-off sweeps).
   sec6_supervisor     Sec. VI: the TL law is never used in FF and the controller switches
-                      exactly twice (θ-only → (α, θ) → FF, i.e. the FF switch happens once).
+                      exactly twice (θ-only → (α, θ) → FF, i.e. the FF switch happens once;
+                      on a landing config, once: its touchdown latch).
   takeoff_transitions the take-off makes exactly LL→TL→FF, nothing spurious, no abnormal stop.
   landing_transitions the landing makes FF→TL→LL or FF→LL, nothing spurious, no abnormal stop.
 
@@ -86,7 +89,11 @@ def _t3(r, cfg):
 
 
 def _s6(r, cfg):
-    return (np.asarray(r["tl_law_in_ff_steps"]) == 0) & (np.asarray(r["controller_switches"]) == 2)
+    # The take-off switches θ-only → (α, θ) → FF (its FF latch once); the landing's one
+    # switch is its touchdown latch.
+    switches = 2 if cfg.maneuver == "takeoff" else 1
+    return ((np.asarray(r["tl_law_in_ff_steps"]) == 0)
+            & (np.asarray(r["controller_switches"]) == switches))
 
 
 def _seq(allowed):
@@ -201,8 +208,11 @@ def restricted(cfg, axis: str, value: float, kind: str = "halfwidth", center: fl
     """cfg with its restriction on `axis` set to `value`: kind "halfwidth" samples the axis
     uniformly on [center − value, center + value]; "value" fixes it at value; "upper" samples
     uniformly on [center, value]."""
-    from .config import AXES, Axis
+    from .config import AXES, DESIGN_AXES, Axis
 
+    if axis in DESIGN_AXES:
+        raise ValueError(f"claims.restricted: {axis!r} is a design choice (config.DESIGN_AXES), "
+                         "not part of a restriction set")
     if kind == "halfwidth":
         ax = Axis(axis, "dist", dist="uniform", args=(center - value, center + value)) \
             if value > 0 else Axis(axis, "fixed", values=(float(center),))
@@ -329,7 +339,8 @@ def format_result(r: ClaimResult) -> str:
         c = r.counterexample
         s += (f"\n  counterexample: run {c['run']}: " + ", ".join(
             f"{a}={c[a]:.4g}" for a in ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform",
-                                          "init_x", "init_z", "init_theta", "init_theta_dot")
+                                          "init_x", "init_z", "init_theta", "init_theta_dot",
+                                          "sigma2")
             if a in c) + f"; sequence {c.get('mode_sequence') or 'no transition'}, status "
             f"{c.get('status')}")
     return s

@@ -26,8 +26,8 @@ def _setup_jax(precision: str):
 def _compile_cache() -> None:
     """Turn on JAX's persistent compilation cache, so that a sweep program compiled once (tens
     of seconds on a small CPU) is read back from disk by the next run of the same program: the
-    static config (`SweepConfig.static_key`: all but the uncertainty axes, seed, run count,
-    sampling, worst and claim) and devices, whatever the uncertainty spec and seed (the
+    static config (`SweepConfig.static_key`: all but the uncertainty axes, design.sigma2, seed,
+    run count, sampling, worst and claim) and devices, whatever the uncertainty spec and seed (the
     sampled values and the seed enter as inputs: sweep.sweep_chunk_fn). The cache is keyed by the
     program, the XLA flags and the JAX version, so a hit runs the very same compiled code
     (the same bits). Where: QUADHYBRID_CACHE_DIR, else $XDG_CACHE_HOME/quadhybrid/xla (or
@@ -558,7 +558,8 @@ def _cmd_replay(args) -> int:
         if not same:
             diff.append(f"{k}: stored {v!r}, replayed {w!r}")
     print(f"run {args.run} (cell {stored['cell']}): " + ", ".join(
-        f"{k}={stored[k]:.6g}" for k in ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform")))
+        f"{k}={stored[k]:.6g}" for k in ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform",
+                                          "sigma2")))
     print(f"  mode sequence {stored['mode_sequence']}, spurious {stored['spurious']}, "
           f"violation {stored['violation']}, err x/z/theta {stored['err_x']:.4g} "
           f"{stored['err_z']:.4g} {stored['err_theta']:.4g}")

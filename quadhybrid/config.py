@@ -115,9 +115,9 @@ class SweepConfig:
         return self.axes[AXES.index(name)]
 
     def static_key(self) -> str:
-        """Digest of what the compiled simulation depends on: everything but the uncertainty
-        axes, the seed, the run count and the claim rule (those enter as traced values or
-        host logic: `sweep.with_seed`)."""
+        """Digest of what the compiled simulation depends on: everything but the axes (the
+        uncertainty's and design.sigma2, `DESIGN_AXES`), the seed, the run count and the claim
+        rule (those enter as traced values or host logic: `sweep.with_seed`)."""
         d = self.normalized()
         for k in ("axes", "seed", "runs", "claim", "worst", "sampling", "name"):
             d.pop(k)
@@ -307,9 +307,10 @@ def _axis(name, value, section="uncertainty") -> Axis:
 #: runs give, or the columns they are written in. It is part of every digest
 #: (`SweepConfig.normalized`), so a directory swept before such a change is refused ("a
 #: different config") instead of resumed with its old chunks pooled with new ones. 2: the
-#: take-off's (α, θ) anchor (session 11); 3: design.sigma2 an axis, a column of the dataset,
-#: and t_tl_law "never" (NaN) for a take-off that latched FF without the (α, θ) law, where
-#: it read 0 s (session 37; the runs themselves are unchanged).
+#: take-off's (α, θ) anchor (session 11); 3: design.sigma2 an axis, a column of the dataset;
+#: t_tl_law and err_tl_law_* NaN ("never") for a run that never had the (α, θ) law on, where
+#: they read 0; saturation_fraction NaN for a stopped run and blind to the landed steps, whose
+#: rotors are at F_min = 0 by design (session 37; the runs themselves are unchanged).
 RESULTS_VERSION = 3
 
 def _effective_vehicle(vehicle: tuple) -> tuple:
@@ -536,11 +537,16 @@ def parse_config(text: str, source_name: str = "config", swept: bool = False) ->
     design_fields = [f.name for f in dataclasses.fields(design_cls)]
     dtab = dict(_table("design", raw.get("design", {})))
     sigma1 = float(_number("design.sigma1", dtab.pop("sigma1", 0.5), positive=True))
-    sigma2 = _axis("sigma2", dtab.pop("sigma2", design_cls().sigma2), "design")
+    raw_sigma2 = dtab.pop("sigma2", design_cls().sigma2)
+    sigma2 = _axis("sigma2", raw_sigma2, "design")
     for i, v in enumerate(sigma2.values):
         if not v > sigma1:
-            where = "design.sigma2" + (f".values[{i}]" if sigma2.kind == "grid" else "")
-            raise ConfigError(f"{where} = {v!r}: must be > design.sigma1 = {sigma1!r} "
+            if isinstance(raw_sigma2, dict) and "linspace" in raw_sigma2:
+                where = f"design.sigma2.linspace = {raw_sigma2['linspace']!r}: its value {v!r}"
+            else:
+                where = ("design.sigma2" + (f".values[{i}]" if sigma2.kind == "grid" else "")
+                         + f" = {v!r}")
+            raise ConfigError(f"{where}: must be > design.sigma1 = {sigma1!r} "
                               "(Sec. VI: σ2 > σ1 > 0)")
     design = overrides_from(dtab, "design", [f for f in design_fields if f != "sigma2"])
     _check_design(design_cls, dict(design))

@@ -273,19 +273,24 @@ def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:
         "t_landed": np.where(np.isfinite(t_ld), t_ld, np.nan),
         "controller_switches": np.asarray(out["switches"])[:n].astype(np.int32),
         "supervisor_chatter": np.asarray(out["chatter"])[:n].astype(np.int32),
-        "saturation_fraction": np.asarray(out["sat_steps"])[:n] / n_steps,
+        # over the whole run: NaN for a run that stopped early (its steps end there)
+        "saturation_fraction": np.where(finished, np.asarray(out["sat_steps"])[:n] / n_steps,
+                                        np.nan),
         "min_fz_margin_ground": np.asarray(out["min_fz_ground"], np.float64)[:n],
         "min_clearance_air": np.asarray(out["min_clearance"], np.float64)[:n],
         "tl_law_in_ff_steps": np.asarray(out["tl_in_ff"])[:n].astype(np.int32),
         "max_theta": np.where(finished | (status == Status.OVERTURNED),
                               np.asarray(out["theta_max"], np.float64)[:n], np.nan),
     })
-    etl = np.asarray(out["err_tl_law"], np.float64)[:n]
-    for j, c in enumerate(("x", "z", "theta")):
-        rows[f"err_tl_law_{c}"] = np.where(finished, etl[:, j], np.nan)
     for k in ("t_tl_law", "t_latch"):
         v = np.asarray(out[k], np.float64)[:n]
         rows[k] = np.where(np.isfinite(v), v, np.nan)
+    # The (α, θ) law's errors: NaN for a run that never had the law on (a landing, a take-off
+    # that latched FF from the θ-only law), not the accumulator's initial 0.
+    etl = np.asarray(out["err_tl_law"], np.float64)[:n]
+    used = finished & np.isfinite(rows["t_tl_law"])
+    for j, c in enumerate(("x", "z", "theta")):
+        rows[f"err_tl_law_{c}"] = np.where(used, etl[:, j], np.nan)
     for k in ("min_fz_margin_ground", "min_clearance_air"):
         rows[k] = np.where(np.isfinite(rows[k]), rows[k], np.nan)
     return rows
@@ -511,8 +516,13 @@ def load_output_config(out_dir: str) -> SweepConfig:
                           "--out DIR --force` sweeps it afresh, discarding the parts there")
     cfg = load_config(path, swept=True)
     if digest != cfg.digest():
+        keys = _differing((_read_manifest(out_dir) or {}).get("config"), cfg.normalized())
+        why = (f"it differs in {', '.join(keys)}" + (
+            ": swept by an earlier quadhybrid, whose results this one does not read; sweep it "
+            "afresh with --force" if "results_version" in keys else "")) if keys else (
+            "a sweep run with command-line overrides before they were written into "
+            "config.toml?")
         raise ConfigError(f"{path}: not the config of the sweep in {out_dir!r} (its digest "
-                          f"{cfg.digest()[:12]}..., the manifest's {digest[:12]}...: a sweep "
-                          "run with command-line overrides before they were written into "
-                          "config.toml?); the manifest's 'config' holds the swept values")
+                          f"{cfg.digest()[:12]}..., the manifest's {digest[:12]}...: {why}); "
+                          "the manifest's 'config' holds the swept values")
     return cfg

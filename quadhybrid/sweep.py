@@ -10,7 +10,7 @@ devices. No trajectory is kept.
 The CLI runs its chunks through `sweep_chunk_fn`: the runs' uncertain values are sampled by a
 small program of their own (`make_sampler`) and enter the simulation program as inputs
 (`make_chunk_fn(..., given=True)`), with the seed (`with_seed`), so that program depends on
-the static config alone, not on the uncertainty spec or the seed; it runs as a
+the static config alone, not on the uncertainty spec, design.sigma2 or the seed; it runs as a
 `jax.export.Exported`, which `program_cache` may keep on disk, so that a later process neither
 traces nor compiles it. `run_curves` re-simulates one run of a sweep with its trajectory kept
 (the report's worst-run plots, `replay --plot`) the same way.
@@ -174,7 +174,7 @@ class _Acc(NamedTuple):
     err_max: jax.Array     # (3,) max |e| of x, z, θ on tracked components, t >= t_start
     err_final: jax.Array   # (3,)
     t_violate: jax.Array   # first time max_i |e_i|/tol_i > 1 (inf if never)
-    sat_steps: jax.Array   # steps with a rotor at F_min or F_max
+    sat_steps: jax.Array   # steps off LL with a rotor at F_min or F_max (landed: 0 by design)
     min_fz_ground: jax.Array   # min over ground steps (LL/TL) of −F_Z [N]: margin to lift-off
     min_clearance: jax.Array   # min over FF steps of the lowest foot's height [m]
     tl_in_ff: jax.Array        # steps in FF (true mode) with a TL law selected (Sec. VI)
@@ -241,7 +241,7 @@ class Metrics:
             err_max=err_max,
             err_final=jnp.where(live[:, None], ae, acc.err_final),
             t_violate=t_violate,
-            sat_steps=acc.sat_steps + (sat & live).astype(jnp.int32),
+            sat_steps=acc.sat_steps + (sat & live & (before.mode != LL)).astype(jnp.int32),
             min_fz_ground=jnp.where(ground, jnp.minimum(acc.min_fz_ground, -fz),
                                     acc.min_fz_ground),
             min_clearance=jnp.where(air, jnp.minimum(acc.min_clearance, low), acc.min_clearance),
@@ -298,8 +298,8 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     of n_devices, so every chunk runs the same compiled program). Their uncertain values are sampled
     by `make_sampler`, then enter the simulation program as inputs (`make_chunk_fn`,
     given=True) with the seed (`with_seed`), so that program is compiled once per static
-    config (`static_key`): sweeps that differ only in their uncertainty axes, run counts,
-    sampling or seed share it, in this
+    config (`static_key`): sweeps that differ only in their uncertainty axes, design.sigma2,
+    run counts, sampling or seed share it, in this
     process and through a persistent compilation cache. The CLI's sweep, resume and replay go
     through here."""
     sim = make_chunk_fn(cfg, n_devices, given=True)[1]

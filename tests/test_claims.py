@@ -178,6 +178,20 @@ def test_takeoff_claim_holds_on_its_restriction_set_in_float64(name):
     check_holds(cfg, batches(cfg))
 
 
+def test_sec6_counts_the_switches_of_the_maneuver_it_is_run_on():
+    # The take-off's controller switches twice (θ-only → (α, θ) → FF), the landing's once
+    # (its touchdown latch, Landing.update): the same records pass on one and fail on the other.
+    rows = {"tl_law_in_ff_steps": np.zeros(3, int), "controller_switches": np.array([1, 2, 3])}
+    for name, want in (("sec6_supervisor", [False, True, False]),
+                       ("landing_transitions", [True, False, False])):
+        cfg = load(name)
+        got = claims.property_holds("sec6_supervisor", rows, cfg)
+        assert list(got) == want, (cfg.maneuver, got)
+    assert list(claims.property_holds(  # the TL law in FF fails it on either
+        "sec6_supervisor", dict(rows, tl_law_in_ff_steps=np.ones(3, int)),
+        load("landing_transitions"))) == [False] * 3
+
+
 def test_sec6_negative_control_noise_above_sigma2_latches_the_ff_law_at_once():
     # Uniform noise of amplitude 4.5-6 N > σ2 = 1 N: on noise alone the supervisor reads
     # F̂_Z >= −σ2 within the first steps and latches the FF law, so the controller switches
@@ -206,17 +220,20 @@ def test_thm3_negative_control_weak_ff_attitude_gain_loses_theta():
 def test_prop1_negative_control_noise_far_above_sigma2_keeps_tl_law_after_lift_off():
     # The noise bound is part of Prop. 1's set (the supervisor must switch the law when the
     # mode changes, and only then). With |n| up to 4.5-6 N the supervisor latches the FF law
-    # on noise alone at t ≈ 0 (the vehicle jumps LL -> FF, never tracking in TL) or misses
-    # the lift-off (the TL law runs in FF): either is a mode change the claim excludes.
+    # on noise alone at t ≈ 0 (the vehicle jumps LL -> FF, never tracking in TL), or in TL
+    # before the (α, θ) law came on (so the run gives no evidence for it: a violation), or
+    # misses the lift-off (the TL law runs in FF): a latch without the mode change, or a mode
+    # change without the latch.
     # (Within the take-off, the (α, θ) phase lasts ≈ 0.4 s and its feed-forward does most of
     # the work: weak TL gains, λH up to 600 or the ground height do not break it.)
     cfg = load("prop1_tl_tracking")
     ex = find(batches(cfg, noise_uniform=(4.5, 6.0)), violated(cfg), settings=SEARCH)
     rows, ok = evaluate(cfg, ex)
     early = rows["spurious"][~ok] > 0
+    before_law = np.isnan(rows["t_tl_law"][~ok]) & np.isfinite(rows["t_latch"][~ok])
     missed = (np.nan_to_num(rows["t_takeoff"][~ok], nan=np.inf)
               < np.nan_to_num(rows["t_latch"][~ok], nan=np.inf))
-    assert (early | missed).all()
+    assert (early | before_law | missed).all()
 
 
 # --- Prop. 2 (FF tracking, hover) ------------------------------------------------------------

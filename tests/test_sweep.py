@@ -113,6 +113,8 @@ BAD = [
     (BASE + "[design]\nsigma2 = { dist = 'uniform', low = 1.0, high = 2.0 }\n",
      "design.sigma2 = {'dist': 'uniform', 'low': 1.0, 'high': 2.0}: is a design choice: a "
      "number or a grid"),
+    (BASE + "[design]\nsigma2 = { linspace = [0.2, 2.0, 4] }\n",
+     "design.sigma2.linspace = [0.2, 2.0, 4]: its value 0.2: must be > design.sigma1 = 0.5"),
     (BASE + "[design]\nsigma2 = { linspace = [3.0, 1.0, 3] }\n",
      "design.sigma2.linspace = [3.0, 1.0, 3]: is an inverted range"),
     (BASE + "[uncertainty]\nsigma2 = 2.0\n",
@@ -212,6 +214,10 @@ def test_a_directory_swept_before_a_results_change_is_not_resumed(tmp_path, monk
     other = cfg.with_overrides(seed=9, chunk=8)
     with pytest.raises(ConfigError, match="it differs in chunk, results_version, seed\\)"):
         runner.prepare_output(out, other)
+    # and `report` / `replay` on it (load_output_config) say why they do not read it
+    with pytest.raises(ConfigError, match="it differs in results_version: swept by an earlier "
+                       "quadhybrid, whose results this one does not read"):
+        runner.load_output_config(out)
 
 
 def test_a_config_whose_text_does_not_hold_its_values_is_not_swept(tmp_path):
@@ -433,6 +439,36 @@ def test_analyse_transitions_counts_what_the_intended_sequence_leaves():
     assert t1 == pytest.approx(0.1)
     # Nothing happened: no sequence, nothing spurious.
     assert _analyse("takeoff", []) == ("", 0, np.inf, "")
+
+
+def test_the_records_of_a_stopped_run_and_of_a_law_never_on_say_never():
+    # chunk_rows on a hand-made chunk output of three take-offs (LL -> TL -> FF, 1000 steps):
+    # run 0 finished after the (α, θ) law (two switches); run 1 finished after latching FF
+    # from the θ-only law (one switch: the latch); run 2 overturned at 0.5 s. A stopped run's
+    # saturation fraction is not a fraction of the whole run, and errors under a law never on
+    # are not the accumulator's 0: both NaN, never a number that could be averaged in.
+    from quadhybrid.integrate import Status
+    from quadhybrid.runner import chunk_rows
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    z3 = np.zeros((3, 3))
+    tr_t = np.full((3, 16), np.inf)
+    tr_t[:, :2] = [0.01, 0.9]
+    tr_f, tr_to = np.zeros((3, 16), np.int32), np.zeros((3, 16), np.int32)
+    tr_f[:, :2], tr_to[:, :2] = [LL_, TL_], [TL_, FF_]
+    out = dict(
+        sampled={a: np.zeros(3) for a in AXES}, status=np.array([0, 0, Status.OVERTURNED]),
+        t_stop=np.array([2.0, 2.0, 0.5]), err_max=z3 + 0.01, err_final=z3 + 0.01,
+        t_violate=np.full(3, np.inf), tr_t=tr_t, tr_from=tr_f, tr_to=tr_to,
+        tr_count=np.array([2, 2, 1]), switches=np.array([2, 1, 1]), chatter=np.zeros(3, int),
+        sat_steps=np.array([10, 10, 10]), min_fz_ground=np.ones(3), min_clearance=np.ones(3),
+        tl_in_ff=np.zeros(3, int), theta_max=np.full(3, 0.3), err_tl_law=z3 + 0.02,
+        t_tl_law=np.array([0.8, np.inf, 0.4]), t_latch=np.array([0.9, 0.2, np.inf]))
+    rows = chunk_rows(cfg, np.arange(3), out)
+    np.testing.assert_array_equal(rows["saturation_fraction"], [10 / 1000, 10 / 1000, np.nan])
+    for c in ("x", "z", "theta"):
+        np.testing.assert_array_equal(rows[f"err_tl_law_{c}"], [0.02, np.nan, np.nan])
+    np.testing.assert_array_equal(rows["t_tl_law"], [0.8, np.nan, 0.4])
 
 
 def test_analyse_transitions_counts_an_overflow_as_spurious_and_marks_it():
@@ -710,6 +746,10 @@ def test_a_grid_over_sigma2_reuses_the_compiled_program_and_latches_in_order(
     # σ2 = 10 N latches FF at t = 0, before the tilt could reach θ_on (θ(0) = 0): the
     # (α, θ) law was never on, and its time is "never" (NaN), not the latch's 0 s.
     assert d["mode_sequence"][-1] == "LL>FF" and np.isnan(t_at[-1]), (t_at, d["mode_sequence"])
+    # and the errors under it are "never" too, where the others' were measured
+    for c in ("x", "z", "theta"):
+        e = np.asarray(d[f"err_tl_law_{c}"][0::2])
+        assert np.isnan(e[-1]) and np.all(np.isfinite(e[:4])), (c, e)
 
 
 def test_the_programs_of_two_seeds_are_one_program():
@@ -783,6 +823,17 @@ def test_same_results_on_one_and_four_devices_landing_float64(tmp_path, cache_en
         sets.append(dataset(out))
     assert len(sets[0]["run"]) == 48 and set(sets[0]["mode_sequence"]) <= {"FF>LL", "FF>TL>LL"}
     assert_same(sets[0], sets[1])
+    d = {k: np.asarray(v) for k, v in sets[0].items()}
+    # Landed, the controller ramps the rotors to F_min = 0 by design: not saturation. So only
+    # the steps before the landing can count. These runs land in the first half of the 3 s,
+    # so their landed steps alone would break the bound.
+    n_steps = 3.0 / 0.002
+    assert np.all(d["t_landed"] < 1.5), d["t_landed"]
+    assert np.all(d["saturation_fraction"] * n_steps <= d["t_landed"] / 0.002 + 1), (
+        d["saturation_fraction"], d["t_landed"])
+    # A landing has no (α, θ) law: its time and its errors are "never" (NaN), not 0.
+    assert np.all(np.isnan(d["t_tl_law"]))
+    assert all(np.all(np.isnan(d[f"err_tl_law_{c}"])) for c in ("x", "z", "theta"))
 
 
 @pytest.mark.slow
