@@ -122,16 +122,19 @@ def _fmt_rate(r):
 
 
 def summary_table(summary) -> str:
-    """The plain-text table the CLI prints at the end of a sweep."""
+    """The plain-text table the CLI prints at the end of a sweep (its grid column as wide as
+    its longest cell label, at least 38 characters)."""
+    grids = [", ".join(f"{k}={v:g}" for k, v in c["grid"].items()) or "-"
+             for c in summary["cell_results"]]
+    w = max([38, *(len(g) for g in grids)])
     lines = [f"{summary['maneuver']}: {summary['runs']} runs in {summary['cells']} cell(s)",
-             f"{'cell':>5}  {'grid':<38} {'P(violation) [95% CI]':<36} "
+             f"{'cell':>5}  {'grid':<{w}} {'P(violation) [95% CI]':<36} "
              f"{'P(spurious) [95% CI]':<36}"]
-    for c in summary["cell_results"]:
-        g = ", ".join(f"{k}={v:g}" for k, v in c["grid"].items()) or "-"
-        lines.append(f"{c['cell']:>5}  {g:<38} {_fmt_rate(c['violation']):<36} "
+    for c, g in zip(summary["cell_results"], grids):
+        lines.append(f"{c['cell']:>5}  {g:<{w}} {_fmt_rate(c['violation']):<36} "
                      f"{_fmt_rate(c['spurious']):<36}")
     o = summary["overall"]
-    lines.append(f"{'all':>5}  {'':<38} {_fmt_rate(o['violation']):<36} "
+    lines.append(f"{'all':>5}  {'':<{w}} {_fmt_rate(o['violation']):<36} "
                  f"{_fmt_rate(o['spurious']):<36}")
     lines.append("status: " + ", ".join(f"{k} {v}" for k, v in summary["status_counts"].items()))
     return "\n".join(lines)

@@ -544,6 +544,23 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
     assert f"worst_run_{k}.png" in (out / "report.md").read_text()
 
 
+def test_the_printed_table_keeps_its_columns_under_a_long_cell_label():
+    # Three grid axes (say λH, the noise and σ2) make labels longer than the 38 characters
+    # the grid column holds: every row's rates still start in the header's column.
+    from quadhybrid.report import summary_table
+
+    rate = {"p": 0.0, "ci_low": 0.0, "ci_high": 0.0074, "k": 0, "n": 500}
+    grids = [{"lam_h": 6.0}, {"lam_h": 10.0, "noise_uniform": 0.5, "sigma2": 0.6}]
+    summary = {"maneuver": "takeoff", "runs": 1000, "cells": 2, "status_counts": {},
+               "cell_results": [{"cell": i, "grid": g, "violation": rate, "spurious": rate}
+                                for i, g in enumerate(grids)],
+               "overall": {"violation": rate, "spurious": rate}}
+    lines = summary_table(summary).splitlines()[1:-1]
+    assert len("lam_h=10, noise_uniform=0.5, sigma2=0.6") > 38
+    assert {line.index(s) for line, s in zip(lines, ["P(violation)"] + ["0.0000"] * 3)} == {
+        lines[0].index("P(violation)")}
+
+
 def _four_runs_inputs(cfg):
     """(indices, inputs) of a 4-run given=True chunk program: every axis 1, cfg's seed."""
     from quadhybrid.sweep import with_seed
