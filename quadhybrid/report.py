@@ -20,6 +20,7 @@ from .config import SweepConfig
 from .integrate import STATUS_NAMES
 from .io import atomic_bytes
 from .plots import save_figure
+from .signals import NoisySensor
 from .stats import rate
 
 __all__ = ["build_summary", "write_report"]
@@ -160,6 +161,11 @@ def _markdown(cfg, summary, figures) -> str:
            f"| spurious transition | {_fmt_rate(o['spurious'])} |",
            f"| abnormal status | {_fmt_rate(o['abnormal'])} |",
            f"| TL law used in FF (Sec. VI) | {_fmt_rate(o['tl_law_in_ff'])} |", "",
+           *([] if cfg.maneuver != "landing" else [
+               "On a landing the supervisor may confirm the touchdown on a contact that the "
+               f"foot switches sense within their {1000 * NoisySensor().contact_tol:g} mm "
+               "(`NoisySensor.contact_tol`), a few steps before the true contact: those steps "
+               "count as the TL law used in FF.", ""]),
            "## Per cell", "",
            "| cell | grid | P(violation) | P(spurious) | P(abnormal) |",
            "| --- | --- | --- | --- | --- |"]

@@ -282,15 +282,15 @@ def chunk_rows(cfg: SweepConfig, indices: np.ndarray, out: dict) -> dict:
         "max_theta": np.where(finished | (status == Status.OVERTURNED),
                               np.asarray(out["theta_max"], np.float64)[:n], np.nan),
     })
-    for k in ("t_tl_law", "t_latch"):
-        v = np.asarray(out[k], np.float64)[:n]
-        rows[k] = np.where(np.isfinite(v), v, np.nan)
     # The (α, θ) law's errors: NaN for a run that never had the law on (a landing, a take-off
     # that latched FF from the θ-only law), not the accumulator's initial 0.
     etl = np.asarray(out["err_tl_law"], np.float64)[:n]
-    used = finished & np.isfinite(rows["t_tl_law"])
+    used = finished & np.isfinite(np.asarray(out["t_tl_law"], np.float64)[:n])
     for j, c in enumerate(("x", "z", "theta")):
         rows[f"err_tl_law_{c}"] = np.where(used, etl[:, j], np.nan)
+    for k in ("t_tl_law", "t_latch"):
+        v = np.asarray(out[k], np.float64)[:n]
+        rows[k] = np.where(np.isfinite(v), v, np.nan)
     for k in ("min_fz_margin_ground", "min_clearance_air"):
         rows[k] = np.where(np.isfinite(rows[k]), rows[k], np.nan)
     return rows

@@ -530,6 +530,9 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
                  "tube_error_hist.png", "rates_by_axis.png"):
         assert (out / name).exists(), name
     assert len(os.listdir(out / "parts")) == 3  # 48 runs in chunks of 16
+    from quadhybrid.sweep import METRIC_COLUMNS  # the documented columns, in their order
+
+    assert pq.read_table(out / "parts").column_names == list(METRIC_COLUMNS)
     assert sorted(data["run"]) == list(range(48))
     assert set(data["cell"]) == {0, 1}
     assert all(s == "LL>TL>FF" for s in data["mode_sequence"])
