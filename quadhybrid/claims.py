@@ -20,7 +20,7 @@ sweep's per-run records (`runner.chunk_rows`, the Parquet columns). The properti
                       makes it fail, see the take-off sweeps).
   sec6_supervisor     Sec. VI: the TL law is never used in FF and the controller switches
                       exactly twice (θ-only → (α, θ) → FF, i.e. the FF switch happens once;
-                      on a landing config, once: its touchdown latch).
+                      on a landing config, once: its touchdown latch), the latch included.
   takeoff_transitions the take-off makes exactly LL→TL→FF, nothing spurious, no abnormal stop.
   landing_transitions the landing makes FF→TL→LL or FF→LL, nothing spurious, no abnormal stop.
 
@@ -90,10 +90,12 @@ def _t3(r, cfg):
 
 def _s6(r, cfg):
     # The take-off switches θ-only → (α, θ) → FF (its FF latch once); the landing's one
-    # switch is its touchdown latch.
+    # switch is its touchdown latch. The latch itself must have happened: a take-off that goes
+    # θ-only → (α, θ) → θ-only also switches twice.
     switches = 2 if cfg.maneuver == "takeoff" else 1
     return ((np.asarray(r["tl_law_in_ff_steps"]) == 0)
-            & (np.asarray(r["controller_switches"]) == switches))
+            & (np.asarray(r["controller_switches"]) == switches)
+            & np.isfinite(np.asarray(r["t_latch"], float)))
 
 
 def _seq(allowed):
@@ -110,7 +112,8 @@ PROPERTIES = {p.name: p for p in (
              "transient, x error converges", _p2),
     Property("thm3_ff_law_in_tl", "Thm. 3: the FF law in TL keeps θ̃ bounded "
              "(θ < π/2 − γ − ε), no overturn, FF reached", _t3),
-    Property("sec6_supervisor", "Sec. VI: TL law never used in FF, the FF switch happens once",
+    Property("sec6_supervisor", "Sec. VI: TL law never used in FF, the supervisor latches once "
+             "(take-off: its FF switch, after the (α, θ) switch; landing: touchdown)",
              _s6),
     Property("takeoff_transitions", "take-off makes exactly LL→TL→FF", _seq({"LL>TL>FF"})),
     Property("landing_transitions", "landing makes FF→TL→LL or FF→LL",

@@ -309,8 +309,9 @@ def _axis(name, value, section="uncertainty") -> Axis:
 #: different config") instead of resumed with its old chunks pooled with new ones. 2: the
 #: take-off's (α, θ) anchor (session 11); 3: design.sigma2 an axis, a column of the dataset;
 #: t_tl_law and err_tl_law_* NaN ("never") for a run that never had the (α, θ) law on, where
-#: they read 0; saturation_fraction NaN for a stopped run and blind to the landed steps, whose
-#: rotors are at F_min = 0 by design (session 37; the runs themselves are unchanged).
+#: they read 0; saturation_fraction NaN for a stopped run and blind to the steps in LL (where a
+#: landing ramps its rotors to F_min = 0 by design; a take-off's first steps too) (session 37;
+#: the runs themselves are unchanged).
 RESULTS_VERSION = 3
 
 def _effective_vehicle(vehicle: tuple) -> tuple:

@@ -518,8 +518,8 @@ def load_output_config(out_dir: str) -> SweepConfig:
     if digest != cfg.digest():
         keys = _differing((_read_manifest(out_dir) or {}).get("config"), cfg.normalized())
         why = (f"it differs in {', '.join(keys)}" + (
-            ": swept by an earlier quadhybrid, whose results this one does not read; sweep it "
-            "afresh with --force" if "results_version" in keys else "")) if keys else (
+            ": swept by another version of quadhybrid, whose results this one does not read; "
+            "sweep it afresh with --force" if "results_version" in keys else "")) if keys else (
             "a sweep run with command-line overrides before they were written into "
             "config.toml?")
         raise ConfigError(f"{path}: not the config of the sweep in {out_dir!r} (its digest "

@@ -281,7 +281,7 @@ def make_sampler(cfg: SweepConfig):
     axis name -> (B,) values (`sample_parameters` per run; u_qmc the runs' rows of
     `qmc_table`, d = 0 for plain random sampling), every value in the sweep's precision, so
     the simulation program's signature does not depend on the distributions. Small: it alone
-    is compiled per uncertainty spec."""
+    is compiled per uncertainty spec (design.sigma2's included)."""
     dtype = _dtype(cfg)
 
     def one(i, u):  # in the sweep's dtype (a truncnormal's CDF bounds are float64 constants)

@@ -181,15 +181,18 @@ def test_takeoff_claim_holds_on_its_restriction_set_in_float64(name):
 def test_sec6_counts_the_switches_of_the_maneuver_it_is_run_on():
     # The take-off's controller switches twice (θ-only → (α, θ) → FF), the landing's once
     # (its touchdown latch, Landing.update): the same records pass on one and fail on the other.
-    rows = {"tl_law_in_ff_steps": np.zeros(3, int), "controller_switches": np.array([1, 2, 3])}
+    rows = {"tl_law_in_ff_steps": np.zeros(3, int), "controller_switches": np.array([1, 2, 3]),
+            "t_latch": np.full(3, 0.9)}
     for name, want in (("sec6_supervisor", [False, True, False]),
                        ("landing_transitions", [True, False, False])):
         cfg = load(name)
         got = claims.property_holds("sec6_supervisor", rows, cfg)
         assert list(got) == want, (cfg.maneuver, got)
-    assert list(claims.property_holds(  # the TL law in FF fails it on either
-        "sec6_supervisor", dict(rows, tl_law_in_ff_steps=np.ones(3, int)),
-        load("landing_transitions"))) == [False] * 3
+    for bad in (dict(tl_law_in_ff_steps=np.ones(3, int)),  # the TL law in FF fails it
+                dict(t_latch=np.full(3, np.nan))):  # and so does no latch (θ-only ↔ (α, θ))
+        for name in ("sec6_supervisor", "landing_transitions"):
+            assert not claims.property_holds("sec6_supervisor", dict(rows, **bad),
+                                             load(name)).any()
 
 
 def test_sec6_negative_control_noise_above_sigma2_latches_the_ff_law_at_once():

@@ -215,8 +215,8 @@ def test_a_directory_swept_before_a_results_change_is_not_resumed(tmp_path, monk
     with pytest.raises(ConfigError, match="it differs in chunk, results_version, seed\\)"):
         runner.prepare_output(out, other)
     # and `report` / `replay` on it (load_output_config) say why they do not read it
-    with pytest.raises(ConfigError, match="it differs in results_version: swept by an earlier "
-                       "quadhybrid, whose results this one does not read"):
+    with pytest.raises(ConfigError, match="it differs in results_version: swept by another "
+                       "version of quadhybrid, whose results this one does not read"):
         runner.load_output_config(out)
 
 
@@ -439,6 +439,23 @@ def test_analyse_transitions_counts_what_the_intended_sequence_leaves():
     assert t1 == pytest.approx(0.1)
     # Nothing happened: no sequence, nothing spurious.
     assert _analyse("takeoff", []) == ("", 0, np.inf, "")
+
+
+def test_the_time_of_the_alpha_theta_law_counts_the_switches_beyond_the_latch():
+    # The take-off starts in the θ-only law and latches FF at most once (Takeoff.update): the
+    # (α, θ) law was switched on iff the run switched more often than its latch alone.
+    from quadhybrid.control import TakeoffState
+    from quadhybrid.sweep import _t_tl_law
+
+    inf = np.inf
+    anchor = np.zeros((5, 4))
+    anchor[:, 0] = 0.7  # the (last) switch-on time the anchor holds
+    cs = TakeoffState(phase=np.zeros(5, np.int32), alpha_anchor=anchor, ff_anchor=np.zeros((5, 9)),
+                      switches=np.array([0, 1, 1, 2, 3], np.int32), chatter=np.zeros(5, np.int32),
+                      raw=np.zeros(5, bool), t_latch=np.array([inf, 0.2, inf, 0.9, 1.1]))
+    # never switched; latched from θ-only; switched on, not latched; on then latched;
+    # on, back to θ-only, latched
+    np.testing.assert_array_equal(_t_tl_law(cs), [inf, inf, 0.7, 0.7, 0.7])
 
 
 def test_the_records_of_a_stopped_run_and_of_a_law_never_on_say_never():
@@ -845,10 +862,14 @@ def test_same_results_on_one_and_four_devices_landing_float64(tmp_path, cache_en
     assert_same(sets[0], sets[1])
     d = {k: np.asarray(v) for k, v in sets[0].items()}
     # Landed, the controller ramps the rotors to F_min = 0 by design: not saturation. So only
-    # the steps before the landing can count. These runs land in the first half of the 3 s,
-    # so their landed steps alone would break the bound.
+    # the steps before the landing can count. The reference's F1 + F2 is 0 from the touchdown
+    # latch plus t_unload on (Landing._touchdown_refs); in some run those steps outnumber all
+    # the steps before its landing, so counting them would break the bound.
+    from quadhybrid.control import LandingDesign
+
     n_steps = 3.0 / 0.002
-    assert np.all(d["t_landed"] < 1.5), d["t_landed"]
+    after_ramp = 3.0 - (d["t_latch"] + LandingDesign().t_unload)
+    assert np.any(after_ramp > d["t_landed"] + 0.002), (after_ramp, d["t_landed"])
     assert np.all(d["saturation_fraction"] * n_steps <= d["t_landed"] / 0.002 + 1), (
         d["saturation_fraction"], d["t_landed"])
     # A landing has no (α, θ) law: its time and its errors are "never" (NaN), not 0.
