@@ -1588,7 +1588,7 @@ def test_a_sequential_verdict_counts_the_runs_up_to_its_decision():
         runs = np.asarray(list(runs))
         sw = np.where(np.isin(runs, list(bad)), 1, 2)
         return {"run": runs, "tl_law_in_ff_steps": np.zeros(len(runs), int),
-                "controller_switches": sw}
+                "controller_switches": sw, "t_latch": np.full(len(runs), 0.9)}
 
     def result(bad, runs=range(48), c=cfg):
         r = claims.evaluate_dataset(c, rows(bad, runs))
