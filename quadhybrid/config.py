@@ -58,7 +58,8 @@ AXES = ("lam_x", "lam_z", "lam_h", "beta", "noise_uniform", "noise_gaussian", "n
 INIT_AXES = AXES[7:11]
 #: Axes given in [design], not [uncertainty]: the supervisor threshold σ2 [N] of Sec. VI, a
 #: number or a grid (a design choice, not sampled). An input of the program like the
-#: uncertainty axes, so a grid over it, or a sweep under another σ2, compiles nothing new.
+#: uncertainty axes, so a grid over it, or a sweep under another σ2, compiles no new simulation
+#: program (only the small sampler, which holds the grid's values).
 DESIGN_AXES = ("sigma2",)
 UNCERTAINTY_AXES = tuple(a for a in AXES if a not in DESIGN_AXES)
 _NONNEG_AXES = {"lam_x", "lam_z", "lam_h", "noise_uniform", "noise_gaussian"}

@@ -16,7 +16,7 @@ import os
 
 import numpy as np
 
-from .config import SweepConfig
+from .config import DESIGN_AXES, SweepConfig
 from .integrate import STATUS_NAMES
 from .io import atomic_bytes
 from .plots import save_figure
@@ -325,8 +325,6 @@ def check_claims_output(out_dir: str, force: bool) -> None:
 
 
 def _restriction_text(cfg) -> str:
-    from .config import DESIGN_AXES
-
     parts = []
     for a in cfg.axes:
         if a.kind == "fixed" and (a.name in DESIGN_AXES or (

@@ -517,11 +517,14 @@ def load_output_config(out_dir: str) -> SweepConfig:
     cfg = load_config(path, swept=True)
     if digest != cfg.digest():
         keys = _differing((_read_manifest(out_dir) or {}).get("config"), cfg.normalized())
-        why = (f"it differs in {', '.join(keys)}" + (
-            ": swept by another version of quadhybrid, whose results this one does not read; "
-            "sweep it afresh with --force" if "results_version" in keys else "")) if keys else (
-            "a sweep run with command-line overrides before they were written into "
-            "config.toml?")
+        if not keys:
+            why = "a sweep run with command-line overrides before they were written into " \
+                  "config.toml?"
+        else:
+            why = f"it differs in {', '.join(keys)}"
+            if "results_version" in keys:
+                why += (": swept by another version of quadhybrid, whose results this one does "
+                        "not read; sweep it afresh with --force")
         raise ConfigError(f"{path}: not the config of the sweep in {out_dir!r} (its digest "
                           f"{cfg.digest()[:12]}..., the manifest's {digest[:12]}...: {why}); "
                           "the manifest's 'config' holds the swept values")
