@@ -312,8 +312,10 @@ def _axis(name, value, section="uncertainty") -> Axis:
 #: t_tl_law and err_tl_law_* NaN ("never") for a run that never had the (α, θ) law on, where
 #: they read 0; saturation_fraction NaN for a stopped run and blind to the steps in LL (where a
 #: landing ramps its rotors to F_min = 0 by design; a take-off's first steps too) (session 37;
-#: the runs themselves are unchanged).
-RESULTS_VERSION = 3
+#: the runs themselves are unchanged); 4: a run in LL whose torque about P1 would lift P2 stops
+#: with MIRROR_CONTACT, where it was held in LL (session 38; no run of the shipped sweeps
+#: meets it).
+RESULTS_VERSION = 4
 
 def _effective_vehicle(vehicle: tuple) -> tuple:
     """The [vehicle] overrides with the derived ℓ and F_max they change (`vehicle_fields`),

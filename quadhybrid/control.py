@@ -116,8 +116,7 @@ def tl_alpha_theta_law(x_com, ref: TLRef, gains: TLGains, params: Params):
                                               + gains.kd_alpha * (ad - ref.alpha[1]))  # (15)
     f_theta = ref.f_theta - gains.kp_theta * ((th - ref.theta[0])
                                               + gains.kd_theta * (thd - ref.theta[1]))  # (15)
-    th_safe = jnp.where(jnp.abs(th) > 1e-6, th, 1e-6)  # G(θ) singular at 0 (double where)
-    return rotor_forces(th_safe, f_alpha, f_theta, params.vehicle)  # eq. (10)
+    return rotor_forces(th, f_alpha, f_theta, params.vehicle)  # eq. (10)
 
 
 def ff_law(x_com, ref: FFRef, gains: FFGains, params: Params):
@@ -552,8 +551,7 @@ def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n
     t_tilt = jnp.asarray(d.t_tilt, dtype)
     # θ*(t_on) = θ_on: the (α, θ) law takes over there.
     tt = grid * t_tilt
-    t_on = tt[jnp.argmax(d.theta_bar * jax.vmap(lambda s: ramp_jet(s, t_tilt, 0)[0])(tt)
-                         >= d.theta_on)]
+    t_on = tt[jnp.argmax(jax.vmap(lambda s: ctrl.theta_jet(s)[0])(tt) >= d.theta_on)]
     zero = jnp.zeros((), dtype)
     tA = grid * t_on
     refA = jax.vmap(lambda s: tl_theta_only_inversion(ctrl.theta_jet(s), _f(d.f_sum_tilt, s),
@@ -601,18 +599,27 @@ def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05,
     actuator limits; `reach`: at touchdown the ε-ball lies in {F_Z < 0} (−max F_Z), so the
     contact is a landing and not a touch-and-go.
     """
-    dtype = params.dtype
+    d, dtype = ctrl.design, params.dtype
     start = jnp.asarray([0.0, 0.0, z0], dtype)
     z_contact = contact_height_nominal(0.0, params)  # landed on β̄
-    t_end = ctrl.design.t_accel + (z0 - z_contact) / ctrl.design.v_descent
-    t = jnp.linspace(0.0, 1.0, n, dtype=dtype) * t_end
+    # The window: z* falls by v (τ − t_accel/2) once the descent is ramped in, so it reaches
+    # the contact by t_accel + Δz / v; a hover (v = 0) never does, and is checked over
+    # t_accel + 1 s. The check ends at the first grid time at or below the contact.
+    v_d = jnp.asarray(d.v_descent, dtype)
+    span = d.t_accel + jnp.where(v_d > 0, (z0 - z_contact) / jnp.where(v_d > 0, v_d, 1), 1)
+    t = jnp.linspace(0.0, 1.0, n, dtype=dtype) * span
     ref = jax.vmap(lambda s: ctrl.approach(start, s, params))(t)
     m = _margins_along(FF, ref.xi[:, 4], ref.u, ref.xi[:, 2], eps, params)
     # Airborne is required until the ε-ball can touch the highest ground: z* > contact + ε_z.
     m["stay_airborne"] = jnp.where(ref.xi[:, 2] > z_contact + 2 * eps[0], m["stay_airborne"],
                                    jnp.inf)
-    end = jax.tree_util.tree_map(lambda a: a[-1], ref)
-    reach = robustness_margins(TL, end.xi[4], end.u, end.xi[2], eps, params)["stay_on_ground"]
+    touched = ref.xi[:, 2] <= z_contact
+    k_end = jnp.where(jnp.any(touched), jnp.argmax(touched), n - 1)
+    m = {k: jnp.where(jnp.arange(n) > k_end, jnp.inf, a) for k, a in m.items()}
+    end = jax.tree_util.tree_map(lambda a: a[k_end], ref)
+    # reach: at touchdown −max F_Z over the ball; never down: the height still to go (< 0)
+    reach = jnp.where(jnp.any(touched), robustness_margins(
+        TL, end.xi[4], end.u, end.xi[2], eps, params)["stay_on_ground"], z_contact - end.xi[2])
     return _verdict(t, m, reach)
 
 

@@ -50,7 +50,8 @@ landing's touchdown record, most of an update's cost, computed only on the steps
 switches).
 
 Guard surfaces used for localisation, per mode (the event when a value becomes >= 0):
-  LL: F_Z (-> FF), F_τ (-> TL);
+  LL: F_Z (-> FF), F_τ (-> TL), the torque about P1 (tipping onto P1, not modelled: the run
+      ends with MIRROR_CONTACT);
   TL: F_Z (-> FF), −θ (-> LL: the other foot touches down), θ − (π/2 − γ) (overturn);
   FF: −(height of the lowest foot) (-> LL if |θ| <= level_tol, TL if θ > 0, else the mirror
       contact on P1, which is not modelled and ends the run with MIRROR_CONTACT).
@@ -93,7 +94,7 @@ class Status:
 
     FINISHED = 0        #: reached t_final
     OVERTURNED = 1      #: θ reached π/2 − γ in TL (the edge of D(TL))
-    MIRROR_CONTACT = 2  #: touched down on P1 with θ < −level_tol (outside the model)
+    MIRROR_CONTACT = 2  #: on P1 alone (not modelled): landed at θ < −level_tol, or tipped from LL
     JUMP_CAP = 3        #: guards kept firing at one instant beyond max_jumps
     EVENT_CAP = 4       #: more than max_events localised events within one step
     NONFINITE = 5       #: the state became NaN or inf; the last finite state is kept
@@ -397,11 +398,18 @@ def _torque_tol(xi, params):
 
 
 @trig.jit
-def _surfaces_ll(xi, u, params):  # F_Z (-> FF), F_τ beyond rounding (-> TL)
+def _surfaces_ll(xi, u, params):  # F_Z (-> FF), F_τ beyond rounding (-> TL), its mirror
     th = xi[4]
+    tol = _torque_tol(xi, params)
     fz = force_z(th, u, params)
-    ft = torque_contact(th, u, params) - _torque_tol(xi, params)
-    return jnp.stack([fz, ft, -jnp.ones_like(fz)])
+    ft = torque_contact(th, u, params) - tol
+    return jnp.stack([fz, ft, _torque_p1(th, u, params) - tol])
+
+
+def _torque_p1(theta, u, params):
+    """F_τ's mirror image, the torque about P1 that would lift P2 [N m]: `torque_contact` with
+    the rotors swapped and θ negated (the vehicle is symmetric about its body axis)."""
+    return torque_contact(-theta, u[::-1], params)
 
 
 @trig.jit
@@ -469,10 +477,16 @@ def _instant_ll(xi, u, params, screen=False):
     th = xi[4]
     # FF before TL. LL -> TL as G(LL, TL), with F_τ >= 0 read beyond rounding (a held zero
     # torque, e.g. a sampled law at t = 0, must not chatter LL <-> TL on round-off).
-    ll_tl = (torque_contact(th, u, params) > _torque_tol(xi, params)) | (th > 0)
+    tol = _torque_tol(xi, params)
+    ll_tl = (torque_contact(th, u, params) > tol) | (th > 0)
     target = jnp.where(model._g_ll_ff(xi, u, params), FF, jnp.where(ll_tl, TL, LL))
-    return (target.astype(jnp.int32), jnp.zeros(th.shape, jnp.int32),
-            jnp.zeros(th.shape, bool))
+    # G(LL, TL)'s mirror image: a torque about P1 (rotors swapped, θ negated) that lifts P2
+    # would pivot the vehicle on P1, outside the model (MODEL_NOTES): flagged, never held in
+    # LL. TL first where both hold; with ℓ cos γ = ℓ_g (ℓ derived, params.vehicle_fields) they
+    # cannot: at θ = 0 the two torques sum to 2 ℓ_g (F1 + F2 − m g), < 0 below G(LL, FF).
+    mirror = (target == LL) & (_torque_p1(th, u, params) > tol)
+    status = jnp.where(mirror, Status.MIRROR_CONTACT, Status.FINISHED)
+    return (target.astype(jnp.int32), status.astype(jnp.int32), jnp.zeros(th.shape, bool))
 
 
 def _instant_tl(xi, u, params, screen=False):
@@ -520,12 +534,13 @@ def _event_target(mode, idx, xi, params):
     """(target, status) for the surface `idx` of `mode` crossed at a localised event."""
     i32 = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
     c_target, c_status = _ff_contact_target(xi, params)
-    ll_t = jnp.where(idx == 0, FF, TL)
+    ll_t = jnp.where(idx == 0, FF, jnp.where(idx == 1, TL, LL))
+    ll_s = jnp.where(idx == 2, Status.MIRROR_CONTACT, Status.FINISHED)
     tl_t = jnp.where(idx == 0, FF, jnp.where(idx == 1, LL, TL))
     tl_s = jnp.where(idx == 2, Status.OVERTURNED, Status.FINISHED)
     target = jnp.where(mode == LL, ll_t, jnp.where(mode == TL, tl_t,
                                                    jnp.where(c_status == 0, c_target, FF)))
-    status = jnp.where(mode == TL, tl_s, jnp.where(mode == FF, c_status, Status.FINISHED))
+    status = jnp.where(mode == TL, tl_s, jnp.where(mode == FF, c_status, ll_s))
     return i32(target), i32(status)
 
 

@@ -241,7 +241,8 @@ def robustness_margins(mode, theta, u, z, eps, params: Params):
       TL-single:  −F_Z (no lift-off), and θ or F_τ (no TL -> LL: the complement of
                   G(TL, LL) = {θ <= 0 ∧ F_τ < 0} is θ > 0 ∨ F_τ >= 0, where Sec. IV-A prints
                   F_τ < 0);
-      FF-single:  height of the lower foot above β̄, or F_Z (either keeps FF);
+      FF-single:  height of the lower foot above β̄, or F_Z (either keeps FF); upright:
+                  π/2 − |θ| (eq. 17's domain);
       all:        F_max − F_i and F_i − F_min (actuator limits).
 
     eps = (eps_z [m], eps_theta [rad], eps_f [N]).
@@ -266,8 +267,12 @@ def robustness_margins(mode, theta, u, z, eps, params: Params):
     tl = {"stay_on_ground": -jnp.max(fz),
           # complement of G(TL, LL) = {θ <= 0 ∧ F_τ < 0}: θ > 0 ∨ F_τ >= 0
           "stay_tilted": jnp.maximum(theta - eps_th, jnp.min(ft))}
-    ff = {"stay_airborne": jnp.min(jnp.maximum(clearance, fz))}
-    for name in ("stay_on_ground", "stay_tilted", "stay_airborne"):
+    ff = {"stay_airborne": jnp.min(jnp.maximum(clearance, fz)),
+          # eq. (17) sets F1 + F2 = u / cos θ and regulates tan θ: a reference that turns over
+          # (|θ*| >= π/2, θ* = atan2(N, D) with D <= 0: a descent faster than gravity) is no
+          # flight it can track
+          "upright": math.pi / 2 - (jnp.abs(theta) + eps_th)}
+    for name in ("stay_on_ground", "stay_tilted", "stay_airborne", "upright"):
         val = tl.get(name, ff.get(name))
         applies = (mode == TL) if name in tl else (mode == FF)
         out[name] = jnp.where(applies, val, jnp.inf)

@@ -124,7 +124,11 @@ def rotor_pair(f_sum, f_diff):
 
 
 def rotor_forces(theta, f_alpha, f_theta, v: Vehicle):
-    """(F1, F2) = G(θ)⁻¹ L(θ) (F_α, F_θ), eq. (10) [N]. Singular at θ = 0 (sin θ = 0)."""
+    """(F1, F2) = G(θ)⁻¹ L(θ) (F_α, F_θ), eq. (10) [N]. Singular at θ = 0 (sin θ = 0): within
+    1e-6 rad of it θ is taken at ±1e-6 rad, its own side, so the result stays finite (and its
+    gradient, the double where) where a branch evaluates the law or the inversion at θ = 0
+    unselected, e.g. the (α, θ) law of a batch-mate still level."""
+    theta = jnp.where(jnp.abs(theta) > 1e-6, theta, jnp.where(theta < 0, -1e-6, 1e-6))
     ls = v.ell * trig.sin(theta + v.gamma)
     w1 = v.m * (f_alpha + ls * f_theta)           # (L Fv)_1 = (F1 + F2) sin θ
     w2 = v.m * (ls * f_alpha + v.ell**2 * f_theta)  # (L Fv)_2 = (F1+F2) ℓ_g + (F1-F2) r

@@ -213,6 +213,14 @@ def test_noise_is_reproducible_per_key():
     keys = jax.vmap(jax.random.key)(jnp.arange(4000))
     draws = np.asarray(jax.vmap(lambda k: NoisySensor(uniform=0.3).noise(k, jnp.float64))(keys))
     assert np.abs(draws).max() <= 0.3
+    # ... and U(−0.3, 0.3) itself, not merely inside it (a one-sided or shrunken draw passes
+    # the bound): Kolmogorov-Smirnov against the uniform, p > 1e-4 (a right draw fails one
+    # run in 10⁴; U(0, 0.1), say, gives D ≈ 0.5, p ≈ 0); mean 0 within 4.5 standard errors
+    # (0.3/√3/√4000 = 0.0027).
+    from scipy import stats
+
+    assert stats.kstest(draws, stats.uniform(-0.3, 0.6).cdf).pvalue > 1e-4
+    assert abs(draws.mean()) < 4.5 * 0.3 / math.sqrt(3 * 4000)
     biased = np.asarray(jax.vmap(lambda k: NoisySensor(bias=0.25).noise(k, jnp.float64))(keys))
     np.testing.assert_array_equal(biased, 0.25)
     gauss = np.asarray(jax.vmap(lambda k: NoisySensor(gaussian=2.0).noise(k, jnp.float64))(keys))
@@ -521,7 +529,8 @@ def test_ramp_jets_equal_nested_jvp(pairs, k):
     # At exactly τ = 0 or τ = T the oracle differentiates clip/maximum at their kink (JAX
     # takes the average of the one-sided slopes there); the profile itself is C⁴.
     away = (np.abs(t) > 1e-6) & (np.abs(t - T) > 1e-6)
-    assume(away.any())
+    # and some point inside the ramp, where the jet is not a constant's or a polynomial tail's
+    assume((away & (t > 0) & (t < T)).any())
     jet, want = _ramp_jets_and_oracle(jnp.asarray(t), jnp.asarray(T), k)
     # Degree-9 polynomial in t/T with T >= 0.2: derivatives up to 4 scale as T^-4 <= 625;
     # float64 evaluation keeps 1e-9 relative.
@@ -597,18 +606,51 @@ def test_robustness_check_accepts_default_designs_and_flags_bad_ones():
         assert bool(got.ok) == (want > 0)
 
 
+def test_robustness_check_follows_the_design_it_is_given():
+    n = 200  # the checks' grid: t holds the TL tilt, the (α, θ) approach, then FF, n each
+    # A tilt that starts at θ* = θ_on: the (α, θ) law takes over at once, so its approach
+    # starts at t = 0 (the check read the switch time off a tilt from 0 before).
+    d = C.TakeoffDesign()
+    early = C.takeoff_robustness(C.Takeoff(design=C.TakeoffDesign(theta_start=d.theta_on)), P)
+    assert float(early.t[n]) == 0.0
+    # A hover (v̄z = 0) never lands: a finite check that fails, its reach the height still to
+    # go, β̄ + ℓ sin γ − z0 (z* = z0 throughout; 1e-12: float64 rounding of 1.5 m).
+    hover = C.landing_robustness(C.Landing(design=C.LandingDesign(v_descent=0.0)), P, z0=1.5)
+    assert all(bool(jnp.all(~jnp.isnan(m))) for m in hover.margins.values())
+    want = float(P.nominal.beta_bar) + float(P.vehicle.ell) * math.sin(float(P.vehicle.gamma))
+    assert not bool(hover.ok)
+    assert float(hover.reach) == pytest.approx(want - 1.5, abs=1e-12)
+    # A descent ramped in faster than gravity: z̈* < −g − λz0 ż*/m somewhere, so D < 0 and
+    # θ* = atan2(N, D) turns over to π. D is taken here from z*'s second differences (a second
+    # method to the inversion's jets); the check must fail it on `upright` exactly there.
+    fast = C.Landing(design=C.LandingDesign(v_descent=2.0, t_accel=0.3))
+    got = C.landing_robustness(fast, P)
+    t = np.asarray(got.t)
+    h = 1e-4
+    z = lambda s: np.asarray(jax.vmap(  # noqa: E731
+        lambda s: fast.approach(jnp.asarray([0.0, 0.0, 1.5]), s, P).xi[2])(jnp.asarray(s)))
+    zd, zdd = (z(t + h) - z(t - h)) / (2 * h), (z(t + h) - 2 * z(t) + z(t - h)) / h**2
+    D = float(P.vehicle.m) * (float(P.vehicle.g) + zdd) + float(P.nominal.lam_z0) * zd
+    up = np.asarray(got.margins["upright"])
+    assert not bool(got.ok) and (D < -0.5).any()
+    # the second differences' error, O(h² z⁽⁴⁾) ~ 1e-4 N, is far inside the 0.5 N kept apart
+    assert (up[D < -0.5] < 0).all() and (up[D > 0.5] > 0).all()
+
+
 def test_robustness_ball_reaches_the_lower_foot_on_either_side():
     # An FF reference hovering at θ* = −0.1 rad, 1 mm above where the ε-ball's lowest foot
     # would touch the highest ground: P1, the lower foot at θ < 0, at the depth
     # ℓ sin(γ + |θ* − ε_θ|) (P2's, ℓ sin(γ + θ), is shallower there). Its height margin is
     # +1 mm, and with F_Z < 0 (hover thrust less 1 N) the airborne margin is that height.
+    # Its mirror, θ* = +0.1 rad, has P2 lowest at the same depth ℓ sin(γ + θ* + ε_θ): the same
+    # margin (float64 rounding of the same terms).
     v, eps = P.vehicle, (0.02, 0.05, 0.1)
-    th = -0.1
     z = (float(P.nominal.beta_bar) + float(v.ell) * math.sin(float(v.gamma) + 0.15)
          + eps[0] + 1e-3)
     u = jnp.full(2, (float(v.m) * float(v.g) - 1.0) / 2)
-    got = M.robustness_margins(qh.FF, jnp.asarray(th), u, jnp.asarray(z), eps, P)
-    assert float(got["stay_airborne"]) == pytest.approx(1e-3, abs=1e-12)  # float64 rounding
+    for th in (-0.1, 0.1):
+        got = M.robustness_margins(qh.FF, jnp.asarray(th), u, jnp.asarray(z), eps, P)
+        assert float(got["stay_airborne"]) == pytest.approx(1e-3, abs=1e-12), th
 
 
 def test_ball_extremes_match_a_dense_grid_over_the_ball():

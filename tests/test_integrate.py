@@ -83,7 +83,8 @@ def test_sliding_in_ll_matches_closed_form():
 
 
 def test_lateral_drag_decay_in_ff():
-    # Hover thrust at θ = 0: z constant, ẋ decays with λx (eq. 2).
+    # Hover thrust at θ = 0: z constant, ẋ decays with λx (eq. 2). RK4's global error here is
+    # O(dt⁴ (λx/m)⁵) ~ 1e-13 (as in the level drop): 1e-12.
     tr = _drop(vx0=1.0, thrust=M * G)
     assert int(tr.transitions.count) == 0
     t = np.asarray(tr.t)
@@ -261,6 +262,33 @@ def test_mirror_contact_is_flagged():
     t_c, _, _, _ = drop_closed_form(2.0, 0.5, thrust=THRUST * math.cos(th), beta=beta_eff)
     assert float(tr.t_stop) == pytest.approx(t_c, abs=1e-9)
     assert np.all(np.isfinite(tr.xi))
+
+
+def test_tipping_onto_p1_from_ll_is_flagged_at_the_torques_root():
+    # From LL with F1 = 0 and F2 = c t rising (F2 > F1): F_Z = c t − m g < 0 and the torque
+    # about P2, c t (ℓ_g − r) − m g ℓ cos γ, stay negative, but the torque about P1 (its
+    # mirror: rotors swapped), c t (ℓ_g + r) − m g ℓ cos γ, crosses zero at
+    # t* = m g ℓ cos γ / (c (ℓ_g + r)): P2 would lift and the vehicle pivot on P1, which the
+    # model does not hold (MODEL_NOTES). The run must stop there flagged, not stay in LL.
+    from quadhybrid._pytree import pytree_dataclass
+
+    @pytree_dataclass
+    class RampF2(qh.ConstantInput):
+        def output(self, t, mode, meas, cstate, params):
+            return jnp.stack([jnp.zeros_like(t), self.u[1] * t])
+
+    c = 5.0  # N/s: F2 stays below F_max = m g over the run (t* ≈ 0.74 s)
+    xi0 = jnp.asarray([0.0, 0.0, Z_LANDED, 0, 0, 0])
+    tr = qh.simulate(P, qh.LL, xi0, RampF2(u=jnp.asarray([0.0, c])), T, DT)
+    t_star = M * G * ELL * math.cos(GAM) / (c * (float(V.l_g) + float(V.r)))
+    assert int(tr.status) == qh.Status.MIRROR_CONTACT
+    assert int(tr.transitions.count) == 0
+    # the event localisation's bound (test_level_drop_matches_closed_form), plus the torque
+    # tolerance's 64 ulp of m g ℓ, which shifts the root by ~1e-14 s
+    assert float(tr.t_stop) == pytest.approx(t_star, abs=1e-9)
+    # A constant F2 > F1 at rest: flagged at t = 0 (the torque about P1 is 1.06 N m).
+    at_once = qh.simulate(P, qh.LL, xi0, qh.constant_input(0.0, 5.0), T, DT)
+    assert int(at_once.status) == qh.Status.MIRROR_CONTACT and float(at_once.t_stop) == 0.0
 
 
 def test_clip_saturates_at_the_rotor_limits():

@@ -88,6 +88,20 @@ def test_inversion_10_round_trips(seed):
     np.testing.assert_allclose(np.stack([fa, ft], axis=1), want, rtol=1e-10, atol=1e-12)
 
 
+def test_rotor_forces_stay_finite_and_on_their_side_at_the_singularity():
+    # eq. (10) divides by sin θ. A branch that evaluates it at θ = 0 unselected (a level
+    # batch-mate's (α, θ) law) must give a finite value and a zero, not NaN, gradient through
+    # the selecting where; within 1e-6 rad of 0 each side keeps the sign of F1 + F2 that
+    # (F1 + F2) sin θ = m (F_α + ℓ sin(θ + γ) F_θ) gives it (positive F_α, F_θ: the sign of θ).
+    def picked(th):
+        return jnp.where(th > 0.1, model.rotor_forces(th, 1.0, 1.0, V).sum(), 0.0)
+
+    assert float(jax.grad(picked)(0.0)) == 0.0
+    for th in (-1e-7, -1e-3, 1e-7, 1e-3):
+        f_sum = float(model.rotor_forces(th, 1.0, 1.0, V).sum())
+        assert np.isfinite(f_sum) and np.sign(f_sum) == np.sign(th)
+
+
 def test_f_theta_matches_eq11_and_ll_flow():
     th, u = 0.3, jnp.asarray([7.0, 4.0])
     fs, fd = 11.0, 3.0
