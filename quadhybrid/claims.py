@@ -54,6 +54,7 @@ class Property:
     name: str
     statement: str
     holds: Callable  # (rows: dict of (n,) arrays, cfg) -> (n,) bool
+    maneuvers: tuple = ("takeoff",)  # the sweep.maneuver values it is a statement about
 
 
 def _theta_limit(cfg):
@@ -109,15 +110,15 @@ PROPERTIES = {p.name: p for p in (
     Property("prop1_tl_tracking", "Prop. 1: TL (α, θ) tracking stays in the ε-tube, "
              "θ < π/2 − γ − ε, no mode change", _p1),
     Property("prop2_ff_tracking", "Prop. 2: FF tracking: stays in FF, ε-tube after the "
-             "transient, x error converges", _p2),
+             "transient, x error converges", _p2, ("landing",)),  # from hover: a landing's FF
     Property("thm3_ff_law_in_tl", "Thm. 3: the FF law in TL keeps θ̃ bounded "
              "(θ < π/2 − γ − ε), no overturn, FF reached", _t3),
     Property("sec6_supervisor", "Sec. VI: TL law never used in FF, the supervisor latches once "
              "(take-off: its FF switch, after the (α, θ) switch; landing: touchdown)",
-             _s6),
+             _s6, ("takeoff", "landing")),
     Property("takeoff_transitions", "take-off makes exactly LL→TL→FF", _seq({"LL>TL>FF"})),
     Property("landing_transitions", "landing makes FF→TL→LL or FF→LL",
-             _seq({"FF>TL>LL", "FF>LL"})),
+             _seq({"FF>TL>LL", "FF>LL"}), ("landing",)),
 )}
 
 

@@ -412,9 +412,33 @@ def _check_sweep_numbers(cfg: "SweepConfig", swept: bool = False):
     if not 0 <= cfg.seed <= SEED_MAX:
         raise _err("sweep.seed", cfg.seed, f"must be in [0, {SEED_MAX}] (a 32-bit PRNG seed)")
     hold_fits(cfg.hold, round(cfg.t_final / cfg.dt))
+    _check_representable(cfg)
     if cfg.tube_t_start >= cfg.t_final:
         raise _err("tube.t_start", cfg.tube_t_start, f"must be < sweep.t_final = "
                    f"{cfg.t_final!r} (the tube would never be checked)")
+
+
+#: the largest finite number of each precision (numpy's finfo(...).max)
+_FINITE_MAX = {"float32": 3.4028234663852886e38, "float64": 1.7976931348623157e308}
+
+
+def _check_representable(cfg: "SweepConfig"):
+    """Every number the runs compute with must be finite in the sweep's precision: 1e300 is a
+    float64 but float32's inf, and a run on it would only say `nonfinite`."""
+    big = _FINITE_MAX[cfg.precision]
+    tube = dict(zip(("x", "z", "theta"), cfg.tube), t_start=cfg.tube_t_start)
+    named = [("sweep.t_final", cfg.t_final), ("sweep.dt", cfg.dt),
+             ("initial.height", cfg.height), ("design.sigma1", cfg.sigma1),
+             *((f"tube.{k}", v) for k, v in tube.items()),
+             *((f"{section}.{k}", v) for section in ("vehicle", "nominal", "design", "gains")
+               for k, v in getattr(cfg, section))]
+    named += [(f"{'design' if a.name in DESIGN_AXES else 'uncertainty'}.{a.name}",
+               list(a.values) if a.kind != "dist" else list(a.args)) for a in cfg.axes]
+    for path, value in named:
+        values = value if isinstance(value, list) else [value]
+        if any(isinstance(v, (int, float)) and abs(v) > big for v in values):
+            raise _err(path, value, f"is beyond the range of sweep.precision = "
+                       f"{cfg.precision!r} (|x| <= {big:.3g}): it would run as inf")
 
 
 _OVERRIDABLE = ("runs", "chunk", "seed", "precision")
@@ -591,10 +615,19 @@ def parse_config(text: str, source_name: str = "config", swept: bool = False) ->
                     f"uncertainty.{a.name}: must be 0 for a take-off starting {start}")
     if maneuver == "landing":
         _check_hover_height(height, axes, dict(vehicle), dict(nominal))
-    claim = _parse_claim(_table("claim", raw.get("claim", {}))) if "claim" in raw else ()
+    claim = (_parse_claim(_table("claim", raw.get("claim", {})), maneuver) if "claim" in raw
+             else ())
     if claim and sampling != "random":
         raise _err("sweep.sampling", sampling, "must be 'random' in a config with a [claim] "
                    "(its bound counts independent runs; quasi-random points are not)")
+    for a in axes if claim else ():
+        if a.kind == "grid" and len(a.values) > 1:
+            where = "design" if a.name in DESIGN_AXES else "uncertainty"
+            raise _err(f"{where}.{a.name}", list(a.values), "is a grid, in a config with a "
+                       "[claim]: a claim's bound counts independent draws from one restriction "
+                       "set, and a grid's runs are not (`quadhybrid claims` would draw them "
+                       "from its first cell alone); give one value or a distribution, or one "
+                       "claim config per value")
 
     cfg = SweepConfig(maneuver=maneuver, runs=runs, chunk=chunk, seed=seed, precision=precision,
                       t_final=float(t_final), dt=float(dt), hold=hold, worst=worst,
@@ -614,12 +647,16 @@ def parse_config(text: str, source_name: str = "config", swept: bool = False) ->
     return cfg
 
 
-def _parse_claim(tab: dict) -> tuple:
+def _parse_claim(tab: dict, maneuver: str) -> tuple:
     from .claims import PROPERTIES
 
     _known("claim", tab, {"property", "p_max", "confidence", "sequential", "restrict_axis",
                           "restrict_kind", "restrict_center", "restrict_search"})
     prop = _one_of("claim.property", tab.get("property"), PROPERTIES)
+    if maneuver not in PROPERTIES[prop].maneuvers:
+        raise _err("claim.property", prop, f"is a statement about a "
+                   f"{' or a '.join(PROPERTIES[prop].maneuvers)}, and this config's "
+                   f"sweep.maneuver = {maneuver!r}")
     p_max = float(_number("claim.p_max", tab.get("p_max", 1e-3), positive=True))
     if p_max >= 1:
         raise _err("claim.p_max", p_max, "must be < 1")

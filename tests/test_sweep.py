@@ -49,6 +49,13 @@ noise_uniform = {{ values = [0.0, 0.8] }}
 """
 
 
+#: SMALL for a claim: one restriction set, not a grid (config refuses a grid with a [claim]):
+#: noise uniform on [0, 0.8] N < σ2 = 1 N, 48 runs in 3 chunks; the same static config.
+CLAIM_SMALL = SMALL.format(chunk=16).replace("runs = 24", "runs = 48").replace(
+    "noise_uniform = { values = [0.0, 0.8] }",
+    'noise_uniform = { dist = "uniform", low = 0.0, high = 0.8 }')
+
+
 def cli(*args, env=None, **kw):
     return subprocess.run([sys.executable, "-m", "quadhybrid.cli", *args], capture_output=True,
                           text=True, timeout=600, env=env, **kw)
@@ -145,6 +152,18 @@ BAD = [
      "claim.sequential = 'yes': must be true or false"),
     (BASE + "sampling = 'sobol'\n[claim]\nproperty = 'sec6_supervisor'\n",
      "sweep.sampling = 'sobol': must be 'random' in a config with a [claim]"),
+    (BASE + "[claim]\nproperty = 'landing_transitions'\n",
+     "claim.property = 'landing_transitions': is a statement about a landing, and this "
+     "config's sweep.maneuver = 'takeoff'"),
+    (BASE + "[uncertainty]\nnoise_uniform = { values = [0.5, 6.0] }\n[claim]\n"
+     "property = 'sec6_supervisor'\n",
+     "uncertainty.noise_uniform = [0.5, 6.0]: is a grid, in a config with a [claim]"),
+    (BASE + "[design]\nsigma2 = { values = [1.0, 2.0] }\n[claim]\nproperty = 'sec6_supervisor'\n",
+     "design.sigma2 = [1.0, 2.0]: is a grid, in a config with a [claim]"),
+    (BASE + "[uncertainty]\nlam_h = { values = [6.0, 1e300] }\n",
+     "uncertainty.lam_h = [6.0, 1e+300]: is beyond the range of sweep.precision = 'float32'"),
+    (BASE + "[vehicle]\nm = 1e300\n",
+     "vehicle.m = 1e+300: is beyond the range of sweep.precision = 'float32'"),
     # seeds are held to 32 bits (without 64-bit mode JAX keeps only those: 2**32 is key(0))
     (BASE + "seed = 4294967296\n", "sweep.seed = 4294967296: must be in [0, 4294967295]"),
     (BASE + "t_final = 0.01\nhold = 20\n", "sweep.hold = 20: must be <= the run's steps, "
@@ -1470,8 +1489,15 @@ def test_nominal_plant_without_noise_has_zero_rates(tmp_path, cache_env):
 def test_shipped_sweeps_are_valid(path):
     from quadhybrid.config import load_config
 
+    # load_config raising is the failure; beyond it, each file names its maneuver (the default
+    # would take a landing config for a take-off) and a claim config holds its property.
+    import tomllib
+
     cfg = load_config(path)
-    assert cfg.total_runs >= 1
+    with open(path, "rb") as f:
+        raw = tomllib.load(f)
+    assert cfg.maneuver == raw["sweep"]["maneuver"]
+    assert ("claims" in path) == bool(cfg.claim)
 
 
 def test_rates_do_not_fall_as_noise_grows_past_sigma2(tmp_path, cache_env):
@@ -1510,7 +1536,7 @@ def test_sequential_claim_sweep_stops_when_the_bound_is_reached(reference_sweep,
                                                                 cache_env):
     # SMALL's program (a cache hit): noise <= 0.8 N < σ2 = 1 N, so Sec. VI holds; with
     # p_max = 0.5 the one-sided bound 1 − 0.05^(1/16) = 0.17 is reached after one chunk.
-    text = SMALL.format(chunk=16) + ("[claim]\nproperty = 'sec6_supervisor'\np_max = 0.5\n"
+    text = CLAIM_SMALL + ("[claim]\nproperty = 'sec6_supervisor'\np_max = 0.5\n"
                                      "sequential = true\n")
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
@@ -1547,7 +1573,7 @@ def test_a_claim_sweep_split_over_processes_gives_its_verdict_only_when_whole(
         reference_sweep, tmp_path, cache_env):
     # Non-sequential: process 0 of 2 runs chunks 0 and 2 of 3; a verdict on those alone would
     # read as the claim's, so it writes none (and no report) until the last chunk is there.
-    text = SMALL.format(chunk=16) + "[claim]\nproperty = 'sec6_supervisor'\n"
+    text = CLAIM_SMALL + "[claim]\nproperty = 'sec6_supervisor'\n"
     cfg, out = write(tmp_path, text), tmp_path / "out"
     r = cli("sweep", str(cfg), "--out", str(out), "--num-processes", "2", "--process-id", "0",
             env=cache_env)
@@ -1580,7 +1606,7 @@ def test_a_sequential_verdict_counts_the_runs_up_to_its_decision():
     # runs (a chunk missing) before any decision, the rule has not decided.
     from quadhybrid import claims
 
-    text = SMALL.format(chunk=16) + ("[claim]\nproperty = 'sec6_supervisor'\np_max = 0.5\n"
+    text = CLAIM_SMALL + ("[claim]\nproperty = 'sec6_supervisor'\np_max = 0.5\n"
                                      "sequential = true\n")
     cfg = parse_config(text)
 
@@ -1610,9 +1636,13 @@ def test_a_sequential_verdict_counts_the_runs_up_to_its_decision():
 
 def test_sequential_claim_sweep_stops_at_a_counterexample(reference_sweep, tmp_path,
                                                           cache_env):
-    # A take-off always leaves the ground: "stays in FF with no transition" (Prop. 2's
-    # property) fails on the first run; the sweep stops after that chunk and names the run.
-    text = SMALL.format(chunk=16) + "[claim]\nproperty = 'prop2_ff_tracking'\nsequential = true\n"
+    # Noise of 6 N, far above σ2 = 1 N: the tilt starts at F_Z = 5 − m g = −4.81 N, so any
+    # sample with n > 3.81 N (18 % of them) reads F̂_Z >= −σ2 and latches the FF law in the
+    # θ-only phase, hundreds of samples long: Sec. VI's two switches fail on the first run.
+    # The sweep stops after that chunk and names the run.
+    text = SMALL.format(chunk=16).replace("noise_uniform = { values = [0.0, 0.8] }",
+                                          "noise_uniform = 6.0") + (
+        "[claim]\nproperty = 'sec6_supervisor'\nsequential = true\n")
     out = tmp_path / "out"
     r = cli("sweep", str(write(tmp_path, text)), "--out", str(out), env=cache_env)
     assert r.returncode == 0, r.stderr
