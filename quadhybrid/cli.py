@@ -359,8 +359,15 @@ def _start_distributed(args) -> None:
     """jax.distributed for --coordinator: it must start before anything touches JAX's
     backend, and reading a config builds arrays, so `main` calls this before the command."""
     _check_processes(args)
+    host, _, port = args.coordinator.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UsageError(f"--coordinator {args.coordinator!r}: must be host:port (the address "
+                         "of process 0's jax.distributed service, e.g. 10.0.0.1:1234)")
     import jax
 
+    # JAX waits for all the processes (up to its 300 s) before it says anything
+    print(f"joining jax.distributed at {args.coordinator} as process {args.process_id} of "
+          f"{args.num_processes} (waiting for the others, up to 300 s)", file=sys.stderr)
     try:
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
                                    process_id=args.process_id)
@@ -536,13 +543,13 @@ def _cmd_replay(args) -> int:
         raise UsageError(f"--run {args.run}: its chunk has not been run yet")
     # The sweep's own program, the same chunk width, filled with copies of run K. Any device
     # count gives the same bits when FMA contraction is off on both sides (quadhybrid.devices).
-    import json
     import os
 
     from .devices import NO_FMA_FLAG
 
-    with open(os.path.join(args.dir, "manifest.json")) as f:
-        swept_flags = json.load(f)["versions"].get("xla_flags", "")
+    versions = (runner._read_manifest(args.dir) or {}).get("versions")
+    # a manifest without its versions (written by hand, say): the sweep's flags unknown
+    swept_flags = versions.get("xla_flags", "") if isinstance(versions, dict) else ""
     if NO_FMA_FLAG not in swept_flags or NO_FMA_FLAG not in os.environ.get("XLA_FLAGS", ""):
         print(f"note: the sweep or this replay ran without {NO_FMA_FLAG} (FMA contraction on): "
               "continuous metrics may differ in the last bits")
@@ -606,7 +613,10 @@ class _Version(argparse.Action):
     tens of ms, which every other command would pay)."""
 
     def __call__(self, parser, namespace, values, option_string=None):
-        print(_version())
+        try:
+            print(_version(), flush=True)
+        except BrokenPipeError:  # `quadhybrid --version | true`: as main's commands
+            parser.exit(_reader_gone())
         parser.exit()
 
 
@@ -716,6 +726,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _reader_gone() -> int:
+    """The reader of the output went away (`quadhybrid ... | head`): no error message, and the
+    exit status of a process that SIGPIPE ended (128 + 13), as a shell pipeline's commands
+    give. What was written to files is whole (io.atomic_bytes)."""
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error
+    except (OSError, ValueError, AttributeError):  # a stdout without a descriptor
+        pass
+    return 141
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -731,14 +752,7 @@ def main(argv=None) -> int:
         sys.stdout.flush()  # here, so that a closed pipe is met inside this try
         return rc
     except BrokenPipeError:
-        # The reader of the output went away (`quadhybrid ... | head`): no error message, and
-        # the exit status of a process that SIGPIPE ended (128 + 13), as a shell pipeline's
-        # commands give. What was written to files is whole (io.atomic_bytes).
-        try:
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error
-        except (OSError, ValueError, AttributeError):  # a stdout without a descriptor
-            pass
-        return 141
+        return _reader_gone()
     except (UsageError, ValueError, OSError) as err:  # OSError: a file or directory's (named)
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -41,14 +41,15 @@ def test_a_reader_that_goes_away_ends_the_command_quietly():
     # `quadhybrid ... | head`: the output's pipe closed before the command writes. No
     # "error: Broken pipe" and no traceback: the status of a process SIGPIPE ended, 128 + 13.
     # (The drop's program is test_simulate_drop_prints_transitions's, from the CLI's cache.)
+    # --version too, which argparse answers before the commands' own handling.
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", "simulate", "drop",
-                          "--t-final", "1.0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         env=env)
-    p.stdout.close()  # the reader is gone before the first line
-    err = p.stderr.read().decode()
-    assert p.wait(timeout=300) == 141, err
-    assert "Broken pipe" not in err and "Traceback" not in err, err
+    for argv in (("simulate", "drop", "--t-final", "1.0"), ("--version",)):
+        p = subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", *argv],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        p.stdout.close()  # the reader is gone before the first line
+        err = p.stderr.read().decode()
+        assert p.wait(timeout=300) == 141, (argv, err)
+        assert "Broken pipe" not in err and "Traceback" not in err, (argv, err)
 
 
 @pytest.mark.parametrize("args,needle", [

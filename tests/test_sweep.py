@@ -17,6 +17,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from scipy.stats import binomtest
@@ -1303,8 +1304,8 @@ def test_force_is_refused_with_several_processes(tmp_path, cache_env):
 def test_a_coordinator_starts_jax_distributed_before_the_config_is_read(reference_sweep,
                                                                         tmp_path, cache_env):
     # jax.distributed must start before JAX's backend, which reading a config starts: one
-    # process as its own coordinator sweeps the reference's dataset; an address that cannot
-    # start gives exit 2 naming --coordinator, and nothing written.
+    # process as its own coordinator sweeps the reference's dataset; a string that can
+    # not be one gives exit 2 naming --coordinator, and nothing written.
     import socket
 
     _, ref, _ = reference_sweep
@@ -1319,7 +1320,7 @@ def test_a_coordinator_starts_jax_distributed_before_the_config_is_read(referenc
     assert_same(dataset(out), ref)
     r = cli("sweep", str(cfg), "--out", str(tmp_path / "bad"), "--coordinator", "nonsense",
             env=cache_env)
-    assert r.returncode == 2 and "error: --coordinator 'nonsense': jax.distributed" in r.stderr
+    assert r.returncode == 2 and "error: --coordinator 'nonsense': must be host:port" in r.stderr
     assert not (tmp_path / "bad").exists()
 
 
@@ -1410,6 +1411,38 @@ def test_replay_reproduces_metrics_bit_for_bit(reference_sweep, tmp_path, cache_
     errs = np.stack([np.asarray(data[c], float) for c in ("err_x", "err_z", "err_theta")], 1)
     same = np.all(np.isclose(errs, [float(v) for v in drawn.groups()], rtol=1e-5, atol=0), 1)
     assert list(np.asarray(data["run"])[same]) == [k]
+
+
+def test_replay_tells_a_changed_record_and_reads_a_manifest_without_versions(
+        reference_sweep, tmp_path, cache_env):
+    # The negative control of the replay tests: a copy of the reference whose stored err_x of
+    # run k is one ulp off must be told apart (exit 1, the column named); and a manifest
+    # without its "versions" (hand-written) still replays, the sweep's flags taken as unknown.
+    import shutil
+
+    out, data, _ = reference_sweep
+    k = int(np.nanargmax(np.asarray(data["err_x"], float)))
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    part = sorted((copy / "parts").iterdir())[k // 16]  # REFERENCE's chunk of 16
+    table = pq.read_table(part)
+    col = table.column("err_x").to_numpy(zero_copy_only=False).copy()
+    row = int(np.flatnonzero(np.asarray(table.column("run")) == k)[0])
+    col[row] = np.nextafter(col[row], np.inf)
+    table = table.set_column(table.schema.get_field_index("err_x"), "err_x",
+                             pa.array(col, table.schema.field("err_x").type))
+    pq.write_table(table.replace_schema_metadata(pq.read_schema(part).metadata), part)
+    r = cli("replay", str(copy), "--run", str(k), env=cache_env)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "replayed metrics differ:" in r.stdout and "err_x: stored" in r.stdout, r.stdout
+    shutil.rmtree(copy)
+    shutil.copytree(out, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    del manifest["versions"]
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    r = cli("replay", str(copy), "--run", str(k), env=cache_env)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "identical to the stored ones" in r.stdout and "ran without" in r.stdout, r.stdout
 
 
 def test_a_sweep_with_overrides_replays_and_reports_as_swept(reference_sweep, tmp_path,
