@@ -76,8 +76,10 @@ def batches(cfg, **override):
         if lo == hi:
             parts[a.name] = st.just(np.full(B, lo))
         else:
+            # fill=nothing: every element drawn on its own (by default hypothesis fills most
+            # of an array with one repeated value, so a batch held a few distinct runs)
             parts[a.name] = arrays(np.float64, (B,), elements=st.floats(
-                lo, hi, allow_nan=False, allow_subnormal=False))
+                lo, hi, allow_nan=False, allow_subnormal=False), fill=st.nothing())
     offset = st.integers(0, 10**6)  # the runs' indices, hence their noise keys
     return st.tuples(offset, st.fixed_dictionaries(parts))
 
@@ -263,7 +265,9 @@ def test_prop2_the_documented_counterexample_is_run_3_and_violates_it():
     # The counterexample the xfail above and the README quote: run 3 of the claim sweep (its
     # sampled values, drawn as the sweep draws them), in the batch of runs 3-34. Its values
     # are those documented (to their printed digits), and it fails the property the way the
-    # reason says: it stays in FF and finishes, but x has not converged by 9 s.
+    # reason says: it stays in FF and finishes, but x has not converged by 9 s. (The values
+    # are the sampler's, so that part checks the documentation against it; the property's
+    # failure is the test.)
     cfg = load("prop2_ff_tracking")
     idx = jnp.arange(3, 3 + B)
     sampled = jax.vmap(lambda i: sample_parameters(cfg, i))(idx)
