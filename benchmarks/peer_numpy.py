@@ -35,18 +35,17 @@ component axis first, runs last), an input `u` (2,) + batch. The closed loop is 
 
 What differs between the runners is step 4:
 
-* run_numpy: one classical RK4 step of length dt for every run (masks select each run's
-  mode), then the contact constraint re-imposed in TL/LL (z, z' from theta, theta'). Runs whose
-  guard surfaces (`_surfaces`: LL: F_Z, F_tau; TL: F_Z, -theta, theta - theta_max; FF: -lowest
-  foot) read >= 0 at the step end are taken aside (fancy indexing) and the crossing is
-  localised on the RK4 dense output tau -> RK4(xi_k, tau) (one RK4 step of length tau from the
-  step start) by Illinois regula falsi (a bracketing secant). loc="engine" (default) does what
-  the engine does: 12 safeguarded iterations, then one Newton step from the bracket's right
+* run_numpy: one classical RK4 step of length dt for every run (masks select each run's mode),
+  then the contact constraint re-imposed in TL/LL (z, z' from theta, theta'). Runs whose guard
+  surfaces (`_surfaces`: LL: F_Z, F_tau, the torque about P1; TL: F_Z, -theta, theta - theta_max;
+  FF: -lowest foot) read >= 0 at the step end are taken aside (fancy indexing) and the crossing
+  is localised on the RK4 dense output tau -> RK4(xi_k, tau) (one RK4 step of length tau from
+  the step start) by Illinois regula falsi (a bracketing secant). loc="engine" (default) does
+  what the engine does: 12 safeguarded iterations, then one Newton step from the bracket's right
   end, its slope the engine's difference quotient over the last eighth of the final bracket.
-  loc="converged"
-  iterates to a bracket of 8 ulp and takes its right end: the true crossing of the RK4 dense
-  output. Then the reset, the controller re-sampled, jumps settled and the rest of the step
-  integrated in the new mode (RK4 of the remaining length), up to 3 events per step.
+  loc="converged" iterates to a bracket of 8 ulp and takes its right end: the true crossing of
+  the RK4 dense output. Then the reset, the controller re-sampled, jumps settled and the rest of
+  the step integrated in the new mode (RK4 of the remaining length), up to 3 events per step.
 * run_scipy: one solve_ivp(RK45) call per sample interval [k dt, (k+1) dt) (the noise and the
   controller's discrete state change at samples), first_step = the interval, with the current
   mode's guard surfaces as terminal events (direction +1, scipy's own root finder); at an
@@ -202,6 +201,7 @@ def virtual_forces(th, u, P):
 
 
 def rotor_forces(th, f_alpha, f_theta, P):
+    th = np.where(np.abs(th) > 1e-6, th, np.where(th < 0, -1e-6, 1e-6))  # singular at 0
     ls = P.ell * np.sin(th + P.gamma)
     w1 = P.m * (f_alpha + ls * f_theta)
     w2 = P.m * (ls * f_alpha + P.ell**2 * f_theta)
@@ -319,6 +319,11 @@ def _lowest_foot(xi, P):
     return np.where(p2, h2, h1), np.where(p2, h2d, h1d), p2
 
 
+def _torque_p1(th, u, P):
+    """The torque about P1 that would lift P2: F_tau with the rotors swapped, theta negated."""
+    return torque_contact(-th, u[::-1], P)
+
+
 def _surfaces(mode, xi, u, P):
     """Guard surfaces (3,) + batch of each run's mode; an event is a value becoming >= 0."""
     th = xi[4]
@@ -326,7 +331,7 @@ def _surfaces(mode, xi, u, P):
     ft = torque_contact(th, u, P) - _torque_tol(P)
     low, _, _ = _lowest_foot(xi, P)
     none = -np.ones_like(fz)
-    ll = _st(fz, ft, none)
+    ll = _st(fz, ft, _torque_p1(th, u, P) - _torque_tol(P))
     tl = _st(fz, -th, th - P.theta_max)
     ff = _st(-low, none, none)
     return np.where(mode == LL, ll, np.where(mode == TL, tl, ff))
@@ -349,6 +354,9 @@ def _instant(mode, xi, u, P):
     # LL: FF before TL; F_tau >= 0 read beyond rounding.
     ll_tl = (tq > _torque_tol(P)) | (th > 0)
     ll_target = np.where(fz >= 0, FF, np.where(ll_tl, TL, LL))
+    # ... and tipping onto P1 (not modelled) ends the run
+    ll_status = np.where((ll_target == LL) & (_torque_p1(th, u, P) > _torque_tol(P)),
+                         MIRROR_CONTACT, FINISHED)
     # TL: FF before LL; the impact of P1 also when F_tau >= 0.
     _, thdd = tl_accelerations(xi, u, P)
     p1_down = (xi[5] < 0) | ((xi[5] <= 0) & (thdd < 0))
@@ -371,18 +379,19 @@ def _instant(mode, xi, u, P):
     ff_target = np.where(into & (c_status == FINISHED), c_target, FF)
     ff_status = np.where(into, c_status, FINISHED)
     target = np.where(mode == LL, ll_target, np.where(mode == TL, tl_target, ff_target))
-    status = np.where(mode == TL, tl_status, np.where(mode == FF, ff_status, FINISHED))
+    status = np.where(mode == TL, tl_status, np.where(mode == FF, ff_status, ll_status))
     return target, status
 
 
 def _event_target(mode, idx, xi, P):
     c_target, c_status = _ff_contact_target(xi, P)
-    ll_t = np.where(idx == 0, FF, TL)
+    ll_t = np.where(idx == 0, FF, np.where(idx == 1, TL, LL))
+    ll_s = np.where(idx == 2, MIRROR_CONTACT, FINISHED)
     tl_t = np.where(idx == 0, FF, np.where(idx == 1, LL, TL))
     tl_s = np.where(idx == 2, OVERTURNED, FINISHED)
     target = np.where(mode == LL, ll_t, np.where(mode == TL, tl_t,
                                                 np.where(c_status == 0, c_target, FF)))
-    status = np.where(mode == TL, tl_s, np.where(mode == FF, c_status, FINISHED))
+    status = np.where(mode == TL, tl_s, np.where(mode == FF, c_status, ll_s))
     return target, status
 
 
@@ -504,8 +513,7 @@ def tl_alpha_theta_law(x_com, ref, D, P):
                                             + D.kd_alpha * (ad - ref["alpha"][1]))
     f_theta = ref["f_theta"] - D.kp_theta * ((th - ref["theta"][0])
                                             + D.kd_theta * (thd - ref["theta"][1]))
-    th_safe = np.where(np.abs(th) > 1e-6, th, 1e-6)
-    return rotor_forces(th_safe, f_alpha, f_theta, P)
+    return rotor_forces(th, f_alpha, f_theta, P)
 
 
 def ff_law(x_com, ref_xi, ref_u, D, P):
@@ -956,7 +964,7 @@ def run_numpy(inp, dt, n_steps, dtype=np.float64, loc="engine", guard_eps=None,
 
 # --- (b) scipy solve_ivp, one run at a time ------------------------------------------------------
 
-_SURFACES_OF = {LL: (0, 1), TL: (0, 1, 2), FF: (0,)}  # the live entries of _surfaces per mode
+_SURFACES_OF = {LL: (0, 1, 2), TL: (0, 1, 2), FF: (0,)}  # the live entries of _surfaces per mode
 
 
 def run_scipy(inp, dt, n_steps, rtol=1e-10, atol=1e-12, runs=None, guard_eps=None):

@@ -467,6 +467,35 @@ def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_check
     assert t["f32"] / t["f64"] == pytest.approx(2 ** (29 / 3), rel=0.1)
 
 
+def test_the_numpy_ports_ll_rules_are_the_engines():
+    # peer_numpy re-implements the guards: on landed states under random rotor forces (both
+    # signs of F1 − F2, some above the weight) its three LL surfaces and its instant rules
+    # (target and status: lift-off, LL -> TL, tipping onto P1) must be the engine's, the same
+    # arithmetic in float64 (1e-12 N, N m: a few roundings of O(10) terms).
+    import peer_numpy
+    from quadhybrid import integrate
+
+    P64 = paper_params(jnp.float64)
+    rng = np.random.default_rng(0)
+    n = 400
+    u = rng.uniform(0.0, 9.0, (n, 2))
+    xi = np.zeros((n, 6))
+    xi[:, 2] = 1.0 + float(P64.vehicle.ell) * np.sin(float(P64.vehicle.gamma))
+    P = peer_numpy.Params(1.0, 1.0, 10.0, 1.0)
+    mode = np.zeros(n, int)
+    want_s = np.asarray(jax.vmap(lambda x, uu: integrate._surfaces(0, x, uu, P64))(
+        jnp.asarray(xi), jnp.asarray(u)))
+    want_t, want_st = (np.asarray(a) for a in jax.vmap(
+        lambda x, uu: integrate._instant(0, x, uu, P64))(jnp.asarray(xi), jnp.asarray(u)))
+    got_s = peer_numpy._surfaces(mode, xi.T, u.T, P).T
+    got_t, got_st = peer_numpy._instant(mode, xi.T, u.T, P)
+    np.testing.assert_allclose(got_s, want_s, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got_t, want_t)
+    np.testing.assert_array_equal(got_st, want_st)
+    # the draw reaches every LL outcome: stays, lifts off, tips onto P2 and onto P1
+    assert set(want_t) == {0, 1, 2} and {0, 2} <= set(want_st)
+
+
 def test_the_numpy_port_takes_the_engines_event_iterations_and_slope():
     # peer_numpy's loc="engine" copies the engine's event search; its iteration count is a
     # constant of its own, so a change of the engine's default must show here.
