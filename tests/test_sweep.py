@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 import pytest
 from scipy.stats import binomtest
 
+from _jaxprs import primitives
 from quadhybrid.config import AXES, ConfigError, parse_config
 from quadhybrid.model import FF as FF_
 from quadhybrid.model import LL as LL_
@@ -621,8 +622,8 @@ def test_a_chunk_program_traces_the_trigonometry_chosen_when_it_was_made():
         prog, _ = make_chunk_fn(cfg, 1, given=True)
     args = _four_runs_inputs(cfg)
     with trig.library(False):
-        text = str(prog.trace(*args).jaxpr)
-    assert " sin " in text and " cos " in text
+        names = primitives(prog.trace(*args).jaxpr)
+    assert {"sin", "cos"} <= names
 
 
 def test_a_chunk_program_made_after_another_choice_holds_only_its_own_trigonometry():
@@ -630,20 +631,21 @@ def test_a_chunk_program_made_after_another_choice_holds_only_its_own_trigonomet
     # trig's choice: a program made under the polynomials after one made under the library
     # functions must not take the library's traces of those functions (trig.jit keeps one
     # per choice). Traced only, not compiled: no sin or cos primitive anywhere in its jaxpr
-    # (the inner functions' jaxprs print inside it), and the other way round no polynomial.
+    # (the inner functions' jaxprs nested in it), and the other way round no polynomial. (The
+    # primitives' names, not the jaxpr's text: a program grown by a few variables named one
+    # of them `sin`.)
     from quadhybrid import trig
     from quadhybrid.sweep import make_chunk_fn
 
     cfg = parse_config(SMALL.format(chunk=4))
     args = _four_runs_inputs(cfg)
-    texts = {}
+    names = {}
     for lib in (True, False, True):
         with trig.library(lib):
             prog, _ = make_chunk_fn(cfg, 1, given=True)
-            texts[lib] = str(prog.trace(*args).jaxpr)
-    assert " sin " in texts[True] and " cos " in texts[True]
-    assert " sin " not in texts[False] and " cos " not in texts[False]
-    assert " round " in texts[False] and " round " not in texts[True]  # the reduction by π/2
+            names[lib] = primitives(prog.trace(*args).jaxpr)
+    assert {"sin", "cos"} <= names[True] and not {"sin", "cos"} & names[False]
+    assert "round" in names[False] and "round" not in names[True]  # the reduction by π/2
 
 
 def test_same_results_and_replays_on_four_devices(reference_sweep, tmp_path, cache_env):
