@@ -324,10 +324,18 @@ def test_the_batched_update_is_each_runs_update(maneuver, dtype):
 
 def noisy_takeoffs(**kw):
     """The B_TO noisy take-offs (λH from 6 to 12, uniform noise 0.5 N, keys of seed 5) that
-    several tests share, one compiled program; kw go to simulate_batch."""
-    return qh.simulate_batch(P.replace(lam_h=jnp.linspace(6.0, 12.0, B_TO)), qh.LL, XI_LANDED,
-                             C.Takeoff(), T_TO, DT, sensor=NoisySensor(uniform=0.5),
-                             keys=batch_keys(5), **kw)
+    several tests share, one compiled program; kw go to simulate_batch. Their runs under the
+    same trigonometry choice and kw are simulated once (two tests read the default's, under
+    the library's functions)."""
+    key = (qh.trig.using_library(), tuple(sorted(kw.items())))
+    if key not in _NOISY_TAKEOFFS:
+        _NOISY_TAKEOFFS[key] = qh.simulate_batch(
+            P.replace(lam_h=jnp.linspace(6.0, 12.0, B_TO)), qh.LL, XI_LANDED, C.Takeoff(), T_TO,
+            DT, sensor=NoisySensor(uniform=0.5), keys=batch_keys(5), **kw)
+    return _NOISY_TAKEOFFS[key]
+
+
+_NOISY_TAKEOFFS: dict = {}
 
 
 def test_float64_polynomial_trigonometry_gives_the_library_runs():
