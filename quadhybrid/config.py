@@ -35,7 +35,11 @@ and the value. The schema (every section but [sweep] is optional):
     [claim]       property (a name of quadhybrid.claims.PROPERTIES), p_max (default 1e-3),
                   confidence (0.95), sequential (false): the statistical acceptance rule of a
                   claim sweep (see quadhybrid.claims); its bound counts independent runs, so
-                  a config with a [claim] must sample at random (sweep.sampling)
+                  a config with a [claim] must sample at random (sweep.sampling), from one
+                  restriction set (no grid axis), and the property must be one of its
+                  maneuver's (`claims.Property.maneuvers`)
+
+Every number must be finite in the sweep's precision (1e300 is refused in float32).
 
 Grid axes form a Cartesian product of cells (the [uncertainty] axes in the order above, then
 design.sigma2: `AXES`, the last varying fastest); each cell gets `runs` Monte-Carlo runs.
@@ -313,8 +317,9 @@ def _axis(name, value, section="uncertainty") -> Axis:
 #: they read 0; saturation_fraction NaN for a stopped run and blind to the steps in LL (where a
 #: landing ramps its rotors to F_min = 0 by design; a take-off's first steps too) (session 37;
 #: the runs themselves are unchanged); 4: a run in LL whose torque about P1 would lift P2 stops
-#: with MIRROR_CONTACT, where it was held in LL (session 38; no run of the shipped sweeps
-#: meets it).
+#: with MIRROR_CONTACT, where it was held in LL (session 38; no run of the shipped sweeps meets
+#: it, a landing with attitude errors at touchdown can: 10 of 200 with init_x ±0.3 m and
+#: init_theta ±0.1 rad, all of them violations before, FF→TL→FF→LL).
 RESULTS_VERSION = 4
 
 def _effective_vehicle(vehicle: tuple) -> tuple:

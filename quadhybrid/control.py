@@ -512,7 +512,9 @@ class Robustness(NamedTuple):
     """Margins (> 0 is robust) of a maneuver's nominal reference, per guard, over time.
 
     t: (n,) times [s]; margins: name -> (n,) (inf where the guard does not apply); reach: the
-    margin of the approach's entry into its target guard at its end; ok: all margins > 0.
+    margin of the approach's entry into its target guard at its end ([N]; a landing that never
+    comes down, a hover, gives the height still to go [m], < 0: only the sign is compared);
+    ok: all margins > 0.
     """
 
     t: jax.Array
@@ -595,9 +597,9 @@ def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n
 def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05, 0.1), n=200):
     """ε-robustness of the landing approach from hover at z0 [m] (Sec. IV-D).
 
-    Until the reference reaches the highest possible ground (β̄): stays airborne and within
-    actuator limits; `reach`: at touchdown the ε-ball lies in {F_Z < 0} (−max F_Z), so the
-    contact is a landing and not a touch-and-go.
+    Until the reference reaches the highest possible ground (β̄): stays airborne, upright and
+    within actuator limits; `reach`: at touchdown the ε-ball lies in {F_Z < 0} (−max F_Z [N]),
+    so the contact is a landing and not a touch-and-go (a hover: β̄'s contact height − z0 [m]).
     """
     d, dtype = ctrl.design, params.dtype
     start = jnp.asarray([0.0, 0.0, z0], dtype)
