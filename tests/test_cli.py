@@ -44,9 +44,11 @@ def test_a_reader_that_goes_away_ends_the_command_quietly():
     # --version too, which argparse answers before the commands' own handling.
     env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     for argv in (("simulate", "drop", "--t-final", "1.0"), ("--version",)):
-        p = subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", *argv],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-        p.stdout.close()  # the reader is gone before the first line
+        read, write = os.pipe()
+        os.close(read)  # the reader is gone before the command starts: its first write fails
+        p = subprocess.Popen([sys.executable, "-m", "quadhybrid.cli", *argv], stdout=write,
+                             stderr=subprocess.PIPE, env=env)
+        os.close(write)
         err = p.stderr.read().decode()
         assert p.wait(timeout=300) == 141, (argv, err)
         assert "Broken pipe" not in err and "Traceback" not in err, (argv, err)
