@@ -423,14 +423,17 @@ def _check_sweep_numbers(cfg: "SweepConfig", swept: bool = False):
                    f"{cfg.t_final!r} (the tube would never be checked)")
 
 
-#: the largest finite number of each precision (numpy's finfo(...).max)
+#: the largest finite and the smallest normal number of each precision (numpy's finfo(...)
+#: max and tiny)
 _FINITE_MAX = {"float32": 3.4028234663852886e38, "float64": 1.7976931348623157e308}
+_NORMAL_MIN = {"float32": 1.1754943508222875e-38, "float64": 2.2250738585072014e-308}
 
 
 def _check_representable(cfg: "SweepConfig"):
     """Every number the runs compute with must be finite in the sweep's precision: 1e300 is a
-    float64 but float32's inf, and a run on it would only say `nonfinite`."""
-    big = _FINITE_MAX[cfg.precision]
+    float64 but float32's inf, and a run on it would only say `nonfinite`; and a nonzero one
+    must not vanish: 1e-50 is float32's 0 (XLA's CPU flushes subnormals to zero too)."""
+    big, tiny = _FINITE_MAX[cfg.precision], _NORMAL_MIN[cfg.precision]
     tube = dict(zip(("x", "z", "theta"), cfg.tube), t_start=cfg.tube_t_start)
     named = [("sweep.t_final", cfg.t_final), ("sweep.dt", cfg.dt),
              ("initial.height", cfg.height), ("design.sigma1", cfg.sigma1),
@@ -444,6 +447,9 @@ def _check_representable(cfg: "SweepConfig"):
         if any(isinstance(v, (int, float)) and abs(v) > big for v in values):
             raise _err(path, value, f"is beyond the range of sweep.precision = "
                        f"{cfg.precision!r} (|x| <= {big:.3g}): it would run as inf")
+        if any(isinstance(v, (int, float)) and 0 < abs(v) < tiny for v in values):
+            raise _err(path, value, f"is below the normal range of sweep.precision = "
+                       f"{cfg.precision!r} (|x| >= {tiny:.3g}, or 0): it would run as 0")
 
 
 _OVERRIDABLE = ("runs", "chunk", "seed", "precision")

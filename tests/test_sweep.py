@@ -166,6 +166,8 @@ BAD = [
      "uncertainty.lam_h = [6.0, 1e+300]: is beyond the range of sweep.precision = 'float32'"),
     (BASE + "[vehicle]\nm = 1e300\n",
      "vehicle.m = 1e+300: is beyond the range of sweep.precision = 'float32'"),
+    (BASE + "[design]\nt_tilt = 1e-50\n",
+     "design.t_tilt = 1e-50: is below the normal range of sweep.precision = 'float32'"),
     # seeds are held to 32 bits (without 64-bit mode JAX keeps only those: 2**32 is key(0))
     (BASE + "seed = 4294967296\n", "sweep.seed = 4294967296: must be in [0, 4294967295]"),
     (BASE + "t_final = 0.01\nhold = 20\n", "sweep.hold = 20: must be <= the run's steps, "
