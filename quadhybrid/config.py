@@ -39,7 +39,8 @@ and the value. The schema (every section but [sweep] is optional):
                   restriction set (no grid axis), and the property must be one of its
                   maneuver's (`claims.Property.maneuvers`)
 
-Every number must be finite in the sweep's precision (1e300 is refused in float32).
+Every number must be finite in the sweep's precision, and a nonzero one normal (1e300 and
+1e-50 are refused in float32).
 
 Grid axes form a Cartesian product of cells (the [uncertainty] axes in the order above, then
 design.sigma2: `AXES`, the last varying fastest); each cell gets `runs` Monte-Carlo runs.
