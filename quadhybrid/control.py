@@ -535,6 +535,20 @@ def _verdict(t, margins, reach):
     return Robustness(t=t, margins=margins, reach=reach, ok=ok)
 
 
+def _first(mask):
+    """(index of mask's first True, or its last index if none; whether any) for a (n,) mask:
+    where a check's approach ends."""
+    hit = jnp.any(mask)
+    return jnp.where(hit, jnp.argmax(mask), mask.shape[0] - 1), hit
+
+
+def _until(margins, k_end):
+    """The margins with the grid times after index k_end left out (inf): past the approach's
+    end."""
+    after = jnp.arange(next(iter(margins.values())).shape[0]) > k_end
+    return {k: jnp.where(after, jnp.inf, m) for k, m in margins.items()}
+
+
 def _cat(*parts):
     return {k: jnp.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -578,10 +592,9 @@ def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n
     fz_min = jax.vmap(lambda th, uu: force_z_bounds(th, uu, eps, params)[0])(
         refB.theta[:, 0], refB.u)
     entered = fz_min > 0
-    k_end = jnp.where(jnp.any(entered), jnp.argmax(entered), n - 1)
-    reach = jnp.where(jnp.any(entered), fz_min[k_end], jnp.max(fz_min))
-    after = jnp.arange(n) > k_end
-    mB = {k: jnp.where(after, jnp.inf, m) for k, m in mB.items()}
+    k_end, hit = _first(entered)
+    reach = jnp.where(hit, fz_min[k_end], jnp.max(fz_min))
+    mB = _until(mB, k_end)
     endB = jax.tree_util.tree_map(lambda a: a[k_end], refB)
     t_end = tB[k_end]
     # FF part: anchored at the approach's end (COM state of the reference there, on β̄ like
@@ -616,11 +629,11 @@ def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05,
     m["stay_airborne"] = jnp.where(ref.xi[:, 2] > z_contact + 2 * eps[0], m["stay_airborne"],
                                    jnp.inf)
     touched = ref.xi[:, 2] <= z_contact
-    k_end = jnp.where(jnp.any(touched), jnp.argmax(touched), n - 1)
-    m = {k: jnp.where(jnp.arange(n) > k_end, jnp.inf, a) for k, a in m.items()}
+    k_end, hit = _first(touched)
+    m = _until(m, k_end)
     end = jax.tree_util.tree_map(lambda a: a[k_end], ref)
     # reach: at touchdown −max F_Z over the ball; never down: the height still to go (< 0)
-    reach = jnp.where(jnp.any(touched), robustness_margins(
+    reach = jnp.where(hit, robustness_margins(
         TL, end.xi[4], end.u, end.xi[2], eps, params)["stay_on_ground"], z_contact - end.xi[2])
     return _verdict(t, m, reach)
 
