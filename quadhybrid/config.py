@@ -67,6 +67,11 @@ INIT_AXES = AXES[7:11]
 #: program (only the small sampler, which holds the grid's values).
 DESIGN_AXES = ("sigma2",)
 UNCERTAINTY_AXES = tuple(a for a in AXES if a not in DESIGN_AXES)
+
+
+def axis_path(name: str) -> str:
+    """The config key of axis `name`: `design.sigma2` or `uncertainty.<name>`."""
+    return f"{'design' if name in DESIGN_AXES else 'uncertainty'}.{name}"
 _NONNEG_AXES = {"lam_x", "lam_z", "lam_h", "noise_uniform", "noise_gaussian"}
 _MANEUVERS = ("takeoff", "landing")
 _DEFAULT_AXIS = {"lam_x": 1.0, "lam_z": 1.0, "lam_h": 10.0, "beta": 1.0,
@@ -441,8 +446,8 @@ def _check_representable(cfg: "SweepConfig"):
              *((f"tube.{k}", v) for k, v in tube.items()),
              *((f"{section}.{k}", v) for section in ("vehicle", "nominal", "design", "gains")
                for k, v in getattr(cfg, section))]
-    named += [(f"{'design' if a.name in DESIGN_AXES else 'uncertainty'}.{a.name}",
-               list(a.values) if a.kind != "dist" else list(a.args)) for a in cfg.axes]
+    named += [(axis_path(a.name), list(a.values) if a.kind != "dist" else list(a.args))
+              for a in cfg.axes]
     for path, value in named:
         values = value if isinstance(value, list) else [value]
         if any(isinstance(v, (int, float)) and abs(v) > big for v in values):
@@ -634,8 +639,7 @@ def parse_config(text: str, source_name: str = "config", swept: bool = False) ->
                    "(its bound counts independent runs; quasi-random points are not)")
     for a in axes if claim else ():
         if a.kind == "grid" and len(a.values) > 1:
-            where = "design" if a.name in DESIGN_AXES else "uncertainty"
-            raise _err(f"{where}.{a.name}", list(a.values), "is a grid, in a config with a "
+            raise _err(axis_path(a.name), list(a.values), "is a grid, in a config with a "
                        "[claim]: a claim's bound counts independent draws from one restriction "
                        "set, and a grid's runs are not (`quadhybrid claims` would draw them "
                        "from its first cell alone); give one value or a distribution, or one "
