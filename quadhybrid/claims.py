@@ -20,7 +20,8 @@ sweep's per-run records (`runner.chunk_rows`, the Parquet columns). The properti
                       makes it fail, see the take-off sweeps).
   sec6_supervisor     Sec. VI: the TL law is never used in FF and the controller switches
                       exactly twice (θ-only → (α, θ) → FF, i.e. the FF switch happens once;
-                      on a landing config, once: its touchdown latch), the latch included.
+                      on a landing config, once: its touchdown latch), the latch included,
+                      and the run finished (an abnormal stop is a violation, as everywhere).
   takeoff_transitions the take-off makes exactly LL→TL→FF, nothing spurious, no abnormal stop.
   landing_transitions the landing makes FF→TL→LL or FF→LL, nothing spurious, no abnormal stop.
 
@@ -93,8 +94,9 @@ def _s6(r, cfg):
     # The take-off switches θ-only → (α, θ) → FF (its FF latch once); the landing's one
     # switch is its touchdown latch. The latch itself must have happened: a take-off that goes
     # θ-only → (α, θ) → θ-only also switches twice.
+    # A run that stopped abnormally (overturned, a cap, non-finite) gives no evidence for it.
     switches = 2 if cfg.maneuver == "takeoff" else 1
-    return ((np.asarray(r["tl_law_in_ff_steps"]) == 0)
+    return (_finished(r) & (np.asarray(r["tl_law_in_ff_steps"]) == 0)
             & (np.asarray(r["controller_switches"]) == switches)
             & np.isfinite(np.asarray(r["t_latch"], float)))
 

@@ -92,9 +92,11 @@ def build_summary(cfg: SweepConfig, table) -> dict:
     sequences = collections.Counter(dict(_counts(table.column("mode_sequence"))))
     norm = _normalized_error(d, cfg)
     finite = np.isfinite(norm)
-    order = np.argsort(np.where(finite, -norm, -np.inf))
+    # the finished runs by decreasing error (a stable sort: ties in run order); the abnormal
+    # ones, whose error is NaN, are listed apart and must not take the places of these
+    ranked = np.flatnonzero(finite)[np.argsort(-norm[finite], kind="stable")]
     worst_abn = [int(r) for r in d["run"][abnormal][:cfg.worst]]
-    worst = [int(d["run"][i]) for i in order[:cfg.worst] if finite[i]]
+    worst = [int(d["run"][i]) for i in ranked[:cfg.worst]]
     fin = d["err_x"][np.isfinite(d["err_x"])]
     summary = {
         "maneuver": cfg.maneuver, "runs": n, "cells": cfg.n_cells, "runs_per_cell": cfg.runs,

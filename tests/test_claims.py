@@ -184,14 +184,15 @@ def test_sec6_counts_the_switches_of_the_maneuver_it_is_run_on():
     # The take-off's controller switches twice (θ-only → (α, θ) → FF), the landing's once
     # (its touchdown latch, Landing.update): the same records pass on one and fail on the other.
     rows = {"tl_law_in_ff_steps": np.zeros(3, int), "controller_switches": np.array([1, 2, 3]),
-            "t_latch": np.full(3, 0.9)}
+            "t_latch": np.full(3, 0.9), "status": np.zeros(3, int)}
     for name, want in (("sec6_supervisor", [False, True, False]),
                        ("landing_transitions", [True, False, False])):
         cfg = load(name)
         got = claims.property_holds("sec6_supervisor", rows, cfg)
         assert list(got) == want, (cfg.maneuver, got)
     for bad in (dict(tl_law_in_ff_steps=np.ones(3, int)),  # the TL law in FF fails it
-                dict(t_latch=np.full(3, np.nan))):  # and so does no latch (θ-only ↔ (α, θ))
+                dict(t_latch=np.full(3, np.nan)),  # and so does no latch (θ-only ↔ (α, θ))
+                dict(status=np.array([1, 3, 5]))):  # and an abnormal stop (overturn, caps)
         for name in ("sec6_supervisor", "landing_transitions"):
             assert not claims.property_holds("sec6_supervisor", dict(rows, **bad),
                                              load(name)).any()

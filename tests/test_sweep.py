@@ -1261,6 +1261,35 @@ def test_the_report_counts_strings_as_a_counter_over_the_runs_does():
         seqs[:n]).most_common(10) == [(seqs[1], 5), ("LL", 4), (seqs[0], 3)]
 
 
+def test_the_worst_runs_are_the_finished_runs_of_largest_error_whatever_stopped():
+    # Abnormal runs (NaN errors) are listed apart; they must not take the worst runs' places
+    # (they once did: sorted first as −inf, then dropped, leaving the list empty). By hand,
+    # with z, θ errors 0: normalized errors 0.2, 1.0, 2.0, 0.6 at runs 0, 2, 5, 7 (x errors
+    # in units of the x tube); runs 1, 3, 4, 6 stopped abnormally.
+    import pyarrow as pa
+
+    from quadhybrid.report import build_summary
+
+    cfg = parse_config(SMALL.format(chunk=16).replace("worst = 0", "worst = 3"))
+    assert cfg.worst == 3
+    n = 8
+    status = np.array([0, 1, 0, 5, 3, 0, 2, 0], np.int32)
+    err = np.where(status == 0, [0.2, 0, 1.0, 0, 0, 2.0, 0, 0.6], np.nan) * cfg.tube[0]
+    zero = np.where(status == 0, 0.0, np.nan)
+    table = pa.table({
+        "run": np.arange(n), "cell": np.arange(n) % 2, "status": status,
+        "violation": (status != 0) | (err > cfg.tube[0]), "spurious": np.zeros(n, np.int32),
+        "err_x": err, "err_z": zero, "err_theta": zero,
+        "tl_law_in_ff_steps": np.zeros(n, np.int32), "lam_x": np.ones(n),
+        "lam_h": np.ones(n), "noise_uniform": np.arange(n) % 2 * 0.8,
+        "mode_sequence": pa.array(["LL>TL>FF"] * n, pa.string()),
+        "spurious_kinds": pa.array([""] * n, pa.string())})
+    summary = build_summary(cfg, table)
+    assert summary["worst_runs_by_tube_error"] == [5, 2, 7]
+    assert summary["abnormal_runs"] == [1, 3, 4]
+    assert summary["overall"]["abnormal"]["k"] == 4
+
+
 def test_the_report_of_its_columns_is_the_report_of_the_whole_dataset(reference_sweep):
     # The CLI reads only `report.columns(cfg)` for the report (a large sweep's memory): the
     # summary must be the one built from every column.
