@@ -165,6 +165,7 @@ class ClaimResult:
     verdict: str
     stopped: str              # why it stopped: "bound reached", "counterexample", "runs done"
     counterexample: dict | None  # the first violating run's record (its sampled values, ...)
+    confidence: float = 0.95  # of the one-sided bound (the claim's claim.confidence)
 
 
 def run_claim(cfg, runs: int | None = None, sequential: bool | None = None,
@@ -207,7 +208,7 @@ def run_claim(cfg, runs: int | None = None, sequential: bool | None = None,
     v, bound = verdict(k, n, rule["p_max"], rule["confidence"])
     return ClaimResult(name=cfg.name or prop, property=prop, runs=n,
                        violations=k, bound=bound, verdict=v, stopped=stopped,
-                       counterexample=first)
+                       counterexample=first, confidence=rule["confidence"])
 
 
 def restricted(cfg, axis: str, value: float, kind: str = "halfwidth", center: float = 0.0):
@@ -333,13 +334,14 @@ def evaluate_dataset(cfg, table) -> ClaimResult:
     v, bound = verdict(k, n, rule["p_max"], rule["confidence"])
     return ClaimResult(name=cfg.name or rule["property"], property=rule["property"], runs=n,
                        violations=k, bound=bound, verdict=v, stopped=stopped,
-                       counterexample=first)
+                       counterexample=first, confidence=rule["confidence"])
 
 
 def format_result(r: ClaimResult) -> str:
     # "of the property": a claim sweep's table below this line counts the tube's violations
     s = (f"{r.name}: {r.verdict} — {r.violations} violation(s) of the property in {r.runs} "
-         f"runs, P(property violated) <= {r.bound:.3g} (95 % one-sided CP), stopped: "
+         f"runs, P(property violated) <= {r.bound:.3g} ({100 * r.confidence:g} % one-sided "
+         "CP), stopped: "
          f"{r.stopped}")
     if r.counterexample is not None:
         c = r.counterexample

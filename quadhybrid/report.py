@@ -21,7 +21,7 @@ from .integrate import STATUS_NAMES
 from .io import atomic_bytes
 from .plots import save_figure
 from .signals import NoisySensor
-from .stats import rate
+from .stats import rate, upper_bound
 
 __all__ = ["build_summary", "write_report"]
 
@@ -143,6 +143,24 @@ def summary_table(summary) -> str:
     return "\n".join(lines)
 
 
+def _sampling_text(cfg) -> str:
+    """How the runs were drawn, and what that means for the intervals."""
+    dists = [a.name for a in cfg.axes if a.kind == "dist"]
+    if cfg.sampling == "random" or not dists:
+        return ("Sampling: independent random draws per run (the intervals' assumption: "
+                "independent runs).")
+    what = {"sobol": "a scrambled Sobol' sequence", "lhs": "a Latin hypercube"}[cfg.sampling]
+    text = (f"Sampling: {', '.join(dists)} from {what} of {cfg.runs} points, the same points "
+            "in every cell. The runs are not independent, as the intervals assume: read them "
+            "as nominal (a stratified design usually estimates a rate more tightly than "
+            "independent draws, but not for every function of the parameters), and the "
+            "cells' runs share their parameters.")
+    if cfg.sampling == "sobol" and cfg.runs & (cfg.runs - 1):
+        text += (f" {cfg.runs} is not a power of two: the points are the first {cfg.runs} "
+                 f"of {1 << (cfg.runs - 1).bit_length()}, without the whole set's balance.")
+    return text
+
+
 def _markdown(cfg, summary, figures) -> str:
     o = summary["overall"]
     out = [f"# Sweep report: {cfg.maneuver}", "",
@@ -157,9 +175,9 @@ def _markdown(cfg, summary, figures) -> str:
            f"ε-tube: |x̃| ≤ {cfg.tube[0]} m, |z̃| ≤ {cfg.tube[1]} m, |θ̃| ≤ {cfg.tube[2]} rad "
            f"(t ≥ {cfg.tube_t_start} s). Probabilities with exact Clopper–Pearson 95 % "
            "intervals (two-sided: with 0 failures in n the upper end is 1 − 0.025^(1/n), "
-           "≈ 3.7/n).", "",
+           "≈ 3.7/n).", "", _sampling_text(cfg), "",
            "| rate | probability [95 % CI] (k/n) |", "| --- | --- |",
-           f"| tube violation | {_fmt_rate(o['violation'])} |",
+           f"| tube violation (or an abnormal stop) | {_fmt_rate(o['violation'])} |",
            f"| spurious transition | {_fmt_rate(o['spurious'])} |",
            f"| abnormal status | {_fmt_rate(o['abnormal'])} |",
            f"| TL law used in FF (Sec. VI) | {_fmt_rate(o['tl_law_in_ff'])} |", "",
@@ -196,6 +214,17 @@ def _markdown(cfg, summary, figures) -> str:
     return "\n".join(out) + "\n"
 
 
+def grid_rates(cell, val, sizes) -> np.ndarray:
+    """(sizes[0], sizes[1]): the mean of `val` (runs,) over the runs of each pair of the first
+    two grid axes' positions, pooled over the other axes' (NaN where no run is). `cell` (runs,)
+    is the runs' cell, the row-major multi-index over the grid axes of lengths `sizes`."""
+    pos = np.unravel_index(np.asarray(cell), sizes)
+    hits, runs = np.zeros(sizes[:2]), np.zeros(sizes[:2])
+    np.add.at(hits, (pos[0], pos[1]), np.asarray(val, float))
+    np.add.at(runs, (pos[0], pos[1]), 1)
+    return np.where(runs > 0, hits / np.maximum(runs, 1), np.nan)
+
+
 def _figures(cfg, table, out_dir) -> list[str]:
     import matplotlib
 
@@ -217,22 +246,22 @@ def _figures(cfg, table, out_dir) -> list[str]:
     grid = cfg.grid_axes
     viol = d["violation"].astype(float)
     spur = (d["spurious"] > 0).astype(float)
+    # A cell's grid position: its row-major multi-index over the grid axes
+    # (sweep.sample_parameters), read from the `cell` column, never by matching axis values.
+    sizes = tuple(len(a.values) for a in grid)
+    pos = np.unravel_index(d["cell"], sizes) if grid else ()
     if len(grid) >= 2:
         a, b = grid[0], grid[1]
+        others = ", ".join(g.name for g in grid[2:])
         for label, val in (("violation", viol), ("spurious", spur)):
-            M = np.full((len(a.values), len(b.values)), np.nan)
-            for i, va in enumerate(a.values):
-                for j, vb in enumerate(b.values):
-                    m = np.isclose(d[a.name], va) & np.isclose(d[b.name], vb)
-                    if m.any():
-                        M[i, j] = val[m].mean()
+            M = grid_rates(d["cell"], val, sizes)
             fig, ax = plt.subplots(figsize=(5, 4))
             im = ax.imshow(M, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="viridis")
             ax.set_xticks(range(len(b.values)), [f"{v:g}" for v in b.values])
             ax.set_yticks(range(len(a.values)), [f"{v:g}" for v in a.values])
             ax.set_xlabel(b.name)
             ax.set_ylabel(a.name)
-            ax.set_title(f"P({label})")
+            ax.set_title(f"P({label})" + (f", pooled over {others}" if others else ""))
             fig.colorbar(im)
             fig.tight_layout()
             name = f"heatmap_{label}.png"
@@ -243,8 +272,8 @@ def _figures(cfg, table, out_dir) -> list[str]:
         fig, ax = plt.subplots(figsize=(6, 3.5))
         for label, val in (("violation", viol), ("spurious", spur)):
             p, lo, hi = [], [], []
-            for va in a.values:
-                m = np.isclose(d[a.name], va)
+            for i in range(len(a.values)):
+                m = pos[0] == i
                 r = rate(int(val[m].sum()), int(m.sum()))
                 p.append(r["p"])
                 lo.append(r["ci_low"])
@@ -320,10 +349,24 @@ def write_claim_json(out_dir: str, res) -> None:
 
 
 def check_claims_output(out_dir: str, force: bool) -> None:
-    """Refuse to overwrite an existing claims report unless `force`."""
+    """Refuse to overwrite an existing claims report (claims.md or claims.json) unless
+    `force`."""
     from .io import check_output_dir
 
-    check_output_dir(out_dir, force, "claims.md")
+    check_output_dir(out_dir, force, ("claims.md", "claims.json"))
+
+
+def _remove_claims_files(out_dir: str) -> None:
+    """Remove what an earlier claims report wrote beside claims.md and a new one may not
+    write again (its counterexamples' configs, the bisection figure), so that no stale file
+    reads as this report's. `check_claims_output` has refused a report there without
+    --force."""
+    import glob
+
+    for f in (glob.glob(os.path.join(glob.escape(out_dir), "counterexample_*.toml"))
+              + [os.path.join(out_dir, "claims_bisection.png")]):
+        if os.path.isfile(f):
+            os.remove(f)
 
 
 def _restriction_text(cfg) -> str:
@@ -355,15 +398,17 @@ def write_claims_report(out_dir: str, results, bisections, profile) -> str:
     from .runner import _versions
 
     os.makedirs(out_dir, exist_ok=True)
+    _remove_claims_files(out_dir)
     lines = ["# The paper's claims, checked", "",
              f"Profile: **{profile['label']}** (`quadhybrid claims"
              f"{' --quick' if profile['label'] == 'quick' else ''}`). Each claim is a property "
              "of one closed-loop run (quadhybrid/claims.py) over a restriction set (its config "
              "in sweeps/claims/). Verdict: **fails** with a counterexample (the paper's claim "
-             "is for every parameter in the set), **holds** when the one-sided 95 % "
-             "Clopper–Pearson bound of P(violation) is below the claim's p_max, "
-             "**inconclusive** otherwise (too few runs for p_max; the quick profile's 300 runs "
-             "bound P below 1 % only).", "",
+             "is for every parameter in the set), **holds** when the one-sided "
+             "Clopper–Pearson bound of P(violation), at the claim's confidence "
+             "(`claim.confidence`), is below the claim's p_max, **inconclusive** otherwise "
+             "(too few runs for p_max; the quick profile's 300 runs bound P below 1 % only, "
+             "at 95 %).", "",
              "| claim | statement | restriction tested | runs | violations | P(violation) ≤ "
              "| verdict | counterexample |", "|---|---|---|---|---|---|---|---|"]
     out = {"profile": profile["label"], "claims": [], "bisections": [],
@@ -381,13 +426,20 @@ def write_claims_report(out_dir: str, results, bisections, profile) -> str:
                   f"[replay config]({name})")
         lines.append(f"| {r.name} | {PROPERTIES[r.property].statement} | "
                      f"{_restriction_text(cfg)} | {r.runs} | {r.violations} | {r.bound:.2g} "
-                     f"(p_max {rule['p_max']:g}) | **{r.verdict}** | {cx} |")
+                     f"at {100 * r.confidence:g} % (p_max {rule['p_max']:g}) | "
+                     f"**{r.verdict}** | {cx} |")
         out["claims"].append(_claim_dict(r))
     if bisections:
+        per_step = sorted({b["runs"] for _, b in bisections})
+        bounds = ", ".join(f"{upper_bound(0, m, 0.95):.2g} with {m} runs" for m in per_step)
         lines += ["", "## Restriction estimates (bisection)", "",
                   "The largest restriction for which the claim held in every run of a "
                   "bisection step, with the paper's gains (assuming the property is monotone "
-                  "in it). A step holds when none of its runs violates the property.", "",
+                  "in it). A step holds when none of its runs violates the property, which "
+                  f"bounds P(violation) at that value only loosely (one-sided, 95 %: {bounds}), "
+                  "and the values were picked by the search, with no correction for its "
+                  "several steps: an estimate is a screening value, where to look, not a "
+                  "verdict (the claim configs' sweeps give those).", "",
                   "| claim | estimate | steps (value: violations) |", "|---|---|---|"]
         fig, axes = plt.subplots(1, len(bisections), figsize=(3.2 * len(bisections), 2.8),
                                  squeeze=False)

@@ -15,6 +15,7 @@ programs, and the take-off claims' in float64, cost a compile each and are marke
 (`python -m pytest -m slow tests/`).
 """
 
+import dataclasses
 import pathlib
 
 import jax
@@ -323,7 +324,10 @@ def test_a_claims_line_says_its_violations_are_the_propertys():
                            bound=0.41, verdict="fails", stopped="runs done", counterexample=None)
     line = claims.format_result(r)
     assert line.startswith("prop2: fails — 33 violation(s) of the property in 100 runs, ")
-    assert "P(property violated) <= 0.41 " in line
+    assert "P(property violated) <= 0.41 (95 % one-sided CP)" in line
+    # the bound's confidence is the claim's, not a fixed 95 %
+    line = claims.format_result(dataclasses.replace(r, confidence=0.99))
+    assert "P(property violated) <= 0.41 (99 % one-sided CP)" in line
 
 
 # --- The counterexample's replay config and its line in claims.md ----------------------------
@@ -352,6 +356,15 @@ def test_a_counterexample_replays_from_its_config_and_reads_in_the_report(name, 
     assert f"run 7 (no transition, status 0); [replay config](counterexample_{name}.toml)" in text
     assert (tmp_path / f"counterexample_{name}.toml").read_text() == claims.replay_snippet(cfg,
                                                                                           rec)
+    # Written again (as `claims --force` does) with the claim holding, at the claim's own
+    # confidence: the earlier counterexample's config is gone, not left beside a "—".
+    with pytest.raises(ValueError, match="already holds claims.md"):
+        report.check_claims_output(str(tmp_path), force=False)
+    ok = dataclasses.replace(res, violations=0, verdict="holds", stopped="bound reached",
+                             counterexample=None, confidence=0.99)
+    text = open(report.write_claims_report(str(tmp_path), [(cfg, ok)], [], claims.QUICK)).read()
+    assert not (tmp_path / f"counterexample_{name}.toml").exists()
+    assert "at 99 % (p_max" in text and "[replay config]" not in text
 
 
 def test_the_carried_input_gives_the_metrics_of_the_law_evaluated_afresh(monkeypatch):

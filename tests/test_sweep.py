@@ -1290,6 +1290,23 @@ def test_the_worst_runs_are_the_finished_runs_of_largest_error_whatever_stopped(
     assert summary["overall"]["abnormal"]["k"] == 4
 
 
+def test_the_heatmap_reads_each_cell_by_its_index_and_pools_the_other_axes():
+    # Cells are row-major over the grid axes (sweep.sample_parameters); with three axes of
+    # sizes 2, 3, 2 a run's cell c sits at (c // 6, (c // 2) % 3) of the first two. One run
+    # per cell, its value the cell's index: each entry is the mean of its two cells, c and
+    # c + 1 with c = 6 i + 2 j, so 6 i + 2 j + 0.5, by hand. A cell without runs is NaN.
+    from quadhybrid.report import grid_rates
+
+    cell = np.arange(12)
+    M = grid_rates(cell, cell.astype(float), (2, 3, 2))
+    np.testing.assert_array_equal(M, [[0.5, 2.5, 4.5], [6.5, 8.5, 10.5]])
+    # two axes, runs out of order and repeated; cell 5 = (1, 2) has none
+    cell = np.array([4, 0, 0, 3, 1, 2, 4])
+    val = np.array([1, 1, 0, 0, 1, 1, 0])
+    M = grid_rates(cell, val, (2, 3))
+    np.testing.assert_array_equal(M, [[0.5, 1.0, 1.0], [0.0, 0.5, np.nan]])
+
+
 def test_the_report_of_its_columns_is_the_report_of_the_whole_dataset(reference_sweep):
     # The CLI reads only `report.columns(cfg)` for the report (a large sweep's memory): the
     # summary must be the one built from every column.
