@@ -37,7 +37,7 @@ import os
 import warnings
 
 __all__ = ["set_directory", "directory", "exported", "source_digest", "trace_settings",
-           "ProgramCacheWarning"]
+           "build_fields", "ProgramCacheWarning"]
 
 _DIR: list[str | None] = [None]
 _SOURCE: dict[str, str] = {}
@@ -131,18 +131,26 @@ def _specs(args):
     return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), args)
 
 
-def _digest(name: str, key: str, args) -> str:
+def build_fields() -> dict:
+    """What a traced program depends on besides its own arguments and static key: the
+    package's source digest, the JAX, jaxlib and numpy versions, the backend and
+    `trace_settings()` (JSON-ready). `runner` stamps a sweep's parts with them too."""
     import jax
     import jaxlib
     import numpy as np
 
+    return {"source": source_digest(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "numpy": np.__version__, "backend": jax.default_backend(),
+            "settings": [list(kv) for kv in trace_settings()]}
+
+
+def _digest(name: str, key: str, args) -> str:
+    import jax
+
     leaves, tree = jax.tree.flatten(_specs(args))
     fields = {
         "format": FORMAT, "name": name, "key": key, "tree": str(tree),
-        "args": [[list(s.shape), str(s.dtype)] for s in leaves],
-        "source": source_digest(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
-        "numpy": np.__version__, "backend": jax.default_backend(),
-        "settings": [list(kv) for kv in trace_settings()],
+        "args": [[list(s.shape), str(s.dtype)] for s in leaves], **build_fields(),
     }
     return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
 

@@ -4,7 +4,8 @@ Layout of an output directory:
 
     config.toml      the config as given          manifest.json  digest, versions, devices
     parts/part-NNNNNN.parquet   one per chunk of `chunk` runs (written atomically, stamped
-                                with the config's digest in its schema metadata)
+                                with the config's digest and the build's in its schema
+                                metadata)
     summary.json, report.md, *.png               (rebuilt by `quadhybrid report DIR`)
 
 A part file exists only once its chunk is complete (write to a temporary name, then rename),
@@ -12,10 +13,17 @@ so a run killed at any moment loses at most the chunk in flight, and re-running 
 config on the directory skips the chunks that exist. A different config is refused unless
 `force`. Several processes (`process_id` of `num_processes`) may share a directory: each takes
 the chunks c with c % num_processes == process_id.
+
+A resume adds chunks only under the build that wrote the directory's parts (`build`: the
+package's sources, JAX, jaxlib and numpy, the backend, the trace settings, the XLA flags, and
+the device count where that changes the bits): a dataset never mixes the numbers of two
+builds. A finished sweep is read, reported and replayed under any build (replay says if its
+bits differ).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -30,7 +38,7 @@ from .config import AXES, ConfigError, SweepConfig, load_config, parse_config
 from .io import atomic_bytes, check_output_dir
 
 __all__ = ["run_sweep", "prepare_output", "chunk_rows", "read_dataset", "read_run",
-           "part_path"]
+           "part_path", "build"]
 
 
 def part_path(out_dir: str, c: int) -> str:
@@ -48,8 +56,34 @@ def _versions() -> dict:
             "xla_flags": os.environ.get("XLA_FLAGS", "")}  # the no-FMA flag: quadhybrid.devices
 
 
-def _manifest(cfg: SweepConfig) -> bytes:
-    meta = {"digest": cfg.digest(), "config": cfg.normalized(), "versions": _versions()}
+def build(n_devices: int) -> dict:
+    """What a sweep's bits depend on besides its config (JSON-ready): the fields a traced
+    program depends on (`program_cache.build_fields`: the package's source digest, the JAX,
+    jaxlib and numpy versions, the backend, the trace settings), the XLA flags but the host
+    device count, and the device count (`n_devices`, the devices a chunk is split over) and
+    process count, unless the chunk's results are the same on any (a CPU with FMA contraction
+    off, `devices.NO_FMA_FLAG`: README, "Determinism")."""
+    import jax
+
+    from .devices import NO_FMA_FLAG
+    from .program_cache import build_fields
+
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+             if not f.startswith("--xla_force_host_platform_device_count")]
+    out = {**build_fields(), "xla_flags": " ".join(flags)}
+    if not (out["backend"] == "cpu" and NO_FMA_FLAG in flags):
+        out.update(devices=int(n_devices), process_count=jax.process_count())
+    return out
+
+
+def build_digest(b: dict) -> str:
+    return hashlib.sha256(json.dumps(b, sort_keys=True).encode()).hexdigest()
+
+
+def _manifest(cfg: SweepConfig, n_devices: int) -> bytes:
+    b = build(n_devices)
+    meta = {"digest": cfg.digest(), "config": cfg.normalized(), "versions": _versions(),
+            "build": b, "build_digest": build_digest(b)}
     return (json.dumps(meta, indent=2, default=str) + "\n").encode()
 
 
@@ -153,7 +187,8 @@ def _discard_results(out_dir: str) -> None:
                 rm(p)
 
 
-def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
+def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False,
+                   n_devices: int = 1) -> None:
     """Create or reopen `out_dir` for `cfg`; refuse a directory holding another config.
 
     Safe when several processes (`--num-processes`) start on the same new directory at
@@ -206,7 +241,7 @@ def prepare_output(out_dir: str, cfg: SweepConfig, force: bool = False) -> None:
                                   "--force or choose another directory")
             _discard_results(out_dir)
         try:
-            created = atomic_bytes(manifest, _manifest(cfg), exclusive=True)
+            created = atomic_bytes(manifest, _manifest(cfg, n_devices), exclusive=True)
         except OSError as e:
             raise ConfigError(f"--out {out_dir!r}: cannot create the sweep there "
                               f"({e.strerror or e})") from None
@@ -302,9 +337,13 @@ _DIGEST_KEY = b"quadhybrid_digest"
 #: ... and of the number of devices its chunk was split over (a resume may use another count;
 #: the manifest lists the devices of the process that created the directory).
 _DEVICES_KEY = b"quadhybrid_devices"
+#: ... and of the build that computed it (`build_digest(build(n_devices))`): a resume adds
+#: chunks only under the build of the parts already there.
+_BUILD_KEY = b"quadhybrid_build"
 
 
-def _write_part(path: str, rows: dict, digest: str, n_devices: int | None = None) -> None:
+def _write_part(path: str, rows: dict, digest: str, n_devices: int | None = None,
+                build_id: str | None = None) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -313,6 +352,8 @@ def _write_part(path: str, rows: dict, digest: str, n_devices: int | None = None
     meta = {_DIGEST_KEY: digest.encode()}
     if n_devices is not None:
         meta[_DEVICES_KEY] = str(n_devices).encode()
+    if build_id is not None:
+        meta[_BUILD_KEY] = build_id.encode()
     table = table.replace_schema_metadata(meta)
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
@@ -331,6 +372,38 @@ def _check_parts(out_dir: str, files, digest: str) -> None:
             raise ConfigError(f"{f}: a part of another config (digest {got[:12]}..., the "
                               f"directory's {digest[:12]}...): {out_dir!r} was altered; "
                               "remove the part or choose another directory")
+
+
+def _check_build(out_dir: str, mine: dict) -> str | None:
+    """None if every part in `out_dir` was computed under the build `mine` (`build`), else
+    why not: the first part of another build (or of none recorded: written before builds
+    were stamped) and, where the manifest recorded that build, the fields that differ."""
+    import pyarrow.parquet as pq
+
+    want = build_digest(mine)
+    parts = os.path.join(out_dir, "parts")
+    for f in sorted(os.listdir(parts)) if os.path.isdir(parts) else []:
+        if not re.fullmatch(r"part-[0-9]{6}\.parquet", f):
+            continue
+        path = os.path.join(parts, f)
+        got = (_read_part(pq.read_schema, path).metadata or {}).get(_BUILD_KEY, b"").decode()
+        if got == want:
+            continue
+        meta = _read_manifest(out_dir) or {}
+        old = meta.get("build") if meta.get("build_digest") == got else None
+        which = ""
+        if isinstance(old, dict):
+            keys = sorted(k for k in {*old, *mine} if old.get(k) != mine.get(k))
+            which = "; it differs in " + ", ".join(
+                f"{k} ({_short(old.get(k))} -> {_short(mine.get(k))})" for k in keys)
+        return (f"{path}: computed under another build (build {got[:12] or 'not recorded'}"
+                f"{'...' if got else ''}, this process {want[:12]}...{which})")
+    return None
+
+
+def _short(v) -> str:
+    text = str(v)
+    return text[:12] + "..." if len(text) > 12 and " " not in text else text
 
 
 def _read_part(read, path, **kw):
@@ -449,12 +522,25 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
                           "devices (the CLI makes one per core; more with XLA_FLAGS="
                           "--xla_force_host_platform_device_count=N)")
     n_dev = n_devices or len(devices)
-    prepare_output(out_dir, cfg, force=force)
+    prepare_output(out_dir, cfg, force=force, n_devices=n_dev)
     total = cfg.total_runs
     n_chunks = math.ceil(total / cfg.chunk)
     mine = [c for c in range(n_chunks) if c % num_processes == process_id]
     todo = {c for c in mine if not os.path.exists(part_path(out_dir, c))}
     _check_parts(out_dir, [part_path(out_dir, c) for c in mine if c not in todo], cfg.digest())
+    here = build(n_dev)
+    why = _check_build(out_dir, here) if todo else None  # a whole sweep adds nothing
+    if why is not None:
+        if not force:
+            raise ConfigError(
+                f"{why}: resuming would mix two builds' numbers in one dataset (the same "
+                "config gives the same bits under one build only). Finish the sweep under "
+                "the build that started it, or pass --force to discard its parts and sweep "
+                "it afresh; a whole sweep is reported and replayed under any build")
+        _discard_results(out_dir)
+        _sweep_files(out_dir, cfg)
+        atomic_bytes(os.path.join(out_dir, "manifest.json"), _manifest(cfg, n_dev))
+        todo = set(mine)
     done_runs = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine if c not in todo)
     my_total = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine)
     if not todo:
@@ -469,7 +555,8 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
                     fn, _ = sweep_chunk_fn(cfg, n_dev)
                 idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
                 rows = chunk_rows(cfg, idx, fn(idx))
-                _write_part(part_path(out_dir, c), rows, cfg.digest(), n_dev)
+                _write_part(part_path(out_dir, c), rows, cfg.digest(), n_dev,
+                            build_digest(here))
                 ran += 1
                 if progress is not None:
                     progress.update(len(idx))

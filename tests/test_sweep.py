@@ -944,6 +944,43 @@ def test_kill_and_resume_equals_uninterrupted(reference_sweep, tmp_path, cache_e
     assert not [f for f in os.listdir(parts) if f.startswith(".tmp")]
 
 
+def test_a_resume_under_another_build_is_refused_and_force_sweeps_afresh(reference_sweep,
+                                                                       tmp_path, monkeypatch):
+    # The same config gives the same bits under one build only (sources, JAX, flags, ...):
+    # a resume must not add chunks of another build to a dataset. The reference's parts were
+    # written by the CLI; here the build is that of the CLI run with another JAX version.
+    import shutil
+
+    from quadhybrid import runner, sweep
+
+    src, _, _ = reference_sweep
+    out = tmp_path / "out"
+    shutil.copytree(src, out)
+    cfg = runner.load_output_config(str(out))
+    stamped = json.loads((out / "manifest.json").read_text())
+    assert stamped["build_digest"] == runner.build_digest(stamped["build"])
+    monkeypatch.setattr(runner, "build", lambda n: {**stamped["build"], "jax": "0.0.1"})
+    assert runner.run_sweep(cfg, str(out), quiet=True) == (0, 3)  # whole: nothing to add
+    os.remove(out / "parts" / "part-000001.parquet")
+    with pytest.raises(ConfigError, match=re.escape(
+            str(out / "parts" / "part-000000.parquet")) + r": computed under another build "
+            r".*; it differs in jax \(" + re.escape(stamped["build"]["jax"]) + r" -> 0\.0\.1\)\)"
+            ".*pass --force to discard its parts"):
+        runner.run_sweep(cfg, str(out), quiet=True)
+    assert sorted(os.listdir(out / "parts")) == ["part-000000.parquet", "part-000002.parquet"]
+
+    class Ran(Exception):
+        pass
+
+    def first_chunk(*args, **kw):  # --force: no part of the other build left when it runs
+        assert not [f for f in os.listdir(out / "parts") if f.endswith(".parquet")]
+        raise Ran
+    monkeypatch.setattr(sweep, "sweep_chunk_fn", first_chunk)
+    with pytest.raises(Ran):
+        runner.run_sweep(cfg, str(out), force=True, quiet=True)
+    assert json.loads((out / "manifest.json").read_text())["build"]["jax"] == "0.0.1"
+
+
 def test_different_config_refused_without_force(reference_sweep, tmp_path, cache_env):
     out, _, _ = reference_sweep
     other = write(tmp_path, SMALL.format(chunk=16).replace("seed = 3", "seed = 4"))
@@ -1697,7 +1734,8 @@ def test_a_sequential_verdict_counts_the_runs_up_to_its_decision():
         runs = np.asarray(list(runs))
         sw = np.where(np.isin(runs, list(bad)), 1, 2)
         return {"run": runs, "tl_law_in_ff_steps": np.zeros(len(runs), int),
-                "controller_switches": sw, "t_latch": np.full(len(runs), 0.9)}
+                "controller_switches": sw, "t_latch": np.full(len(runs), 0.9),
+                "status": np.zeros(len(runs), int)}
 
     def result(bad, runs=range(48), c=cfg):
         r = claims.evaluate_dataset(c, rows(bad, runs))
