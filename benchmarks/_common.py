@@ -174,7 +174,8 @@ def machine():
             "devices": len(jax.devices()), "jax": jax.__version__,
             "cpu": platform.machine(), "cpu_model": cpu_model(),
             "cpu_count": os.cpu_count(), "python": platform.python_version(),
-            "trig": trig_choice()}
+            "trig": trig_choice(),
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}  # the CLI's no-FMA cap among them
 
 
 def trig_choice():

@@ -53,6 +53,9 @@ def main():
     ap.add_argument("--skip-closed-loop", action="store_true",
                     help="only the open-loop drop (a)")
     args = ap.parse_args()
+    from quadhybrid.devices import configure
+
+    configure(1)  # as the CLI compiles (no FMA contraction: the sweeps' bits), one device
     import _common as c
     import jax
     import jax.numpy as jnp

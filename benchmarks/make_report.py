@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
@@ -300,12 +301,18 @@ def as_accurate(engine, peer):
     percentile and the largest, and no larger transition-time difference. Then a speed-up
     over that peer is one at matched accuracy even where the two float32 runners differ from
     each other beyond the tolerance. Rows without these measures (older ones) never pass."""
-    def measures(a):
-        q = a.get("derr_run_quantiles") or {}
-        return (a.get("runs_beyond_tol"), q.get("50"), q.get("99"),
-                max(a["max_derr"].values()), a.get("max_dt_transition") or 0.0)
+    from peer_numpy import largest  # a NaN one
 
-    e, p = measures(engine), measures(peer)
+    def measures(a, missing_dt):
+        q = a.get("derr_run_quantiles") or {}
+        dt = a.get("max_dt_transition")  # None: no transition compared
+        return (a.get("runs_beyond_tol"), q.get("50"), q.get("99"),
+                largest(a["max_derr"].values()), missing_dt if dt is None else dt)
+
+    # a transition time compared on one side only counts against the engine, either side
+    both = engine.get("max_dt_transition") is None and peer.get("max_dt_transition") is None
+    e, p = measures(engine, 0.0 if both else math.inf), measures(peer, 0.0)
+    # a NaN measure (a tube error NaN on one side only) compares False: never as accurate
     return (engine["runs"] == peer["runs"] and None not in e + p
             and all(x <= y for x, y in zip(e, p)))
 
@@ -414,19 +421,30 @@ def targets(get=None):
     t1 = get("throughput_1dev", "throughput")
     fr = [r for r in t1 if r.get("engine_over_floor")]
     if fr:
-        fl = [r["engine_over_floor"] for r in fr]
-        med = statistics.median(fl)
+        # each precision apart (its floor and engine both change with it): a median over
+        # both would lie between them, outside either's range
+        said, verdicts = [], []
+        for prec in ("float32", "float64"):
+            fl = [r["engine_over_floor"] for r in fr if r["precision"] == prec]
+            if not fl:
+                continue
+            med = statistics.median(fl)
+            batches = [r["batch"] for r in fr if r["precision"] == prec]
+            said.append(f"{prec}: {fmt(med)}× median, {_span(fl)}× over the batches "
+                        f"{min(batches):,}–{max(batches):,}")
+            verdicts.append((_verdict(med, 3, at_least=False), prec))
+        verdict = ("met" if all(v == "met" for v, _ in verdicts) else
+                   ", ".join(f"{v} ({prec})" for v, prec in verdicts))
         out.append(("engine ≤ 3× the bare-FF floor per run-step (the floor in the engine's "
-                    "formulation)",
-                    f"{fmt(med)}× median, {_span(fl)}× over the batches "
-                    f"{min(r['batch'] for r in fr):,}–{max(r['batch'] for r in fr):,} "
-                    "(one device)", _verdict(med, 3, at_least=False)))
+                    "formulation)", "; ".join(said) + " (one device)", verdict))
     else:
         out.append(("engine ≤ 3× the bare-FF floor per run-step", "—", "not measured"))
     t2 = [r for name in THROUGHPUT_2DEV for r in get(name, "throughput")]
     for prec, tgt in (("float32", 30e6), ("float64", 10e6)):
         rs = [r["run_steps_per_s"] for r in t2 if r["precision"] == prec]
-        out.append((f"≥ {tgt / 1e6:.0f} M run-steps/s, {prec} (2 devices)",
+        devs = sorted({r.get("devices") for r in t2 if r["precision"] == prec} - {None})
+        on = f"{'/'.join(map(str, devs)) or '2'} devices"
+        out.append((f"≥ {tgt / 1e6:.0f} M run-steps/s, {prec} ({on})",
                     f"{_span(rs, form=lambda x: f'{x / 1e6:.2f}')} M over the batches (the "
                     "verdict takes the best)" if rs else "—",
                     _verdict(max(rs), tgt) if rs else "not measured"))
@@ -550,7 +568,9 @@ def render(profile):
            "rows, so the sections may come from different runs: the Machine section gives the "
            "time each section's rows were written. "
            "Times are medians over repeats, with their min–max where the table has room (all "
-           "of them in the JSON lines, benchmarks/results/, which are not committed); compile "
+           "of them in the JSON lines, benchmarks/results/, which are not committed), except "
+           "the scipy loop and the CLI's scaling points, each one timed run, and a row of two "
+           "repeats, whose median is their mean; compile "
            "is timed apart; the ratios of a table come from one process run on the same "
            "inputs.", ""]
     mach = (load("throughput_1dev") or [{}])[0]

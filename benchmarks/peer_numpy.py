@@ -1110,6 +1110,20 @@ def compare(ref, peer, idx=None, tol=None):
             "same_status": bool(np.all(same_status))}
 
 
+def largest(values) -> float:
+    """The largest of `values`, NaN if any is NaN (Python's max skips a NaN that is not
+    first: max([1e-9, nan, 2e-9]) is 2e-9)."""
+    return float(np.max(np.asarray(list(values), float)))
+
+
+def agrees(a: dict, tol: float) -> bool:
+    """Whether a `compare` result is agreement: every run's mode sequence and status the
+    engine's, and every tube error within tol of it (a NaN on one side only is a
+    difference, never within tol)."""
+    return bool(a["same_sequence"] == 1.0 and a["same_status"]
+                and largest(a["max_derr"].values()) <= tol)
+
+
 def check(B=64, precision="float64", B_scipy=8, rtol=1e-10, atol=1e-12):
     """Run the engine, run_numpy (both localisations) and run_scipy (first B_scipy runs) on the
     same inputs and print their agreement (JSON lines). Returns the dict of results."""

@@ -140,7 +140,7 @@ def main():
     def agree(name, peer, idx_runs):
         metrics[name] = (peer, idx_runs)
         a = peer_numpy.compare(ref, peer, idx_runs, tol[name])
-        a["ok"] = bool(a["same_sequence"] == 1.0 and max(a["max_derr"].values()) <= tol[name])
+        a["ok"] = peer_numpy.agrees(a, tol[name])
         a["tolerance"] = tol[name]
         c.emit({"bench": "agreement", "runner": name, **a})
         return a["ok"]

@@ -57,6 +57,9 @@ def main():
     if args.batch <= 0 or args.rounds <= 0 or not args.t_final > 0:
         raise SystemExit(f"probe_trig.py: --batch {args.batch}, --rounds {args.rounds} and "
                          f"--t-final {args.t_final} must be positive")
+    from quadhybrid.devices import configure
+
+    configure(1)  # as the CLI compiles (no FMA contraction), one device; before any is made
     if len(set(args.choices)) != len(args.choices):
         raise SystemExit(f"probe_trig.py: --choices {args.choices} names one twice")
     c.emit({"bench": "machine", **c.machine()})

@@ -347,7 +347,7 @@ def test_the_report_opens_with_its_verdicts_and_what_bounds_the_misses(tmp_path,
     # the floor target's verdict is computed from the throughput row: 10× against ≤ 3×
     # misses by 10 / 3 = 3.33×
     verdict = next(line for line in text.splitlines() if line.startswith("| engine ≤ 3×"))
-    assert verdict.endswith("| missed by 3.33× |")
+    assert verdict.endswith("| missed by 3.33× (float32) |")
 
 
 def test_the_report_names_the_trigonometry_and_the_sections_run_under_another(tmp_path,
@@ -445,6 +445,35 @@ def test_compare_counts_the_runs_that_differ_from_the_reference():
     assert a["runs_beyond_tol"] == 3
     assert a["derr_run_quantiles"]["50"] == 0.0
     assert a["derr_run_quantiles"]["99"] == pytest.approx(0.95 * 2e-4)  # numpy's linear rule
+
+
+def test_agreement_fails_on_a_nan_or_another_status_wherever_it_falls():
+    # The ratio to a peer is printed as agreeing only if every run's sequence and status are
+    # the engine's and every tube error is within tol. Python's max skips a NaN that is not
+    # first (max([1e-9, nan]) is 1e-9): a NaN in z or θ on one side must still fail.
+    import make_report
+    import peer_numpy
+
+    ok = {"runs": 4, "same_sequence": 1.0, "same_status": True,
+          "max_derr": {"x": 1e-9, "z": 2e-9, "theta": 0.0}}
+    assert peer_numpy.agrees(ok, 1e-6)
+    for bad in ({"max_derr": {"x": 1e-9, "z": float("nan"), "theta": 0.0}},
+                {"max_derr": {"x": 1e-9, "z": 0.0, "theta": float("nan")}},
+                {"max_derr": {"x": 2e-6, "z": 0.0, "theta": 0.0}},
+                {"same_status": False}, {"same_sequence": 0.75}):
+        assert not peer_numpy.agrees({**ok, **bad}, 1e-6), bad
+    # as accurate against the float64 solution: a NaN Δ on the engine's side is never as
+    # accurate; a transition time not compared (None) counts against the engine either side
+    row = {**ok, "runs_beyond_tol": 0, "derr_run_quantiles": {"50": 1e-9, "99": 2e-9},
+           "max_dt_transition": 1e-6}
+    assert make_report.as_accurate(row, row)
+    nan_z = {**row, "max_derr": {"x": 1e-9, "z": float("nan"), "theta": 0.0}}
+    assert not make_report.as_accurate(nan_z, row)
+    assert not make_report.as_accurate(row, nan_z)  # nor on the peer's: no verdict either way
+    assert not make_report.as_accurate({**row, "max_dt_transition": None}, row)
+    assert not make_report.as_accurate(row, {**row, "max_dt_transition": None})
+    none = {**row, "max_dt_transition": None}
+    assert make_report.as_accurate(none, none)  # compared on neither side: equal
 
 
 def test_the_scipy_reference_takes_the_guard_tolerance_of_the_precision_it_checks():
@@ -573,7 +602,8 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
         "peers2_f64": [peers("engine", 600.0, 2048, 2), peers("numpy", 100.0, 2048),
                        agreement("numpy")],
         "throughput_1dev": [tp("float32", 256, 1.4e6, 18.0, floor=16.0),
-                            tp("float32", 1024, 1.8e6, 19.0, floor=11.5)],
+                            tp("float32", 1024, 1.8e6, 19.0, floor=11.5),
+                            tp("float64", 1024, 1.2e6, 19.5, floor=2.5)],
         "throughput_2dev": [tp("float32", 4096, 4e6, 25.0), tp("float32", 1024, 3.8e6, 22.0)],
         "scaling_1m": [{"bench": "scaling_runs", "runs": 1_000_000, "peak_rss_mib": 1600},
                        {"bench": "scaling_prediction", "runs": 1_000_000, "wall_s": 560.0,
@@ -593,13 +623,15 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
         "met",                                        # float64 diffrax 299 / 93.4 = 3.2 > 1
         "not settled: diffrax's metrics differ from the engine's beyond the tolerance "
         "(the notes say why)",                        # float32 agreement failed
-        "missed by 4.58×",                            # median(16, 11.5) = 13.75; / 3 = 4.583
+        # each precision apart: float32's median(16, 11.5) = 13.75, / 3 = 4.583; float64's
+        # 2.5 ≤ 3 (a median over both, 11.5, would miss by 3.83×)
+        "missed by 4.58× (float32), met (float64)",
         "missed by 7.5×",                             # best float32 rate: 30 M / 4 M
         "not measured",                               # no float64 two-device rows
         # 245 chunks of 4096 at 4e6 / 2000 = 2000 runs/s: 15 + 501.76 s, and 560 s is
         # 1.08 of it (within ±20 %); 1600 MiB < 2 GiB
         "met",
-        "missed by 1.25× (the slowest; 2 of 4 under 20 s)"]  # 25 / 20; 18 and 19 pass
+        "missed by 1.25× (the slowest; 3 of 5 under 20 s)"]  # 25 / 20; 18, 19, 19.5 pass
     # The scipy loop's own-work bound qualifies the pass: its 2 runs spent 1.6 s of solve_ivp's
     # own work (inside it, less the callbacks), a rate of 1.25 runs/s, so the engine's 299 runs/s
     # is 239.2× that bound, against 2990× the loop.
@@ -656,7 +688,10 @@ def test_the_report_verdicts_follow_the_targets_of_issue_5():
     del data["throughput_1m_before"], data["throughput_1m_after"]
     # The compile target is strict: exactly 20 s is not under 20 s.
     data["throughput_2dev"] = [tp("float32", 1024, 3.8e6, 20.0)]
-    assert verdicts()[9] == "missed by 1× (the slowest; 2 of 3 under 20 s)"
+    assert verdicts()[9] == "missed by 1× (the slowest; 3 of 4 under 20 s)"
+    # both precisions within 3× of the floor: one "met"
+    data["throughput_1dev"][:2] = [tp("float32", 256, 1.4e6, 18.0, floor=2.9)]
+    assert verdicts()[5] == "met"
 
 
 def test_the_report_says_when_each_benchmark_wrote_its_lines(tmp_path, monkeypatch):
