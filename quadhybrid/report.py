@@ -155,7 +155,7 @@ def _sampling_text(cfg) -> str:
             "as nominal (a stratified design usually estimates a rate more tightly than "
             "independent draws, but not for every function of the parameters), and the "
             "cells' runs share their parameters.")
-    if cfg.sampling == "sobol" and cfg.runs & (cfg.runs - 1):
+    if cfg.sampling == "sobol" and cfg.runs & (cfg.runs - 1):  # 1 = 2^0 included
         text += (f" {cfg.runs} is not a power of two: the points are the first {cfg.runs} "
                  f"of {1 << (cfg.runs - 1).bit_length()}, without the whole set's balance.")
     return text
@@ -218,6 +218,8 @@ def grid_rates(cell, val, sizes) -> np.ndarray:
     """(sizes[0], sizes[1]): the mean of `val` (runs,) over the runs of each pair of the first
     two grid axes' positions, pooled over the other axes' (NaN where no run is). `cell` (runs,)
     is the runs' cell, the row-major multi-index over the grid axes of lengths `sizes`."""
+    if len(sizes) < 2:
+        raise ValueError(f"grid_rates: needs two grid axes or more, got sizes {sizes}")
     pos = np.unravel_index(np.asarray(cell), sizes)
     hits, runs = np.zeros(sizes[:2]), np.zeros(sizes[:2])
     np.add.at(hits, (pos[0], pos[1]), np.asarray(val, float))
@@ -357,16 +359,23 @@ def check_claims_output(out_dir: str, force: bool) -> None:
 
 
 def _remove_claims_files(out_dir: str) -> None:
-    """Remove what an earlier claims report wrote beside claims.md and a new one may not
-    write again (its counterexamples' configs, the bisection figure), so that no stale file
-    reads as this report's. `check_claims_output` has refused a report there without
-    --force."""
-    import glob
-
-    for f in (glob.glob(os.path.join(glob.escape(out_dir), "counterexample_*.toml"))
-              + [os.path.join(out_dir, "claims_bisection.png")]):
-        if os.path.isfile(f):
-            os.remove(f)
+    """Remove what the claims report in `out_dir` wrote beside claims.md, as its claims.json
+    lists it (its counterexamples' configs, the bisection figure), so that no stale file
+    reads as the new report's; a file it does not list is left alone. Reached only where
+    `check_claims_output` let the report be replaced (--force)."""
+    try:
+        with open(os.path.join(out_dir, "claims.json")) as f:
+            old = json.load(f)
+        names = [f"counterexample_{c['name']}.toml" for c in old.get("claims", [])
+                 if c.get("counterexample") is not None]
+        if old.get("bisections"):
+            names.append("claims_bisection.png")
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return  # none there, or not one of ours: nothing is known to be ours
+    for name in names:
+        path = os.path.join(out_dir, os.path.basename(str(name)))
+        if os.path.isfile(path):
+            os.remove(path)
 
 
 def _restriction_text(cfg) -> str:

@@ -59,20 +59,22 @@ def _versions() -> dict:
 def build(n_devices: int) -> dict:
     """What a sweep's bits depend on besides its config (JSON-ready): the fields a traced
     program depends on (`program_cache.build_fields`: the package's source digest, the JAX,
-    jaxlib and numpy versions, the backend, the trace settings), the XLA flags but the host
-    device count, and the device count (`n_devices`, the devices a chunk is split over) and
-    process count, unless the chunk's results are the same on any (a CPU with FMA contraction
-    off, `devices.NO_FMA_FLAG`: README, "Determinism")."""
+    jaxlib and numpy versions, the backend, the trace settings), the XLA flags (sorted; less
+    the host device count and the dump options, which change no result), and the device kind
+    and count (`n_devices`, the local devices a chunk is split over), unless the chunk's
+    results are the same on any (a CPU with FMA contraction off, `devices.NO_FMA_FLAG`:
+    README, "Determinism")."""
     import jax
 
     from .devices import NO_FMA_FLAG
     from .program_cache import build_fields
 
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
-             if not f.startswith("--xla_force_host_platform_device_count")]
+    flags = sorted({f for f in os.environ.get("XLA_FLAGS", "").split()
+                    if not f.startswith(("--xla_force_host_platform_device_count",
+                                         "--xla_dump"))})
     out = {**build_fields(), "xla_flags": " ".join(flags)}
     if not (out["backend"] == "cpu" and NO_FMA_FLAG in flags):
-        out.update(devices=int(n_devices), process_count=jax.process_count())
+        out.update(devices=int(n_devices), device_kind=jax.local_devices()[0].device_kind)
     return out
 
 
@@ -375,29 +377,36 @@ def _check_parts(out_dir: str, files, digest: str) -> None:
 
 
 def _check_build(out_dir: str, mine: dict) -> str | None:
-    """None if every part in `out_dir` was computed under the build `mine` (`build`), else
-    why not: the first part of another build (or of none recorded: written before builds
-    were stamped) and, where the manifest recorded that build, the fields that differ."""
+    """None if the sweep in `out_dir` was begun under the build `mine` (`build`): its
+    manifest's build (where recorded: manifests before session 39 have none) and every
+    part's; else why not: the manifest, or the first part of another build (or of none
+    recorded), and where the manifest recorded that build, the fields that differ."""
     import pyarrow.parquet as pq
 
     want = build_digest(mine)
-    parts = os.path.join(out_dir, "parts")
-    for f in sorted(os.listdir(parts)) if os.path.isdir(parts) else []:
-        if not re.fullmatch(r"part-[0-9]{6}\.parquet", f):
-            continue
-        path = os.path.join(parts, f)
-        got = (_read_part(pq.read_schema, path).metadata or {}).get(_BUILD_KEY, b"").decode()
-        if got == want:
-            continue
-        meta = _read_manifest(out_dir) or {}
+    meta = _read_manifest(out_dir) or {}
+
+    def differs(got: str, what: str) -> str:
         old = meta.get("build") if meta.get("build_digest") == got else None
         which = ""
         if isinstance(old, dict):
             keys = sorted(k for k in {*old, *mine} if old.get(k) != mine.get(k))
             which = "; it differs in " + ", ".join(
                 f"{k} ({_short(old.get(k))} -> {_short(mine.get(k))})" for k in keys)
-        return (f"{path}: computed under another build (build {got[:12] or 'not recorded'}"
-                f"{'...' if got else ''}, this process {want[:12]}...{which})")
+        return (f"{what}: {'computed' if what.endswith('.parquet') else 'begun'} under another "
+                f"build (build {got[:12] or 'not recorded'}{'...' if got else ''}, this "
+                f"process {want[:12]}...{which})")
+
+    if meta.get("build_digest") not in (None, want):
+        return differs(meta["build_digest"], os.path.join(out_dir, "manifest.json"))
+    parts = os.path.join(out_dir, "parts")
+    for f in sorted(os.listdir(parts)) if os.path.isdir(parts) else []:
+        if not re.fullmatch(r"part-[0-9]{6}\.parquet", f):
+            continue
+        path = os.path.join(parts, f)
+        got = (_read_part(pq.read_schema, path).metadata or {}).get(_BUILD_KEY, b"").decode()
+        if got != want:
+            return differs(got, path)
     return None
 
 
@@ -536,10 +545,13 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
                 f"{why}: resuming would mix two builds' numbers in one dataset (the same "
                 "config gives the same bits under one build only). Finish the sweep under "
                 "the build that started it, or pass --force to discard its parts and sweep "
-                "it afresh; a whole sweep is reported and replayed under any build")
+                "it afresh (or into another directory); a whole sweep is reported and "
+                "replayed under any build")
+        # the manifest first: killed midway, the directory holds this build's manifest and
+        # parts of another build, which the next resume refuses again
+        atomic_bytes(os.path.join(out_dir, "manifest.json"), _manifest(cfg, n_dev))
         _discard_results(out_dir)
         _sweep_files(out_dir, cfg)
-        atomic_bytes(os.path.join(out_dir, "manifest.json"), _manifest(cfg, n_dev))
         todo = set(mine)
     done_runs = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine if c not in todo)
     my_total = sum(min(cfg.chunk, total - c * cfg.chunk) for c in mine)

@@ -362,8 +362,11 @@ def test_a_counterexample_replays_from_its_config_and_reads_in_the_report(name, 
         report.check_claims_output(str(tmp_path), force=False)
     ok = dataclasses.replace(res, violations=0, verdict="holds", stopped="bound reached",
                              counterexample=None, confidence=0.99)
+    mine = tmp_path / "counterexample_mine.toml"  # a file the earlier report did not write
+    mine.write_text("# the user's\n")
     text = open(report.write_claims_report(str(tmp_path), [(cfg, ok)], [], claims.QUICK)).read()
     assert not (tmp_path / f"counterexample_{name}.toml").exists()
+    assert mine.read_text() == "# the user's\n"
     assert "at 99 % (p_max" in text and "[replay config]" not in text
 
 

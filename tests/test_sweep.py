@@ -947,8 +947,10 @@ def test_kill_and_resume_equals_uninterrupted(reference_sweep, tmp_path, cache_e
 def test_a_resume_under_another_build_is_refused_and_force_sweeps_afresh(reference_sweep,
                                                                        tmp_path, monkeypatch):
     # The same config gives the same bits under one build only (sources, JAX, flags, ...):
-    # a resume must not add chunks of another build to a dataset. The reference's parts were
-    # written by the CLI; here the build is that of the CLI run with another JAX version.
+    # a resume must not add chunks of another build to a dataset, whether the directory
+    # holds parts of it or only its manifest. The reference was swept by the CLI; here the
+    # build is that of the CLI with another JAX version. (test_kill_and_resume_equals_
+    # uninterrupted resumes a CLI sweep with the CLI: the real build, the same both times.)
     import shutil
 
     from quadhybrid import runner, sweep
@@ -959,15 +961,22 @@ def test_a_resume_under_another_build_is_refused_and_force_sweeps_afresh(referen
     cfg = runner.load_output_config(str(out))
     stamped = json.loads((out / "manifest.json").read_text())
     assert stamped["build_digest"] == runner.build_digest(stamped["build"])
-    monkeypatch.setattr(runner, "build", lambda n: {**stamped["build"], "jax": "0.0.1"})
+    other = {**stamped["build"], "jax": "0.0.1"}
+    monkeypatch.setattr(runner, "build", lambda n: other)
     assert runner.run_sweep(cfg, str(out), quiet=True) == (0, 3)  # whole: nothing to add
-    os.remove(out / "parts" / "part-000001.parquet")
-    with pytest.raises(ConfigError, match=re.escape(
-            str(out / "parts" / "part-000000.parquet")) + r": computed under another build "
-            r".*; it differs in jax \(" + re.escape(stamped["build"]["jax"]) + r" -> 0\.0\.1\)\)"
-            ".*pass --force to discard its parts"):
+    part1 = out / "parts" / "part-000001.parquet"
+    kept = tmp_path / "part-000001.parquet"
+    shutil.move(part1, kept)
+    differs = r"; it differs in jax \(" + re.escape(stamped["build"]["jax"]) + r" -> 0\.0\.1\)\)"
+    with pytest.raises(ConfigError, match=re.escape(str(out / "manifest.json"))
+                       + r": begun under another build .*" + differs
+                       + ".*pass --force to discard its parts"):
         runner.run_sweep(cfg, str(out), quiet=True)
     assert sorted(os.listdir(out / "parts")) == ["part-000000.parquet", "part-000002.parquet"]
+    for f in os.listdir(out / "parts"):  # no part left: the manifest alone still refuses
+        os.remove(out / "parts" / f)
+    with pytest.raises(ConfigError, match="manifest.json: begun under another build"):
+        runner.run_sweep(cfg, str(out), quiet=True)
 
     class Ran(Exception):
         pass
@@ -976,9 +985,15 @@ def test_a_resume_under_another_build_is_refused_and_force_sweeps_afresh(referen
         assert not [f for f in os.listdir(out / "parts") if f.endswith(".parquet")]
         raise Ran
     monkeypatch.setattr(sweep, "sweep_chunk_fn", first_chunk)
+    shutil.copy(kept, part1)
     with pytest.raises(Ran):
         runner.run_sweep(cfg, str(out), force=True, quiet=True)
-    assert json.loads((out / "manifest.json").read_text())["build"]["jax"] == "0.0.1"
+    assert json.loads((out / "manifest.json").read_text())["build"] == other
+    # the manifest this build's, a part of the CLI's build: refused by the part
+    shutil.copy(kept, part1)
+    with pytest.raises(ConfigError, match=re.escape(str(part1))
+                       + ": computed under another build .*pass --force"):
+        runner.run_sweep(cfg, str(out), quiet=True)
 
 
 def test_different_config_refused_without_force(reference_sweep, tmp_path, cache_env):
@@ -1327,6 +1342,22 @@ def test_the_worst_runs_are_the_finished_runs_of_largest_error_whatever_stopped(
     assert summary["overall"]["abnormal"]["k"] == 4
 
 
+def test_the_report_says_how_the_runs_were_drawn():
+    # Clopper–Pearson assumes independent runs: the report says when they are not (Sobol',
+    # LHS: the same points in every cell) and when a Sobol' set is cut short of a power of
+    # two (scipy's balance needs 2^m points: 2000 of 2048).
+    from quadhybrid.report import _sampling_text
+
+    base = SMALL.format(chunk=16)
+    assert "independent random draws" in _sampling_text(parse_config(base))
+    for sampling, runs, cut in (("sobol", 2000, "the first 2000 of 2048"), ("sobol", 1024, None),
+                                ("lhs", 24, None)):
+        text = _sampling_text(parse_config(base.replace("runs = 24", f"runs = {runs}").replace(
+            "worst = 0", f'worst = 0\nsampling = "{sampling}"')))
+        assert "not independent" in text and "lam_x, lam_h" in text, text
+        assert (cut in text) if cut else ("power of two" not in text), text
+
+
 def test_the_heatmap_reads_each_cell_by_its_index_and_pools_the_other_axes():
     # Cells are row-major over the grid axes (sweep.sample_parameters); with three axes of
     # sizes 2, 3, 2 a run's cell c sits at (c // 6, (c // 2) % 3) of the first two. One run
@@ -1342,6 +1373,8 @@ def test_the_heatmap_reads_each_cell_by_its_index_and_pools_the_other_axes():
     val = np.array([1, 1, 0, 0, 1, 1, 0])
     M = grid_rates(cell, val, (2, 3))
     np.testing.assert_array_equal(M, [[0.5, 1.0, 1.0], [0.0, 0.5, np.nan]])
+    with pytest.raises(ValueError, match="two grid axes"):
+        grid_rates(cell, val, (6,))
 
 
 def test_the_report_of_its_columns_is_the_report_of_the_whole_dataset(reference_sweep):
