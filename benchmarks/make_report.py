@@ -42,7 +42,9 @@ PROFILES = {
                        "diffrax", "--devices", "2", "--repeats", "3"],
         "accuracy": ["--dts", "0.004", "0.002", "0.001", "--runs", "1", "--batch", "256",
                      "--event-iters", "1", "2", "4", "8", "12"],
-        "scaling": ["--runs", "1000", "4000", "16000", "--devices", "1", "2", "4",
+        # three computed sizes (whole 4096-run chunks: 1, 2 and 4), so the largest checks
+        # the line fitted through the other two (1000 and 4000 were both one chunk)
+        "scaling": ["--runs", "1000", "8000", "16000", "--devices", "1", "2", "4",
                     "--device-runs", "4096"],
         "profile_f32": ["--precision", "float32", "--batch", "2048"],
         "profile_f64": ["--precision", "float64", "--batch", "2048"],
@@ -433,7 +435,8 @@ def targets(get=None):
             said.append(f"{prec}: {fmt(med)}× median, {_span(fl)}× over the batches "
                         f"{min(batches):,}–{max(batches):,}")
             verdicts.append((_verdict(med, 3, at_least=False), prec))
-        verdict = ("met" if all(v == "met" for v, _ in verdicts) else
+        verdict = ("not measured" if not verdicts else
+                   "met" if all(v == "met" for v, _ in verdicts) else
                    ", ".join(f"{v} ({prec})" for v, prec in verdicts))
         out.append(("engine ≤ 3× the bare-FF floor per run-step (the floor in the engine's "
                     "formulation)", "; ".join(said) + " (one device)", verdict))
@@ -1002,9 +1005,13 @@ def render(profile):
                         if "wall_s_min" in r else f"{r['wall_s']}")
             out += [f"| {r['devices']} | {r['runs']} | {wall(r)} | "
                     f"{r['runs_per_s']} | {fmt(r.get(over)) if over else '—'} |" for r in sd]
+        # the --million section's points too (its largest: the 1,000,000-run sweep)
+        pts = sorted({r["runs"]: r for r in sr + rows("scaling_1m", "scaling_runs")
+                      if r.get("peak_rss_mib") is not None}.values(), key=lambda r: r["runs"])
         fig, ax = plt.subplots(figsize=(5, 3.2))
-        ax.loglog([r["runs"] for r in sr], [r["wall_s"] for r in sr], marker="o", label="wall [s]")
-        ax.loglog([r["runs"] for r in sr], [r["peak_rss_mib"] for r in sr], marker="s",
+        ax.loglog([r["runs"] for r in pts], [r["wall_s"] for r in pts], marker="o",
+                  label="wall [s]")
+        ax.loglog([r["runs"] for r in pts], [r["peak_rss_mib"] for r in pts], marker="s",
                   label="peak RSS [MiB]")
         out += _finish(fig, ax, "scaling", "runs", "", "scaling")
     big = rows("scaling_1m", "scaling_prediction")
