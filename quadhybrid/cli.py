@@ -355,6 +355,29 @@ def _check_processes(args) -> None:
                          "process with --force) first")
 
 
+def _await_service(address: str, host: str, port: int, wait: float) -> None:
+    """Return once something accepts a TCP connection at host:port (process 0's
+    jax.distributed service), trying for `wait` seconds; else a UsageError naming
+    --coordinator."""
+    import socket
+    import time
+
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            with socket.create_connection((host.strip("[]"), port),
+                                          timeout=max(0.1, min(1.0, wait))):
+                return
+        except OSError as err:
+            if time.monotonic() >= deadline:
+                raise UsageError(
+                    f"--coordinator {address!r}: nothing accepted a connection there in "
+                    f"{wait:g} s ({err.strerror or err}): process 0 starts the service at "
+                    "that address; is it running, and is the address the one it was given?"
+                    ) from None
+        time.sleep(0.2)
+
+
 def _start_distributed(args) -> None:
     """jax.distributed for --coordinator: it must start before anything touches JAX's
     backend, and reading a config builds arrays, so `main` calls this before the command."""
@@ -365,12 +388,17 @@ def _start_distributed(args) -> None:
                          "of process 0's jax.distributed service, e.g. 10.0.0.1:1234)")
     import jax
 
-    # JAX waits for all the processes (up to its 300 s) before it says anything
+    wait = args.coordinator_timeout or 300  # JAX's default
+    # JAX waits for all the processes before it says anything, and when its wait runs out it
+    # aborts the process (a fatal error of its coordination service, not an exception): a
+    # process that joins first checks, within the same wait, that the service is there.
     print(f"joining jax.distributed at {args.coordinator} as process {args.process_id} of "
-          f"{args.num_processes} (waiting for the others, up to 300 s)", file=sys.stderr)
+          f"{args.num_processes} (waiting for the others, up to {wait} s)", file=sys.stderr)
+    if args.process_id != 0:
+        _await_service(args.coordinator, host, int(port), wait)
     try:
         jax.distributed.initialize(args.coordinator, num_processes=args.num_processes,
-                                   process_id=args.process_id)
+                                   process_id=args.process_id, initialization_timeout=wait)
     except Exception as err:  # noqa: BLE001 -- JAX's errors vary: name the option instead
         raise UsageError(f"--coordinator {args.coordinator!r}: jax.distributed could not start "
                          f"({type(err).__name__}: {err})") from None
@@ -696,6 +724,10 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--process-id", type=int, default=0, help="this process's share")
     sw.add_argument("--num-processes", type=int, default=1, help="processes sharing --out")
     sw.add_argument("--coordinator", help="host:port of jax.distributed (several hosts)")
+    sw.add_argument("--coordinator-timeout", type=_positive_int("--coordinator-timeout"),
+                    metavar="SECONDS",
+                    help="with --coordinator: how long to wait for the service and the other "
+                         "processes (default 300, JAX's)")
     sw.add_argument("--force", action="store_true",
                     help="discard a different config's sweep in --out (its manifest, config, "
                     "parts, report and figures; other files stay)")
@@ -746,6 +778,9 @@ def main(argv=None) -> int:
     try:
         configure()  # one CPU device per core, no FMA contraction (bit-identical for any count)
         _compile_cache()
+        if getattr(args, "coordinator_timeout", None) and not args.coordinator:
+            raise UsageError(f"--coordinator-timeout {args.coordinator_timeout}: only with "
+                             "--coordinator")
         if getattr(args, "coordinator", None):
             _start_distributed(args)
         rc = args.func(args)

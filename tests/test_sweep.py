@@ -1444,6 +1444,31 @@ def test_a_coordinator_starts_jax_distributed_before_the_config_is_read(referenc
     assert not (tmp_path / "bad").exists()
 
 
+def test_a_joining_process_without_its_coordinator_stops_naming_the_option(tmp_path, cache_env):
+    # JAX aborts a process whose coordinator never answers, after its wait (a fatal error of
+    # its own, no exception): a joining process checks first, within --coordinator-timeout,
+    # that something listens there, and exits 2 naming the option; nothing is written. The
+    # port is one just closed, so nothing listens on it.
+    import socket
+
+    with socket.socket() as sk:
+        sk.bind(("localhost", 0))
+        port = sk.getsockname()[1]
+    cfg = write(tmp_path, SMALL.format(chunk=16))
+    t0 = time.monotonic()
+    r = cli("sweep", str(cfg), "--out", str(tmp_path / "out"), "--coordinator",
+            f"localhost:{port}", "--num-processes", "2", "--process-id", "1",
+            "--coordinator-timeout", "1", env=cache_env)
+    assert r.returncode == 2, r.stderr
+    assert (f"error: --coordinator 'localhost:{port}': nothing accepted a connection there "
+            "in 1 s") in r.stderr
+    assert time.monotonic() - t0 < 120  # not JAX's 300 s (the CLI's start-up included)
+    assert not (tmp_path / "out").exists()
+    r = cli("sweep", str(cfg), "--out", str(tmp_path / "out"), "--coordinator-timeout", "5",
+            env=cache_env)
+    assert r.returncode == 2 and "--coordinator-timeout 5: only with --coordinator" in r.stderr
+
+
 def test_force_never_replaces_the_config_being_swept(reference_sweep, tmp_path, cache_env):
     # A config kept in the --out directory it sweeps into, as its config.toml: --force there
     # on another config's sweep would discard that very file, and command-line overrides would
