@@ -248,10 +248,9 @@ def _figures(cfg, table, out_dir) -> list[str]:
     grid = cfg.grid_axes
     viol = d["violation"].astype(float)
     spur = (d["spurious"] > 0).astype(float)
-    # A cell's grid position: its row-major multi-index over the grid axes
+    # A cell's grid position is its row-major multi-index over the grid axes
     # (sweep.sample_parameters), read from the `cell` column, never by matching axis values.
     sizes = tuple(len(a.values) for a in grid)
-    pos = np.unravel_index(d["cell"], sizes) if grid else ()
     if len(grid) >= 2:
         a, b = grid[0], grid[1]
         others = ", ".join(g.name for g in grid[2:])
@@ -275,7 +274,7 @@ def _figures(cfg, table, out_dir) -> list[str]:
         for label, val in (("violation", viol), ("spurious", spur)):
             p, lo, hi = [], [], []
             for i in range(len(a.values)):
-                m = pos[0] == i
+                m = d["cell"] == i  # one grid axis: the cell is its position
                 r = rate(int(val[m].sum()), int(m.sum()))
                 p.append(r["p"])
                 lo.append(r["ci_low"])
