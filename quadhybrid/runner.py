@@ -16,7 +16,7 @@ the chunks c with c % num_processes == process_id.
 
 A resume adds chunks only under the build that wrote the directory's parts (`build`: the
 package's sources, JAX, jaxlib and numpy, the backend, the trace settings, the XLA flags, and
-the device count where that changes the bits): a dataset never mixes the numbers of two
+the device kind and count where they change the bits): a dataset never mixes the numbers of two
 builds. A finished sweep is read, reported and replayed under any build (replay says if its
 bits differ).
 """
@@ -538,6 +538,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     todo = {c for c in mine if not os.path.exists(part_path(out_dir, c))}
     _check_parts(out_dir, [part_path(out_dir, c) for c in mine if c not in todo], cfg.digest())
     here = build(n_dev)
+    build_id = build_digest(here)  # each part's stamp
     why = _check_build(out_dir, here) if todo else None  # a whole sweep adds nothing
     if why is not None:
         if not force:
@@ -567,8 +568,7 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
                     fn, _ = sweep_chunk_fn(cfg, n_dev)
                 idx = np.arange(c * cfg.chunk, min((c + 1) * cfg.chunk, total))
                 rows = chunk_rows(cfg, idx, fn(idx))
-                _write_part(part_path(out_dir, c), rows, cfg.digest(), n_dev,
-                            build_digest(here))
+                _write_part(part_path(out_dir, c), rows, cfg.digest(), n_dev, build_id)
                 ran += 1
                 if progress is not None:
                     progress.update(len(idx))
