@@ -98,6 +98,17 @@ class Axis:
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
+    """A validated sweep config (`load_config`, `parse_config`; the TOML schema is this
+    module's docstring): hashable, static. maneuver "takeoff" | "landing"; runs per cell;
+    chunk (runs per compiled call); seed; precision "float32" | "float64"; t_final [s] and
+    dt [s] (a whole number of steps); hold (steps between controller samples); worst (runs
+    the report replays); sampling "random" | "sobol" | "lhs"; tube (x [m], z [m], θ [rad])
+    half-widths, checked from tube_t_start [s]; vehicle, nominal, design, gains: (field,
+    value) pairs of the parameter and controller PyTrees (SI units); sigma1 [N] the noise
+    bound the design assumes; height [m] the landing's hover height; theta0 [rad] the
+    take-off's initial tilt; axes: one `Axis` per entry of AXES (the uncertain λx, λz, λH,
+    β, the noise, the initial errors and design.sigma2)."""
+
     maneuver: str
     runs: int
     chunk: int

@@ -375,7 +375,8 @@ class LandingDesign:
 
     v_descent [m/s]: v̄z of Sec. IV-D, reached by a C⁴ ramp over t_accel [s];
     sigma2 [N]: F̂_Z must read below −σ2 (with a detected contact) to confirm touchdown;
-    theta_acc [rad/s^2]: θ̈* < 0 of the TL→LL approach (Sec. IV-E); t_unload [s]: thrust ramp
+    theta_acc [rad/s^2] (≥ 0): the magnitude of θ̈* = −theta_acc of the TL→LL approach
+    (Sec. IV-E); t_unload [s]: thrust ramp
     to zero after touchdown.
     """
 
@@ -511,7 +512,8 @@ class Landing(Controller):
 class Robustness(NamedTuple):
     """Margins (> 0 is robust) of a maneuver's nominal reference, per guard, over time.
 
-    t: (n,) times [s]; margins: name -> (n,) (inf where the guard does not apply); reach: the
+    t: (m,) times [s] (m = 3n for the take-off: its θ-only, approach and FF parts, n each; m =
+    n for the landing); margins: name -> (m,) (inf where the guard does not apply); reach: the
     margin of the approach's entry into its target guard at its end ([N]; a landing that never
     comes down, a hover, gives the height still to go [m], < 0: only the sign is compared);
     ok: all margins > 0.
@@ -610,9 +612,10 @@ def takeoff_robustness(ctrl: "Takeoff", params: Params, eps=(0.02, 0.05, 0.1), n
 def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05, 0.1), n=200):
     """ε-robustness of the landing approach from hover at z0 [m] (Sec. IV-D).
 
-    Until the reference reaches the highest possible ground (β̄): stays airborne, upright and
-    within actuator limits; `reach`: at touchdown the ε-ball lies in {F_Z < 0} (−max F_Z [N]),
-    so the contact is a landing and not a touch-and-go (a hover: β̄'s contact height − z0 [m]).
+    Until the reference comes within 2 ε_z of the highest possible ground's contact height
+    (β̄): stays airborne; until it reaches that height: upright and within actuator limits;
+    `reach`: at touchdown the ε-ball lies in {F_Z < 0} (−max F_Z [N]), so the contact is a
+    landing and not a touch-and-go (a hover: β̄'s contact height − z0 [m]).
     """
     d, dtype = ctrl.design, params.dtype
     start = jnp.asarray([0.0, 0.0, z0], dtype)
@@ -625,7 +628,8 @@ def landing_robustness(ctrl: "Landing", params: Params, z0=1.5, eps=(0.02, 0.05,
     t = jnp.linspace(0.0, 1.0, n, dtype=dtype) * span
     ref = jax.vmap(lambda s: ctrl.approach(start, s, params))(t)
     m = _margins_along(FF, ref.xi[:, 4], ref.u, ref.xi[:, 2], eps, params)
-    # Airborne is required until the ε-ball can touch the highest ground: z* > contact + ε_z.
+    # Airborne is required while z* > contact + 2 ε_z, the ball (z* ± ε_z) a ball's width
+    # clear of the highest ground; below, the approach is meant to touch it.
     m["stay_airborne"] = jnp.where(ref.xi[:, 2] > z_contact + 2 * eps[0], m["stay_airborne"],
                                    jnp.inf)
     touched = ref.xi[:, 2] <= z_contact

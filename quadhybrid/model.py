@@ -306,7 +306,11 @@ _GUARDS = (
 def guard(q_from, q_to, xi, u, params: Params):
     """Whether (ξ, u) lies in the guard set G(q_from, q_to) of Sec. II-B.5 (bool; False if equal).
 
-    `xi` is in q_from's coordinates and is assumed to lie in the domain D(q_from).
+    `xi` is in q_from's coordinates and is assumed to lie in the domain D(q_from). These are
+    the sets as the paper states them; the engine's jump rules (`integrate._instant`) build on
+    them and differ where rounding or the model's gaps demand (MODEL_NOTES): G(LL, TL)'s
+    F_τ >= 0 is read beyond rounding there (F_τ > 64 ulp of m g ℓ), and TL -> LL
+    also takes the impact of P1 with F_τ >= 0.
     """
     return lax.switch(q_from * 3 + q_to, _GUARDS, xi, u, params)
 

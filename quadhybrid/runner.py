@@ -516,7 +516,10 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     stop(rows) -> bool, optional: called with each of this process's chunks' records, in chunk
     order, after the chunk is written, or read back for a chunk written before (a resume);
     True ends the sweep there (a claim's sequential rule). With every chunk already written
-    nothing is run or read, and stop is not called."""
+    nothing is run or read, and stop is not called. A resume that would add chunks under
+    another build (`build`) is refused unless `force`, except where stop decides on the
+    chunks written before the first missing one: such a sweep, like a whole one, needs
+    nothing more."""
     import jax
 
     from .sweep import sweep_chunk_fn
@@ -540,6 +543,9 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
     here = build(n_dev)
     build_id = build_digest(here)  # each part's stamp
     why = _check_build(out_dir, here) if todo else None  # a whole sweep adds nothing
+    if why is not None and not force and stop is not None and _decided_before(
+            out_dir, [c for c in mine if c < min(todo)], stop):
+        return 0, n_chunks  # decided on its written chunks: it needs none of this build's
     if why is not None:
         if not force:
             raise ConfigError(
@@ -575,15 +581,27 @@ def run_sweep(cfg: SweepConfig, out_dir: str, *, force: bool = False, process_id
             elif stop is None:
                 continue
             else:
-                import pyarrow.parquet as pq
-
-                rows = table_columns(pq.read_table(part_path(out_dir, c)))
+                rows = _read_rows(out_dir, c)
             if stop is not None and stop(rows):
                 return ran, n_chunks
     finally:
         if progress is not None:
             progress.close()
     return ran, n_chunks
+
+
+def _read_rows(out_dir: str, c: int) -> dict:
+    """Chunk c's records, read back from its part file."""
+    import pyarrow.parquet as pq
+
+    return table_columns(pq.read_table(part_path(out_dir, c)))
+
+
+def _decided_before(out_dir: str, done: list, stop) -> bool:
+    """Whether a sequential sweep's rule (`run_sweep`'s stop) decides on the written chunks
+    `done`, read in chunk order: a decided sweep, rerun under another build, needs no chunk
+    of that build, like a whole one."""
+    return any(stop(_read_rows(out_dir, c)) for c in done)
 
 
 def table_columns(table) -> dict:

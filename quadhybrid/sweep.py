@@ -21,6 +21,7 @@ Monte-Carlo sample of that cell.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from typing import NamedTuple
@@ -33,7 +34,7 @@ from jax.scipy.special import ndtr, ndtri
 from .config import AXES, SweepConfig
 from .control import (ALPHA_THETA, FREE_FLIGHT, FFGains, Landing, LandingDesign, Takeoff,
                       TakeoffDesign, TLGains, tracking_errors)
-from .integrate import (RunState, SimConfig, Status, Transitions, _run, any_last, by_law, max_last,
+from .integrate import (RunState, SimConfig, Status, Transitions, _run, any_last, max_last,
                         simulate)
 from . import program_cache, trig
 from .model import FF, LL, TL, contact_height, force_z, foot_heights, to_com
@@ -182,13 +183,17 @@ class _Acc(NamedTuple):
     err_tl_law: jax.Array      # (3,) max |e| while the TL (α, θ) law is active (Prop. 1)
 
 
+@dataclasses.dataclass(frozen=True)
 class Metrics:
-    """The per-run monitor the engine updates every step (batched)."""
+    """The per-run monitor the engine updates every step (batched).
 
-    def __init__(self, controller, tube, t_start):
-        self.controller = controller
-        self.tol = tube
-        self.t_start = t_start
+    Static configuration only, hashed by value (it is a static argument of the engine's
+    jitted `integrate._observe`): tol, the tube's (x, z, θ) half-widths [m, m, rad], and
+    t_start [s], the time the tube is checked from. The controller and the states it reads
+    are the methods' (traced) arguments."""
+
+    tol: tuple
+    t_start: float
 
     def init(self, runs, params):
         B = runs.xi.shape[0]
@@ -217,17 +222,12 @@ class Metrics:
         sat = any_last((run.u <= v.f_min) | (run.u >= v.f_max))
         return e, fz, jnp.minimum(h1, h2), sat, x_com[4]
 
-    def update(self, acc: _Acc, k, t, before, after, params, observed=None):
+    def update(self, acc: _Acc, k, t, before, after, params, observed):
         """The accumulators after step k; `observed`: `observe` of every run of the batch
-        (batched), or None to evaluate it here law by law (integrate.by_law)."""
+        (batched), which the engine takes in the flow's law branch."""
         dtype = after.xi.dtype
         t_new = t  # the step's start: `before` is the state there, after this instant's jumps
         tol = jnp.asarray(self.tol, dtype)
-        if observed is None:
-            observed = by_law(
-                self.controller, before.cstate, before.status == Status.FINISHED,
-                lambda law, c, p, r: jax.vmap(lambda *a: self.observe(law, t, *a))(c, p, r),
-                self.controller, params, before)
         e, fz, low, sat, th = observed
         live = before.status == Status.FINISHED
         check = live & (t_new >= self.t_start)
@@ -468,8 +468,9 @@ def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1, given: bool = False, unr
     -> (B,) values (every name of AXES) and the seed, (B,) uint32 (`with_seed`), so the
     uncertainty and the seed enter as traced values: configs that differ only in their axes
     or seed share one compiled program (`SweepConfig.static_key`; the claims' bisections and
-    property tests rely on it). Run i's noise key is still fold_in(key(seed), i), so a run
-    given its sampled values equals the sweep's run i.
+    property tests rely on it). Run i's key is still fold_in(key(seed), i) (its noise key
+    fold_in(run key, 0), `build_run_inputs`), so a run given its sampled values equals the
+    sweep's run i.
 
     With n_devices > 1 the chunk is split over a 1-D mesh of the local devices with
     `shard_map`, each device running its share with its own (local) event conditions.
@@ -505,7 +506,7 @@ def _make_chunk_fn(cfg: SweepConfig, n_devices: int, given: bool, unroll: int = 
             inputs = jax.vmap(lambda i, u: build_run_inputs(cfg, i, u))(indices, u_qmc)
         params, ctrl, sensor, mode0, xi0, dxi0, keys, sampled = inputs
         mode0 = jnp.broadcast_to(jnp.asarray(mode0, jnp.int32), (B,))
-        monitor = Metrics(ctrl, cfg.tube, cfg.tube_t_start)
+        monitor = Metrics(tuple(cfg.tube), float(cfg.tube_t_start))
         runs, acc, _ = _run(sim_cfg, params, mode0, xi0, ctrl, sensor, keys, monitor, dxi0)
         tr = runs.transitions
         return dict(

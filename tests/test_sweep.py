@@ -964,6 +964,22 @@ def test_a_resume_under_another_build_is_refused_and_force_sweeps_afresh(referen
     other = {**stamped["build"], "jax": "0.0.1"}
     monkeypatch.setattr(runner, "build", lambda n: other)
     assert runner.run_sweep(cfg, str(out), quiet=True) == (0, 3)  # whole: nothing to add
+    # A sequential sweep whose rule decides on the chunks written needs none of this build,
+    # as a whole one: rerun, it reads chunk 0, decides and runs nothing; a rule that does not
+    # decide there needs chunk 2, and the resume is refused.
+    part2, kept2 = out / "parts" / "part-000002.parquet", tmp_path / "part-000002.parquet"
+    shutil.move(part2, kept2)
+    seen = []
+
+    def decides(rows):
+        seen.append(rows["run"].tolist())
+        return True
+    assert runner.run_sweep(cfg, str(out), quiet=True, stop=decides) == (0, 3)
+    assert seen == [list(range(16))] and not part2.exists()
+    with pytest.raises(ConfigError, match="manifest.json: begun under another build"):
+        runner.run_sweep(cfg, str(out), quiet=True, stop=lambda rows: False)
+    assert not part2.exists()
+    shutil.move(kept2, part2)
     part1 = out / "parts" / "part-000001.parquet"
     kept = tmp_path / "part-000001.parquet"
     shutil.move(part1, kept)
