@@ -1005,14 +1005,19 @@ def render(profile):
                         if "wall_s_min" in r else f"{r['wall_s']}")
             out += [f"| {r['devices']} | {r['runs']} | {wall(r)} | "
                     f"{r['runs_per_s']} | {fmt(r.get(over)) if over else '—'} |" for r in sd]
-        # the --million section's points too (its largest: the 1,000,000-run sweep)
-        pts = sorted({r["runs"]: r for r in sr + rows("scaling_1m", "scaling_runs")
-                      if r.get("peak_rss_mib") is not None}.values(), key=lambda r: r["runs"])
+        # the --million section's points too (its largest: the 1,000,000-run sweep), drawn
+        # apart: the two sections are two runs of the CLI, at two moments of the machine
         fig, ax = plt.subplots(figsize=(5, 3.2))
-        ax.loglog([r["runs"] for r in pts], [r["wall_s"] for r in pts], marker="o",
-                  label="wall [s]")
-        ax.loglog([r["runs"] for r in pts], [r["peak_rss_mib"] for r in pts], marker="s",
-                  label="peak RSS [MiB]")
+        for name, series, style in (("scaling", sr, "-"),
+                                    ("--million", rows("scaling_1m", "scaling_runs"), "--")):
+            pts = sorted((r for r in series if r.get("peak_rss_mib") is not None),
+                         key=lambda r: r["runs"])
+            if not pts:
+                continue
+            ax.loglog([r["runs"] for r in pts], [r["wall_s"] for r in pts], style, marker="o",
+                      color="C0", label=f"wall [s] ({name})")
+            ax.loglog([r["runs"] for r in pts], [r["peak_rss_mib"] for r in pts], style,
+                      marker="s", color="C1", label=f"peak RSS [MiB] ({name})")
         out += _finish(fig, ax, "scaling", "runs", "", "scaling")
     big = rows("scaling_1m", "scaling_prediction")
     if big:
