@@ -33,8 +33,8 @@ from jax import lax
 
 from . import trig
 from ._pytree import pytree_dataclass
-from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_inversion,
-                        ff_numerator_denominator, force_z_bounds, polynomial_jet, ramp_jet,
+from .maneuvers import (FFRef, TLRef, f_diff_for_f_theta, ff_accelerations_for,
+                        ff_inversion, force_z_bounds, polynomial_jet, ramp_jet,
                         robustness_margins, smoothstep, tl_alpha_acc, tl_inversion,
                         tl_theta_only_inversion)
 from .model import (FF, TL, contact_coordinates, contact_height, rotor_forces, rotor_pair,
@@ -153,19 +153,10 @@ def _ff_anchored(anchor, t, params):
 
 
 def _ff_anchor(t, x_com, az, t_fade, params):
-    """Anchor an FF reference at the measured state with θ*(t0) = θ and θ̇*(t0) = θ̇.
-
-    θ* = atan2(N, D) (Sec. IV-B): a_x sets N/D = tan θ; the initial jerk sets
-    θ̇* = (Ṅ D − N Ḋ)/(N² + D²) to the measured θ̇ (Ḋ = λz0 a_z for quadratic z*).
-    """
-    v, n = params.vehicle, params.nominal
+    """Anchor an FF reference at the measured state with θ*(t0) = θ and θ̇*(t0) = θ̇: its a_x
+    and initial jerk j_x from `ff_accelerations_for` (Sec. IV-B), z* quadratic (a_z)."""
     x, xd, z, zd, th, thd = x_com
-    D = ff_numerator_denominator(xd, jnp.zeros_like(xd), zd, az, params)[1]
-    N = trig.tan(th) * D
-    ax = (N - n.lam_x0 * xd) / v.m
-    Dd = n.lam_z0 * az
-    Nd = (thd * (N**2 + D**2) + N * Dd) / D
-    jx = (Nd - n.lam_x0 * ax) / v.m
+    ax, jx = ff_accelerations_for(th, thd, xd, zd, az, params)
     one = jnp.ones_like(t)
     return jnp.stack([t, x, xd, z, zd, ax, az * one, jx, t_fade * one])
 

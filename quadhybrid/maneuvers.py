@@ -32,7 +32,8 @@ from .params import Params
 
 __all__ = [
     "ramp_jet", "smoothstep", "polynomial_jet", "derivatives",
-    "FFRef", "ff_inversion", "TLRef", "tl_inversion", "tl_theta_only_inversion",
+    "FFRef", "ff_inversion", "ff_accelerations_for",
+    "TLRef", "tl_inversion", "tl_theta_only_inversion",
     "tl_alpha_acc", "f_diff_for_f_theta",
     "robustness_margins", "force_z_bounds", "ff_numerator_denominator",
 ]
@@ -141,6 +142,20 @@ def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
     return FFRef(xi=jnp.stack([x, xd, z, zd, th, thd]), theta_dd=thdd,
                  u=rotor_pair(f_sum, f_diff),
                  cos_theta=D / f_sum, tan_theta=N / D)
+
+
+def ff_accelerations_for(theta, theta_dot, xd, zd, zdd, params: Params):
+    """ẍ* [m/s²] and x⃛* [m/s³] that give θ* = theta [rad] and θ̇* = theta_dot [rad/s] at
+    ẋ* = xd, ż* = zd [m/s], z̈* = zdd [m/s²] and z⃛* = 0: `ff_inversion`'s equations solved
+    the other way (N = D tan θ*, then N = m ẍ* + λx0 ẋ* and θ̇* = (Ṅ D − N Ḋ)/(N² + D²) for
+    ẍ* and Ṅ = m x⃛* + λx0 ẍ*, with Ḋ = λz0 z̈*: Sec. IV-B)."""
+    v, n = params.vehicle, params.nominal
+    D = ff_numerator_denominator(xd, jnp.zeros_like(xd), zd, zdd, params)[1]
+    N = trig.tan(theta) * D                          # Sec. IV-B, tan θ* = N / D
+    xdd = (N - n.lam_x0 * xd) / v.m                  # Sec. IV-B numerator, for ẍ*
+    Dd = n.lam_z0 * zdd                              # Ḋ at z⃛* = 0
+    Nd = (theta_dot * (N**2 + D**2) + N * Dd) / D    # Sec. IV-B, θ̇* by atan2's chain rule
+    return xdd, (Nd - n.lam_x0 * xdd) / v.m          # Ṅ = m x⃛* + λx0 ẍ*, for x⃛*
 
 
 # --- TL-single (Sec. IV-A) -----------------------------------------------------------------

@@ -571,6 +571,42 @@ def test_ff_inversion_jets_equal_nested_jvp():
                                 th[2]], rtol=1e-10, atol=1e-10)
 
 
+_ANCHOR_BATCH = 64  # measured states per hypothesis example: one compiled call each
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _anchored_at_start(t0, x_com, az, dtype):
+    """The FF reference a switch at t0 [s] anchors at x_com (B, 6), read at t0: ξ* (B, 6)."""
+    p = qh.paper_params(dtype)
+    anchor = jax.vmap(lambda t, x, a: C._ff_anchor(t, x, a, jnp.asarray(0.3, dtype), p))(
+        t0, x_com, az)
+    return jax.vmap(lambda a, t: C._ff_anchored(a, t, p).xi)(anchor, t0)
+
+
+@given(seed=st.integers(0, 2**32 - 1))
+def test_the_ff_anchor_continues_the_measured_state_and_attitude(seed):
+    # The take-off's FF reference starts where the vehicle is, with θ*(t0) = θ and θ̇*(t0) = θ̇
+    # (control._ff_anchor: a_x and the initial jerk solved from Sec. IV-B's inversion). Read
+    # back through ff_inversion at t0, the whole state (x, ẋ, z, ż, θ, θ̇) must come back, in
+    # both precisions, for any a_z. Oracle: the anchor's definition (the measured state).
+    # Tolerances: D = m g + m a_z + λz0 ż is 7.3-12.3 N here, so R = N² + D² ≥ 53 N² and
+    # θ̇ R ≤ ~600; the round trip (N = D tan θ, Ṅ from θ̇ R, then atan2 and its chain rule)
+    # rounds about ten terms of up to θ̇ R before dividing by R: ~10 · 600/53 ≈ 110 ε on θ̇,
+    # 2.5e-14 in float64 and 1.3e-5 in float32, so 1e-13 and 2e-5 (over 200 seeds the largest
+    # error was 8 ε64 and 6 ε32 on θ̇ near 3 rad/s, 1 ε on θ, none on the rest).
+    # t0 [s], x, ẋ, z, ż, θ, θ̇ (m, m/s, rad, rad/s), a_z [m/s²]: a batch per example
+    rows = np.random.default_rng(seed).uniform([0, -1, -1, 0.5, -1, -0.6, -3, -2],
+                                               [3, 1, 1, 2.0, 1, 0.6, 3, 2],
+                                               size=(_ANCHOR_BATCH, 8))
+    t0, x, az = rows[:, 0], rows[:, 1:7], rows[:, 7]
+    for dtype, tol in ((jnp.float64, 1e-13), (jnp.float32, 2e-5)):
+        xi = _anchored_at_start(jnp.asarray(t0, dtype), jnp.asarray(x, dtype),
+                                jnp.asarray(az, dtype), dtype)
+        assert xi.dtype == dtype
+        np.testing.assert_allclose(np.asarray(xi, np.float64), x.astype(dtype),
+                                   rtol=tol, atol=tol, err_msg=str(dtype))
+
+
 def test_tl_inversion_reproduces_eq4_on_nominal_plant():
     a_jet = M.polynomial_jet((0.1, 0.3, 0.4), jnp.asarray(0.2))
     th_jet = M.polynomial_jet((0.25, 0.1, -0.3), jnp.asarray(0.2))
