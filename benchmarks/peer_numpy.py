@@ -258,9 +258,9 @@ def contact_height(th, P):
 
 def foot_heights(xi, P):
     z, zd, th, thd = xi[2], xi[3], xi[4], xi[5]
-    h1 = z - P.ell * np.sin(P.gamma - th) - P.beta
+    h1 = z - contact_height(-th, P)  # as model.foot_heights rounds them
     h1d = zd + P.ell * np.cos(P.gamma - th) * thd
-    h2 = z - P.ell * np.sin(th + P.gamma) - P.beta
+    h2 = z - contact_height(th, P)
     h2d = zd - P.ell * np.cos(th + P.gamma) * thd
     return (h1, h1d), (h2, h2d)
 

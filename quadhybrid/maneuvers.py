@@ -146,9 +146,10 @@ def ff_inversion(x_jet, z_jet, params: Params) -> FFRef:
 
 def ff_accelerations_for(theta, theta_dot, xd, zd, zdd, params: Params):
     """ẍ* [m/s²] and x⃛* [m/s³] that give θ* = theta [rad] and θ̇* = theta_dot [rad/s] at
-    ẋ* = xd, ż* = zd [m/s], z̈* = zdd [m/s²] and z⃛* = 0: `ff_inversion`'s equations solved
-    the other way (N = D tan θ*, then N = m ẍ* + λx0 ẋ* and θ̇* = (Ṅ D − N Ḋ)/(N² + D²) for
-    ẍ* and Ṅ = m x⃛* + λx0 ẍ*, with Ḋ = λz0 z̈*: Sec. IV-B)."""
+    ẋ* = xd, ż* = zd [m/s], z̈* = zdd [m/s²] and z⃛* = 0: `ff_inversion`'s equations (Sec.
+    IV-B, nominal λx0, λz0) solved the other way. N = D tan θ*; N = m ẍ* + λx0 ẋ* solved
+    for ẍ*; θ̇* = (Ṅ D − N Ḋ)/(N² + D²) solved for Ṅ, with Ḋ = λz0 z̈*; Ṅ = m x⃛* + λx0 ẍ*
+    solved for x⃛*. Needs D > 0 and |θ| < π/2 (else atan2(N, D) is θ ± π)."""
     v, n = params.vehicle, params.nominal
     D = ff_numerator_denominator(xd, jnp.zeros_like(xd), zd, zdd, params)[1]
     N = trig.tan(theta) * D                          # Sec. IV-B, tan θ* = N / D

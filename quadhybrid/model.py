@@ -230,8 +230,9 @@ def foot_heights(xi_ff, params: Params, xi_dot=None):
     """
     v = params.vehicle
     _, _, z, zd, th, thd = xi_ff
-    # z less the height it would have with the foot on the ground: h ≤ 0 exactly when the
-    # guard's z ≤ contact_height (`guard`), so an event's sign and the guard's agree
+    # z less the height it would have with the foot on the ground: h2 ≤ 0 exactly when
+    # G(FF, TL)'s z ≤ contact_height(θ) holds (`guard`), so the event's sign and the guard's
+    # agree; h1 is its mirror, P1's
     h1, h2 = z - contact_height(-th, params), z - contact_height(th, params)
     if xi_dot is None:
         return ((h1, zd - contact_rates(-th, -thd, v)),

@@ -590,10 +590,11 @@ def test_the_ff_anchor_continues_the_measured_state_and_attitude(seed):
     # back through ff_inversion at t0, the whole state (x, ẋ, z, ż, θ, θ̇) must come back, in
     # both precisions, for any a_z. Oracle: the anchor's definition (the measured state).
     # Tolerances: D = m g + m a_z + λz0 ż is 7.3-12.3 N here, so R = N² + D² ≥ 53 N² and
-    # θ̇ R ≤ ~600; the round trip (N = D tan θ, Ṅ from θ̇ R, then atan2 and its chain rule)
-    # rounds about ten terms of up to θ̇ R before dividing by R: ~10 · 600/53 ≈ 110 ε on θ̇,
-    # 2.5e-14 in float64 and 1.3e-5 in float32, so 1e-13 and 2e-5 (over 200 seeds the largest
-    # error was 8 ε64 and 6 ε32 on θ̇ near 3 rad/s, 1 ε on θ, none on the rest).
+    # θ̇ R ≤ ~670 (3 · 12.3² / cos² 0.6); the round trip (N = D tan θ, Ṅ from θ̇ R, then atan2
+    # and its chain rule) rounds about ten terms of up to θ̇ R before dividing by R:
+    # ~10 · 670/53 ≈ 125 ε on θ̇, 2.8e-14 in float64 and 1.5e-5 in float32, so 1e-13 and 2e-5
+    # (over 200 seeds the largest error was 8 ε64 and 6 ε32 on θ̇ near 3 rad/s, 1 ε on θ, none
+    # on the rest).
     # t0 [s], x, ẋ, z, ż, θ, θ̇ (m, m/s, rad, rad/s), a_z [m/s²]: a batch per example
     rows = np.random.default_rng(seed).uniform([0, -1, -1, 0.5, -1, -0.6, -3, -2],
                                                [3, 1, 1, 2.0, 1, 0.6, 3, 2],
