@@ -37,7 +37,6 @@ bound is reached. Pure logic here; running is `run_claim` (in-process) or `quadh
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Callable
 
 import numpy as np
@@ -58,11 +57,14 @@ class Property:
     maneuvers: tuple = ("takeoff",)  # the sweep.maneuver values it is a statement about
 
 
-def _theta_limit(cfg):
+def _below_theta_limit(r, cfg):
+    """max θ below the overturn angle π/2 − γ (`model.theta_max`) less the tube's θ margin;
+    a run without a max θ (NaN) is not."""
+    from .model import theta_max
     from .params import paper_params
 
-    gamma = float(paper_params(**dict(cfg.vehicle)).vehicle.gamma)
-    return math.pi / 2 - gamma - cfg.tube[2]
+    limit = float(theta_max(paper_params(**dict(cfg.vehicle)).vehicle)) - cfg.tube[2]
+    return np.nan_to_num(np.asarray(r["max_theta"], float), nan=np.inf) < limit
 
 
 def _finished(r):
@@ -75,8 +77,7 @@ def _p1(r, cfg):
     t_to = np.nan_to_num(np.asarray(r["t_takeoff"], float), nan=np.inf)
     t_latch = np.nan_to_num(np.asarray(r["t_latch"], float), nan=np.inf)
     return (_finished(r) & in_tube & (np.asarray(r["spurious"]) == 0)
-            & (np.nan_to_num(np.asarray(r["max_theta"], float), nan=np.inf) < _theta_limit(cfg))
-            & (t_to >= t_latch))
+            & _below_theta_limit(r, cfg) & (t_to >= t_latch))
 
 
 def _p2(r, cfg):
@@ -87,7 +88,7 @@ def _p2(r, cfg):
 
 def _t3(r, cfg):
     return (_finished(r) & np.isfinite(np.asarray(r["t_takeoff"], float))
-            & (np.nan_to_num(np.asarray(r["max_theta"], float), nan=np.inf) < _theta_limit(cfg)))
+            & _below_theta_limit(r, cfg))
 
 
 def _s6(r, cfg):

@@ -16,6 +16,7 @@ programs, and the take-off claims' in float64, cost a compile each and are marke
 """
 
 import dataclasses
+import math
 import pathlib
 
 import jax
@@ -197,6 +198,24 @@ def test_sec6_counts_the_switches_of_the_maneuver_it_is_run_on():
         for name in ("sec6_supervisor", "landing_transitions"):
             assert not claims.property_holds("sec6_supervisor", dict(rows, **bad),
                                              load(name)).any()
+
+
+def test_thm3_bounds_theta_by_the_overturn_angle_less_the_tube():
+    # Thm. 3's θ < π/2 − γ − ε, with the paper's γ = 10° (Sec. VII) and the config's tube
+    # θ = 0.15 rad: a max θ 1e-9 rad either side of it decides, and a run without a max θ
+    # (NaN) or without a take-off fails. A vehicle with γ = 20° moves the bound by 10°.
+    cfg = load("thm3_ff_law_in_tl")
+    assert cfg.tube[2] == 0.15
+    limit = math.pi / 2 - math.radians(10) - 0.15
+    rows = {"status": np.zeros(5, int), "t_takeoff": np.array([0.5, 0.5, 0.5, np.nan, 0.5]),
+            "max_theta": np.array([limit - 1e-9, limit + 1e-9, np.nan, 0.1, 0.1])}
+    got = claims.property_holds("thm3_ff_law_in_tl", rows, cfg)
+    assert list(got) == [True, False, False, False, True]
+    tilted = cfg.replace(vehicle=(("gamma", math.radians(20)),))
+    rows["max_theta"] = np.array([limit - math.radians(10) - 1e-9, limit - math.radians(10)
+                                  + 1e-9, np.nan, 0.1, 0.1])
+    assert list(claims.property_holds("thm3_ff_law_in_tl", rows, tilted)) == [
+        True, False, False, False, True]
 
 
 def test_sec6_negative_control_noise_above_sigma2_latches_the_ff_law_at_once():
