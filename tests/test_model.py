@@ -188,6 +188,33 @@ def test_ff_to_tl_guard_switches_at_the_contact_height():
         assert bool(jax.jit(qh.guard)(qh.FF, qh.TL, xi, u, P64)) is expected, dz
 
 
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64], ids=["f32", "f64"])
+def test_the_contact_height_event_and_the_ff_tl_guard_agree_to_the_last_bit(dtype):
+    # The engine localises FF -> TL on P2's height h2 and the guard reads z <= contact_height
+    # (θ): at heights within a few ulp of the contact, h2 <= 0 must hold exactly where the
+    # guard's height test does, else a step could cross one and not the other. z is set k
+    # ulp (k = -4..4) from each θ's contact height; IEEE subtraction gives z − c <= 0 iff
+    # z <= c, so the agreement is exact, with no tolerance.
+    p = qh.paper_params(dtype)
+    th = jnp.linspace(-0.6, 0.6, 257, dtype=dtype)
+    c = jax.jit(jax.vmap(lambda t: model.contact_height(t, p)))(th)
+    k = jnp.arange(-4, 5, dtype=dtype)
+    z = jax.vmap(lambda ci: jax.vmap(
+        lambda kk: ci + kk * (jnp.nextafter(ci, jnp.inf) - ci))(k))(c).reshape(-1)
+    xi = jnp.stack([jnp.zeros_like(z), jnp.zeros_like(z), z, -jnp.ones_like(z),
+                    jnp.repeat(th, k.size), jnp.zeros_like(z)], axis=1)
+
+    @jax.jit
+    def both(xi):
+        h2 = jax.vmap(lambda x: model.foot_heights(x, p)[1][0])(xi)
+        low = jax.vmap(lambda x: x[2] <= model.contact_height(x[4], p))(xi)
+        return h2 <= 0, low
+
+    event, guard = both(xi)
+    assert 0 < int(guard.sum()) < guard.size  # both sides of the surface are sampled
+    np.testing.assert_array_equal(event, guard)
+
+
 def test_guard_vmaps_over_traced_modes():
     q_from = jnp.asarray([qh.LL, qh.LL, qh.TL, qh.FF])
     q_to = jnp.asarray([qh.FF, qh.TL, qh.FF, qh.LL])
