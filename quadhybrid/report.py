@@ -5,6 +5,11 @@ Rates are probabilities with exact Clopper–Pearson 95 % intervals (`stats.rate
   caps, non-finite state: such runs count as violations and their errors are never averaged);
 - spurious: the run made a transition outside the maneuver's intended sequence;
 - abnormal: the run's status is not "finished".
+
+Besides the grid's cells, the rates are given by sampled parameter: in equal-count bins of
+each parameter drawn from a distribution (`sampled_bins`), pooled over the cells and the other
+parameters, so that what drives the violations is read from the report, not worked out by
+hand from the dataset.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ __all__ = ["build_summary", "write_report"]
 #: What `write_report` and `write_claim_json` write into a sweep's directory (figures by
 #: pattern); runner's --force removes them from a directory without a manifest.
 OUTPUTS = ("summary.json", "report.md", "claim.json", "tube_error_hist.png",
-           "rates_by_axis.png", "heatmap_*.png", "worst_run_*.png")
+           "rates_by_axis.png", "rates_by_sampled.png", "heatmap_*.png", "worst_run_*.png")
 
 
 #: The dataset's columns the summary and the figures read, besides the grid's axes (a large
@@ -38,9 +43,50 @@ _COLUMNS = ("run", "cell", "status", "violation", "spurious", "err_x", "err_z", 
 _STRINGS = ("mode_sequence", "spurious_kinds")
 
 
+#: How many equal-count bins the report splits each sampled parameter into (quintiles).
+N_BINS = 5
+
+
+def _sampled_axes(cfg: SweepConfig):
+    return tuple(a for a in cfg.axes if a.kind == "dist")
+
+
 def columns(cfg: SweepConfig) -> list[str]:
     """The columns of a sweep's dataset that `write_report` reads."""
-    return list(_COLUMNS) + [a.name for a in cfg.grid_axes if a.name not in _COLUMNS]
+    axes = cfg.grid_axes + _sampled_axes(cfg)
+    return list(_COLUMNS) + [a.name for a in axes if a.name not in _COLUMNS]
+
+
+def sampled_bins(values, n_bins: int = N_BINS):
+    """(edges (m + 1,), index (runs,)): m <= n_bins equal-count bins of `values` (runs,),
+    their edges the sample's quantiles j/m (the first its least value, the last its largest);
+    a run is in bin i when edges[i] <= v < edges[i + 1], the last bin closed above. m is the
+    number of distinct values where that is below n_bins (one bin for a constant)."""
+    v = np.asarray(values, float)
+    if v.size == 0 or not np.isfinite(v).all():
+        raise ValueError(f"sampled_bins: needs finite values, got {v.size} with "
+                         f"{int((~np.isfinite(v)).sum())} not finite")
+    m = max(1, min(n_bins, len(np.unique(v))))
+    edges = np.quantile(v, np.linspace(0.0, 1.0, m + 1))
+    return edges, np.searchsorted(edges[1:-1], v, side="right")
+
+
+def _rates_by_sampled(cfg, d, viol, spur) -> dict:
+    """{parameter: [{"low", "high", "runs", "violation", "spurious"}, ...]}: the rates in
+    each non-empty bin of `sampled_bins`, for each parameter drawn from a distribution."""
+    out = {}
+    for a in _sampled_axes(cfg):
+        edges, idx = sampled_bins(d[a.name])
+        rows = []
+        for i in range(len(edges) - 1):
+            m = idx == i
+            n = int(m.sum())
+            if n:  # an empty bin (tied quantiles) has nothing to estimate
+                rows.append({"low": float(edges[i]), "high": float(edges[i + 1]), "runs": n,
+                             "violation": rate(int(viol[m].sum()), n),
+                             "spurious": rate(int(spur[m].sum()), n)})
+        out[a.name] = rows
+    return out
 
 
 def _cols(table):
@@ -116,6 +162,7 @@ def build_summary(cfg: SweepConfig, table) -> dict:
             for q in (50, 90, 99, 100)},
         "err_x_max": float(fin.max()) if fin.size else math.nan,
         "cell_results": cells,
+        "by_sampled_parameter": _rates_by_sampled(cfg, d, viol, spur),
     }
     return summary
 
@@ -193,6 +240,19 @@ def _markdown(cfg, summary, figures) -> str:
         g = ", ".join(f"{k} = {v:g}" for k, v in c["grid"].items()) or "-"
         out.append(f"| {c['cell']} | {g} | {_fmt_rate(c['violation'])} | "
                    f"{_fmt_rate(c['spurious'])} | {_fmt_rate(c['abnormal'])} |")
+    by = summary["by_sampled_parameter"]
+    if by:
+        out += ["", "## By sampled parameter", "",
+                f"Each parameter drawn from a distribution, in {N_BINS} equal-count bins (the "
+                "sample's quantiles; fewer where it has fewer distinct values), pooled over "
+                "the cells and the other parameters: a bin's interval is exact for its runs.",
+                "", "| parameter | range | runs | P(violation) | P(spurious) |",
+                "| --- | --- | --- | --- | --- |"]
+        for name, rows in by.items():
+            out += [f"| {name} | [{r['low']:.4g}, {r['high']:.4g}"
+                    f"{']' if i == len(rows) - 1 else ')'} | {r['runs']} | "
+                    f"{_fmt_rate(r['violation'])} | {_fmt_rate(r['spurious'])} |"
+                    for i, r in enumerate(rows)]
     out += ["", "## Transitions", "", "| mode sequence | runs |", "| --- | --- |"]
     out += [f"| {k or '(none)'} | {v} |" for k, v in summary["mode_sequences"].items()]
     out += ["", "Spurious transitions by kind: " + (", ".join(
@@ -227,7 +287,10 @@ def grid_rates(cell, val, sizes) -> np.ndarray:
     return np.where(runs > 0, hits / np.maximum(runs, 1), np.nan)
 
 
-def _figures(cfg, table, out_dir) -> list[str]:
+def _figures(cfg, table, out_dir, by_sampled) -> list[str]:
+    """The figures (their file names): the tube errors' histogram, the rates over the grid
+    (heatmaps, or one axis' rates) and over each sampled parameter's bins (`by_sampled`, the
+    summary's "by_sampled_parameter")."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -287,6 +350,23 @@ def _figures(cfg, table, out_dir) -> list[str]:
         fig.tight_layout()
         save_figure(fig, os.path.join(out_dir, "rates_by_axis.png"))
         names.append("rates_by_axis.png")
+    if by_sampled:
+        fig, axes = plt.subplots(1, len(by_sampled), figsize=(3.2 * len(by_sampled) + 0.8, 3.2),
+                                 squeeze=False, sharey=True)
+        for ax, (name, rows) in zip(axes[0], by_sampled.items()):
+            lo, hi = np.array([[r["low"], r["high"]] for r in rows]).T
+            mid = (lo + hi) / 2
+            for label in ("violation", "spurious"):
+                p = np.array([r[label]["p"] for r in rows])
+                ci = np.array([[r[label]["ci_low"], r[label]["ci_high"]] for r in rows]).T
+                ax.errorbar(mid, p, xerr=[mid - lo, hi - mid], yerr=[p - ci[0], ci[1] - p],
+                            marker="o", ls="none", capsize=2, label=f"P({label})")
+            ax.set_xlabel(name)
+        axes[0][0].set_ylabel("probability (95 % CI)")
+        axes[0][0].legend(fontsize=7)
+        fig.tight_layout()
+        save_figure(fig, os.path.join(out_dir, "rates_by_sampled.png"))
+        names.append("rates_by_sampled.png")
     return names
 
 
@@ -327,7 +407,7 @@ def write_report(cfg: SweepConfig, out_dir: str, table, stopped=None) -> dict:
     summary = build_summary(cfg, table)
     if stopped is not None:
         summary["stopped_after_chunks"] = list(stopped)
-    figures = _figures(cfg, table, out_dir)
+    figures = _figures(cfg, table, out_dir, summary["by_sampled_parameter"])
     figures += _worst_run_plots(cfg, out_dir, summary["worst_runs_by_tube_error"])
     atomic_bytes(os.path.join(out_dir, "summary.json"), strict_json(summary))
     atomic_bytes(os.path.join(out_dir, "report.md"),

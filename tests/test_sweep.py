@@ -567,7 +567,7 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
     out, data, stdout = reference_sweep
     assert "P(violation) [95% CI]" in stdout
     for name in ("summary.json", "report.md", "config.toml", "manifest.json",
-                 "tube_error_hist.png", "rates_by_axis.png"):
+                 "tube_error_hist.png", "rates_by_axis.png", "rates_by_sampled.png"):
         assert (out / name).exists(), name
     assert len(os.listdir(out / "parts")) == 3  # 48 runs in chunks of 16
     from quadhybrid.sweep import METRIC_COLUMNS  # the documented columns, in their order
@@ -585,6 +585,23 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
     assert json.loads((out / "summary.json").read_text())["worst_runs_by_tube_error"] == [k]
     assert (out / f"worst_run_{k}.png").stat().st_size > 10_000
     assert f"worst_run_{k}.png" in (out / "report.md").read_text()
+    # The sampled parameters' bins (λx and λH, uniform) partition the 48 runs and their
+    # violations: five bins of 9-11 runs ((48 - 1)/5 = 9.4 between quantiles, the end
+    # points included), from the least value drawn to the largest.
+    summary = json.loads((out / "summary.json").read_text())
+    for name, rows in summary["by_sampled_parameter"].items():
+        v = np.asarray(data[name], float)
+        assert [r["low"] for r in rows[1:]] == [r["high"] for r in rows[:-1]], name
+        assert (rows[0]["low"], rows[-1]["high"]) == (v.min(), v.max()), name
+        assert len(rows) == 5 and all(9 <= r["runs"] <= 11 for r in rows), rows
+        assert sum(r["runs"] for r in rows) == 48
+        assert sum(r["violation"]["k"] for r in rows) == summary["overall"]["violation"]["k"]
+        assert sum(r["spurious"]["k"] for r in rows) == summary["overall"]["spurious"]["k"]
+        viol = np.asarray(data["violation"], bool)
+        for j, r in enumerate(rows):  # recounted from the dataset, with the bins' edges
+            m = (v >= r["low"]) & ((v < r["high"]) | ((j == len(rows) - 1) & (v <= r["high"])))
+            assert (r["runs"], r["violation"]["k"]) == (m.sum(), viol[m].sum()), (name, j)
+    assert list(summary["by_sampled_parameter"]) == ["lam_x", "lam_h"]
 
 
 def test_the_printed_table_keeps_its_columns_under_a_long_cell_label():
@@ -1391,6 +1408,52 @@ def test_the_heatmap_reads_each_cell_by_its_index_and_pools_the_other_axes():
     np.testing.assert_array_equal(M, [[0.5, 1.0, 1.0], [0.0, 0.5, np.nan]])
     with pytest.raises(ValueError, match="two grid axes"):
         grid_rates(cell, val, (6,))
+
+
+def test_the_rates_by_sampled_parameter_count_the_runs_of_equal_count_bins():
+    # By hand: 100 distinct λx, (r + 0.5)/100 for ranks r = 0..99 in a shuffled run order,
+    # make five bins of 20 runs by rank (the quantile j/5 falls between ranks 20j − 1 and
+    # 20j). A run violates where λx > 0.5 (ranks 50..99): 0, 0, 10, 20, 20 per bin; spurious
+    # where its rank is a multiple of 4: 5 a bin. λH takes 3 values (30 runs at 6, 30 at 7,
+    # 40 at 8): three bins, 30, 30, 40. The grid axis (the noise) has no bins.
+    import pyarrow as pa
+
+    from quadhybrid.report import _markdown, build_summary, sampled_bins
+    from quadhybrid.stats import rate
+
+    cfg = parse_config(SMALL.format(chunk=16))
+    n = 100
+    rank = np.random.default_rng(0).permutation(n)
+    lam_x = (rank + 0.5) / n
+    lam_h = np.repeat([6.0, 7.0, 8.0], [30, 30, 40])[np.random.default_rng(1).permutation(n)]
+    table = pa.table({
+        "run": np.arange(n), "cell": np.arange(n) % 2, "status": np.zeros(n, np.int32),
+        "violation": lam_x > 0.5, "spurious": (rank % 4 == 0).astype(np.int32),
+        "err_x": np.zeros(n), "err_z": np.zeros(n), "err_theta": np.zeros(n),
+        "tl_law_in_ff_steps": np.zeros(n, np.int32), "lam_x": lam_x, "lam_h": lam_h,
+        "noise_uniform": np.arange(n) % 2 * 0.8,
+        "mode_sequence": pa.array(["LL>TL>FF"] * n, pa.string()),
+        "spurious_kinds": pa.array([""] * n, pa.string())})
+    summary = build_summary(cfg, table)
+    by = summary["by_sampled_parameter"]
+    assert list(by) == ["lam_x", "lam_h"]  # the distributions' axes, in AXES's order
+    rows = by["lam_x"]
+    assert [r["runs"] for r in rows] == [20] * 5
+    assert [r["violation"]["k"] for r in rows] == [0, 0, 10, 20, 20]
+    assert [r["spurious"]["k"] for r in rows] == [5] * 5
+    assert all(r["violation"] == rate(r["violation"]["k"], 20) for r in rows)
+    for j, r in enumerate(rows):  # each bin spans its ranks' values (the edges between them)
+        assert r["low"] <= (20 * j + 0.5) / n and (20 * j + 19.5) / n <= r["high"]
+        assert j == 0 or r["low"] == rows[j - 1]["high"]
+    assert rows[0]["low"] == lam_x.min() and rows[-1]["high"] == lam_x.max()
+    assert [(r["low"], r["high"], r["runs"]) for r in by["lam_h"]] == [
+        (6.0, 7.0, 30), (7.0, 8.0, 30), (8.0, 8.0, 40)]
+    text = _markdown(cfg, summary, [])
+    assert "| lam_x | [0.005, 0.2" in text and "| lam_h | [8, 8] | 40 |" in text, text
+    edges, idx = sampled_bins(np.full(7, 2.5))  # a constant: one bin of every run
+    assert list(edges) == [2.5, 2.5] and list(idx) == [0] * 7
+    with pytest.raises(ValueError, match="1 not finite"):
+        sampled_bins([1.0, np.nan, 2.0])
 
 
 def test_the_report_of_its_columns_is_the_report_of_the_whole_dataset(reference_sweep):
