@@ -150,6 +150,11 @@ class SweepConfig:
         return tuple(a for a in self.axes if a.kind == "grid")
 
     @property
+    def dist_axes(self):
+        """The axes drawn from a distribution, per run (in AXES's order)."""
+        return tuple(a for a in self.axes if a.kind == "dist")
+
+    @property
     def n_cells(self) -> int:
         return math.prod(len(a.values) for a in self.grid_axes)
 

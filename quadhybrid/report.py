@@ -8,8 +8,8 @@ Rates are probabilities with exact Clopper–Pearson 95 % intervals (`stats.rate
 
 Besides the grid's cells, the rates are given by sampled parameter: in equal-count bins of
 each parameter drawn from a distribution (`sampled_bins`), pooled over the cells and the other
-parameters, so that what drives the violations is read from the report, not worked out by
-hand from the dataset.
+parameters, so that how the rates vary with each parameter is read from the report, not
+worked out by hand from the dataset.
 """
 
 from __future__ import annotations
@@ -36,7 +36,8 @@ OUTPUTS = ("summary.json", "report.md", "claim.json", "tube_error_hist.png",
            "rates_by_axis.png", "rates_by_sampled.png", "heatmap_*.png", "worst_run_*.png")
 
 
-#: The dataset's columns the summary and the figures read, besides the grid's axes (a large
+#: The dataset's columns the summary and the figures read, besides the grid's and the sampled
+#: parameters' axes (a large
 #: sweep's report loads only these: `runner.read_dataset(dir, columns=columns(cfg))`).
 _COLUMNS = ("run", "cell", "status", "violation", "spurious", "err_x", "err_z", "err_theta",
             "tl_law_in_ff_steps", "mode_sequence", "spurious_kinds")
@@ -47,13 +48,9 @@ _STRINGS = ("mode_sequence", "spurious_kinds")
 N_BINS = 5
 
 
-def _sampled_axes(cfg: SweepConfig):
-    return tuple(a for a in cfg.axes if a.kind == "dist")
-
-
 def columns(cfg: SweepConfig) -> list[str]:
     """The columns of a sweep's dataset that `write_report` reads."""
-    axes = cfg.grid_axes + _sampled_axes(cfg)
+    axes = cfg.grid_axes + cfg.dist_axes
     return list(_COLUMNS) + [a.name for a in axes if a.name not in _COLUMNS]
 
 
@@ -61,7 +58,8 @@ def sampled_bins(values, n_bins: int = N_BINS):
     """(edges (m + 1,), index (runs,)): m <= n_bins equal-count bins of `values` (runs,),
     their edges the sample's quantiles j/m (the first its least value, the last its largest);
     a run is in bin i when edges[i] <= v < edges[i + 1], the last bin closed above. m is the
-    number of distinct values where that is below n_bins (one bin for a constant)."""
+    number of distinct values where that is below n_bins (one bin for a constant). Values
+    tied across a quantile make some bins empty ([t, t)), or hold more than their share."""
     v = np.asarray(values, float)
     if v.size == 0 or not np.isfinite(v).all():
         raise ValueError(f"sampled_bins: needs finite values, got {v.size} with "
@@ -71,21 +69,24 @@ def sampled_bins(values, n_bins: int = N_BINS):
     return edges, np.searchsorted(edges[1:-1], v, side="right")
 
 
+def _rates(m, **flags) -> dict:
+    """{name: `stats.rate`} of each flag (runs,) bool over the runs where m (runs,) bool."""
+    n = int(m.sum())
+    return {name: rate(int(f[m].sum()), n) for name, f in flags.items()}
+
+
 def _rates_by_sampled(cfg, d, viol, spur) -> dict:
     """{parameter: [{"low", "high", "runs", "violation", "spurious"}, ...]}: the rates in
-    each non-empty bin of `sampled_bins`, for each parameter drawn from a distribution."""
+    each non-empty bin of `sampled_bins`, for each parameter drawn from a distribution. d: the
+    dataset's columns (runs,); viol, spur (runs,) bool: each run's violation and spurious
+    transition."""
     out = {}
-    for a in _sampled_axes(cfg):
+    for a in cfg.dist_axes:
         edges, idx = sampled_bins(d[a.name])
-        rows = []
-        for i in range(len(edges) - 1):
-            m = idx == i
-            n = int(m.sum())
-            if n:  # an empty bin (tied quantiles) has nothing to estimate
-                rows.append({"low": float(edges[i]), "high": float(edges[i + 1]), "runs": n,
-                             "violation": rate(int(viol[m].sum()), n),
-                             "spurious": rate(int(spur[m].sum()), n)})
-        out[a.name] = rows
+        out[a.name] = [  # an empty bin (tied quantiles) has nothing to estimate: left out
+            {"low": float(edges[i]), "high": float(edges[i + 1]), "runs": int(m.sum()),
+             **_rates(m, violation=viol, spurious=spur)}
+            for i, m in ((i, idx == i) for i in range(len(edges) - 1)) if m.any()]
     return out
 
 
@@ -128,9 +129,7 @@ def build_summary(cfg: SweepConfig, table) -> dict:
         m = d["cell"] == c
         values = {a.name: float(d[a.name][m][0]) for a in grid} if m.any() else {}
         cells.append({"cell": c, "grid": values, "runs": int(m.sum()),
-                      "violation": rate(int(viol[m].sum()), int(m.sum())),
-                      "spurious": rate(int(spur[m].sum()), int(m.sum())),
-                      "abnormal": rate(int(abnormal[m].sum()), int(m.sum()))})
+                      **_rates(m, violation=viol, spurious=spur, abnormal=abnormal)})
     kinds = collections.Counter()
     for s, c in _counts(table.column("spurious_kinds")):
         for k in (s.split(";") if s else []):
@@ -147,10 +146,8 @@ def build_summary(cfg: SweepConfig, table) -> dict:
     summary = {
         "maneuver": cfg.maneuver, "runs": n, "cells": cfg.n_cells, "runs_per_cell": cfg.runs,
         "digest": cfg.digest(), "tube": dict(zip(("x", "z", "theta"), cfg.tube)),
-        "overall": {"violation": rate(int(viol.sum()), n),
-                    "spurious": rate(int(spur.sum()), n),
-                    "abnormal": rate(int(abnormal.sum()), n),
-                    "tl_law_in_ff": rate(int((d["tl_law_in_ff_steps"] > 0).sum()), n)},
+        "overall": _rates(np.ones(n, bool), violation=viol, spurious=spur, abnormal=abnormal,
+                          tl_law_in_ff=d["tl_law_in_ff_steps"] > 0),
         "status_counts": {STATUS_NAMES[s]: int(c) for s, c in
                           zip(*np.unique(d["status"], return_counts=True))},
         "mode_sequences": dict(sequences.most_common(10)),
@@ -192,7 +189,7 @@ def summary_table(summary) -> str:
 
 def _sampling_text(cfg) -> str:
     """How the runs were drawn, and what that means for the intervals."""
-    dists = [a.name for a in cfg.axes if a.kind == "dist"]
+    dists = [a.name for a in cfg.dist_axes]
     if cfg.sampling == "random" or not dists:
         return ("Sampling: independent random draws per run (the intervals' assumption: "
                 "independent runs).")
@@ -245,7 +242,11 @@ def _markdown(cfg, summary, figures) -> str:
         out += ["", "## By sampled parameter", "",
                 f"Each parameter drawn from a distribution, in {N_BINS} equal-count bins (the "
                 "sample's quantiles; fewer where it has fewer distinct values), pooled over "
-                "the cells and the other parameters: a bin's interval is exact for its runs.",
+                "the cells and the other parameters. Each interval is the exact one of its "
+                "bin's count, on its own: the bins' edges come from the sample, a bin pools "
+                "cells whose rates may differ, and the table holds many intervals at once, "
+                "so read it as where the violations fall, not as a test of each bin (and "
+                "under the sampling above).",
                 "", "| parameter | range | runs | P(violation) | P(spurious) |",
                 "| --- | --- | --- | --- | --- |"]
         for name, rows in by.items():
@@ -287,10 +288,10 @@ def grid_rates(cell, val, sizes) -> np.ndarray:
     return np.where(runs > 0, hits / np.maximum(runs, 1), np.nan)
 
 
-def _figures(cfg, table, out_dir, by_sampled) -> list[str]:
+def _figures(cfg, table, out_dir, summary) -> list[str]:
     """The figures (their file names): the tube errors' histogram, the rates over the grid
-    (heatmaps, or one axis' rates) and over each sampled parameter's bins (`by_sampled`, the
-    summary's "by_sampled_parameter")."""
+    (heatmaps, or one axis' rates: the summary's cells) and over each sampled parameter's bins
+    (the summary's "by_sampled_parameter")."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -332,35 +333,23 @@ def _figures(cfg, table, out_dir, by_sampled) -> list[str]:
             save_figure(fig, os.path.join(out_dir, name))
             names.append(name)
     elif len(grid) == 1:
-        a = grid[0]
+        a = grid[0]  # one grid axis: cell i is its position i
         fig, ax = plt.subplots(figsize=(6, 3.5))
-        for label, val in (("violation", viol), ("spurious", spur)):
-            p, lo, hi = [], [], []
-            for i in range(len(a.values)):
-                m = d["cell"] == i  # one grid axis: the cell is its position
-                r = rate(int(val[m].sum()), int(m.sum()))
-                p.append(r["p"])
-                lo.append(r["ci_low"])
-                hi.append(r["ci_high"])
-            ax.errorbar(a.values, p, yerr=[np.subtract(p, lo), np.subtract(hi, p)],
-                        marker="o", capsize=3, label=f"P({label})")
+        _plot_rates(ax, a.values, summary["cell_results"], capsize=3)
         ax.set_xlabel(a.name)
         ax.set_ylabel("probability (95 % CI)")
         ax.legend()
         fig.tight_layout()
         save_figure(fig, os.path.join(out_dir, "rates_by_axis.png"))
         names.append("rates_by_axis.png")
+    by_sampled = summary["by_sampled_parameter"]
     if by_sampled:
         fig, axes = plt.subplots(1, len(by_sampled), figsize=(3.2 * len(by_sampled) + 0.8, 3.2),
                                  squeeze=False, sharey=True)
         for ax, (name, rows) in zip(axes[0], by_sampled.items()):
             lo, hi = np.array([[r["low"], r["high"]] for r in rows]).T
             mid = (lo + hi) / 2
-            for label in ("violation", "spurious"):
-                p = np.array([r[label]["p"] for r in rows])
-                ci = np.array([[r[label]["ci_low"], r[label]["ci_high"]] for r in rows]).T
-                ax.errorbar(mid, p, xerr=[mid - lo, hi - mid], yerr=[p - ci[0], ci[1] - p],
-                            marker="o", ls="none", capsize=2, label=f"P({label})")
+            _plot_rates(ax, mid, rows, xerr=[mid - lo, hi - mid], ls="none", capsize=2)
             ax.set_xlabel(name)
         axes[0][0].set_ylabel("probability (95 % CI)")
         axes[0][0].legend(fontsize=7)
@@ -368,6 +357,15 @@ def _figures(cfg, table, out_dir, by_sampled) -> list[str]:
         save_figure(fig, os.path.join(out_dir, "rates_by_sampled.png"))
         names.append("rates_by_sampled.png")
     return names
+
+
+def _plot_rates(ax, x, rows, **style):
+    """P(violation) and P(spurious) with their 95 % intervals at x (k,): rows, k dicts each
+    holding the two `stats.rate`s (a cell's, a bin's); style: matplotlib's errorbar options."""
+    for label in ("violation", "spurious"):
+        p = np.array([r[label]["p"] for r in rows])
+        lo, hi = (np.array([r[label][e] for r in rows]) for e in ("ci_low", "ci_high"))
+        ax.errorbar(x, p, yerr=[p - lo, hi - p], marker="o", label=f"P({label})", **style)
 
 
 def _worst_run_plots(cfg: SweepConfig, out_dir: str, runs) -> list[str]:
@@ -407,7 +405,7 @@ def write_report(cfg: SweepConfig, out_dir: str, table, stopped=None) -> dict:
     summary = build_summary(cfg, table)
     if stopped is not None:
         summary["stopped_after_chunks"] = list(stopped)
-    figures = _figures(cfg, table, out_dir, summary["by_sampled_parameter"])
+    figures = _figures(cfg, table, out_dir, summary)
     figures += _worst_run_plots(cfg, out_dir, summary["worst_runs_by_tube_error"])
     atomic_bytes(os.path.join(out_dir, "summary.json"), strict_json(summary))
     atomic_bytes(os.path.join(out_dir, "report.md"),

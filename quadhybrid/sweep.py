@@ -53,7 +53,7 @@ def _dtype(cfg: SweepConfig):
 def qmc_table(cfg: SweepConfig) -> np.ndarray | None:
     """Unit-cube points (runs, d) for the distribution axes, shared by every cell (Sobol or LHS
     from scipy.stats.qmc, scrambled with the seed); None for plain random sampling."""
-    d = sum(a.kind == "dist" for a in cfg.axes)
+    d = len(cfg.dist_axes)
     if cfg.sampling == "random" or d == 0:
         return None
     from scipy.stats import qmc

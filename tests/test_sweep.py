@@ -586,14 +586,15 @@ def test_sweep_prints_summary_and_writes_outputs(reference_sweep):
     assert (out / f"worst_run_{k}.png").stat().st_size > 10_000
     assert f"worst_run_{k}.png" in (out / "report.md").read_text()
     # The sampled parameters' bins (λx and λH, uniform) partition the 48 runs and their
-    # violations: five bins of 9-11 runs ((48 - 1)/5 = 9.4 between quantiles, the end
-    # points included), from the least value drawn to the largest.
+    # violations, from the least value drawn to the largest. By hand, 48 distinct values in
+    # five bins: the quantile j/5 lies between the sorted values 9.4 j and 9.4 j + 1 (0-based),
+    # so the bins hold the values 0-9, 10-18, 19-28, 29-37 and 38-47: 10, 9, 10, 9, 10 runs.
     summary = json.loads((out / "summary.json").read_text())
     for name, rows in summary["by_sampled_parameter"].items():
         v = np.asarray(data[name], float)
         assert [r["low"] for r in rows[1:]] == [r["high"] for r in rows[:-1]], name
         assert (rows[0]["low"], rows[-1]["high"]) == (v.min(), v.max()), name
-        assert len(rows) == 5 and all(9 <= r["runs"] <= 11 for r in rows), rows
+        assert [r["runs"] for r in rows] == [10, 9, 10, 9, 10], rows
         assert sum(r["runs"] for r in rows) == 48
         assert sum(r["violation"]["k"] for r in rows) == summary["overall"]["violation"]["k"]
         assert sum(r["spurious"]["k"] for r in rows) == summary["overall"]["spurious"]["k"]
@@ -1450,6 +1451,7 @@ def test_the_rates_by_sampled_parameter_count_the_runs_of_equal_count_bins():
         (6.0, 7.0, 30), (7.0, 8.0, 30), (8.0, 8.0, 40)]
     text = _markdown(cfg, summary, [])
     assert "| lam_x | [0.005, 0.2" in text and "| lam_h | [8, 8] | 40 |" in text, text
+    assert "| lam_h | [6, 7) | 30 |" in text and "| lam_h | [7, 8) | 30 |" in text, text
     edges, idx = sampled_bins(np.full(7, 2.5))  # a constant: one bin of every run
     assert list(edges) == [2.5, 2.5] and list(idx) == [0] * 7
     with pytest.raises(ValueError, match="1 not finite"):
