@@ -362,10 +362,13 @@ def _figures(cfg, table, out_dir, summary) -> list[str]:
 def _plot_rates(ax, x, rows, **style):
     """P(violation) and P(spurious) with their 95 % intervals at x (k,): rows, k dicts each
     holding the two `stats.rate`s (a cell's, a bin's); style: matplotlib's errorbar options."""
-    for label in ("violation", "spurious"):
+    # the spurious rate's markers hollow and larger, so that a violation rate it equals
+    # (often both 0) still shows through
+    for label, marks in (("violation", dict(marker="o")),
+                         ("spurious", dict(marker="s", markersize=8, markerfacecolor="none"))):
         p = np.array([r[label]["p"] for r in rows])
         lo, hi = (np.array([r[label][e] for r in rows]) for e in ("ci_low", "ci_high"))
-        ax.errorbar(x, p, yerr=[p - lo, hi - p], marker="o", label=f"P({label})", **style)
+        ax.errorbar(x, p, yerr=[p - lo, hi - p], label=f"P({label})", **marks, **style)
 
 
 def _worst_run_plots(cfg: SweepConfig, out_dir: str, runs) -> list[str]:
