@@ -24,16 +24,16 @@ def _setup_jax(precision: str):
 
 
 def _compile_cache() -> None:
-    """Turn on JAX's persistent compilation cache, so that a sweep program compiled once (tens
-    of seconds on a small CPU) is read back from disk by the next run of the same program: the
+    """Turn on JAX's persistent compilation cache, so that a sweep program compiled once (tens of
+    seconds on a small CPU) is read back from disk by the next run of the same program: the
     static config (`SweepConfig.static_key`: all but the uncertainty axes, design.sigma2, seed,
-    run count, sampling, worst and claim) and devices, whatever the uncertainty spec and seed (the
-    sampled values and the seed enter as inputs: sweep.sweep_chunk_fn). The cache is keyed by the
-    program, the XLA flags and the JAX version, so a hit runs the very same compiled code
-    (the same bits). Where: QUADHYBRID_CACHE_DIR, else $XDG_CACHE_HOME/quadhybrid/xla (or
-    ~/.cache/quadhybrid/xla); QUADHYBRID_CACHE_DIR=off turns it off. A JAX_COMPILATION_CACHE_DIR
-    already set is left as it is. The cache directory must be writable by this user only:
-    JAX loads what it finds there as code.
+    gains, run count, sampling, worst and claim) and devices, whatever the uncertainty spec,
+    seed and gains (the sampled values, the seed and the gains enter as inputs:
+    sweep.sweep_chunk_fn). The cache is keyed by the program, the XLA flags and the JAX version,
+    so a hit runs the very same compiled code (the same bits). Where: QUADHYBRID_CACHE_DIR, else
+    $XDG_CACHE_HOME/quadhybrid/xla (or ~/.cache/quadhybrid/xla); QUADHYBRID_CACHE_DIR=off turns
+    it off. A JAX_COMPILATION_CACHE_DIR already set is left as it is. The cache directory must
+    be writable by this user only: JAX loads what it finds there as code.
 
     Its `programs/` subdirectory keeps the sweep programs themselves, traced and lowered
     (`program_cache`): the chunk's and the single-run program of the report's worst-run

@@ -138,10 +138,11 @@ class SweepConfig:
 
     def static_key(self) -> str:
         """Digest of what the compiled simulation depends on: everything but the axes (the
-        uncertainty's and design.sigma2, `DESIGN_AXES`), the seed, the run count and the claim
-        rule (those enter as traced values or host logic: `sweep.with_seed`)."""
+        uncertainty's and design.sigma2, `DESIGN_AXES`), the seed, the controller's gains, the
+        run count and the claim rule (those enter as traced values or host logic:
+        `sweep.with_seed`)."""
         d = self.normalized()
-        for k in ("axes", "seed", "runs", "claim", "worst", "sampling", "name"):
+        for k in ("axes", "seed", "gains", "runs", "claim", "worst", "sampling", "name"):
             d.pop(k)
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 

@@ -9,8 +9,9 @@ alone, so results do not depend on the chunk size, the position in the chunk or 
 devices. No trajectory is kept.
 The CLI runs its chunks through `sweep_chunk_fn`: the runs' uncertain values are sampled by a
 small program of their own (`make_sampler`) and enter the simulation program as inputs
-(`make_chunk_fn(..., given=True)`), with the seed (`with_seed`), so that program depends on
-the static config alone, not on the uncertainty spec, design.sigma2 or the seed; it runs as a
+(`make_chunk_fn(..., given=True)`), with the seed and the controller's gains (`with_seed`), so
+that program depends on the static config alone, not on the uncertainty spec, design.sigma2,
+the seed or the gains; it runs as a
 `jax.export.Exported`, which `program_cache` may keep on disk, so that a later process neither
 traces nor compiles it. `run_curves` re-simulates one run of a sweep with its trajectory kept
 (the report's worst-run plots, `replay --plot`) the same way.
@@ -42,7 +43,8 @@ from .params import paper_params
 from .signals import NoisySensor
 
 __all__ = ["Metrics", "make_chunk_fn", "sweep_chunk_fn", "make_sampler", "sample_parameters",
-           "build_run_inputs", "with_seed", "SEED", "qmc_table", "run_curves", "RunCurves",
+           "build_run_inputs", "with_seed", "gain_values", "SEED", "GAINS", "qmc_table",
+           "run_curves", "RunCurves",
            "intended_sequences", "analyse_transitions", "METRIC_COLUMNS"]
 
 
@@ -111,10 +113,11 @@ def sample_parameters(cfg: SweepConfig, index, u_qmc=None):
     return out
 
 
-def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None, seed=None):
+def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None, seed=None, gains=None):
     """(params, controller, sensor, mode0, xi0, dxi0, sim key, sampled dict) of run `index`;
     `sampled` (axis name -> value) replaces the config's sampling when given, `seed` (a
-    uint32 scalar, traced or not) the config's seed in the run's key."""
+    uint32 scalar, traced or not) the config's seed in the run's key, `gains` (every field of
+    TLGains and FFGains -> value, traced or not: `gain_values`) the config's gains."""
     dtype = _dtype(cfg)
     s = sample_parameters(cfg, index, u_qmc) if sampled is None else {
         k: jnp.asarray(v, dtype) for k, v in sampled.items()}
@@ -123,7 +126,7 @@ def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None, seed=Non
     sensor = NoisySensor(uniform=s["noise_uniform"], gaussian=s["noise_gaussian"],
                          bias=s["noise_bias"])
     design = dict(cfg.design, sigma2=s["sigma2"])  # σ2: an axis (config.DESIGN_AXES)
-    g = dict(cfg.gains)
+    g = dict(cfg.gains) if gains is None else gains
     tl_gains = TLGains(**{k: v for k, v in g.items() if k in _TL_GAINS})
     ff_gains = FFGains(**{k: v for k, v in g.items() if k not in _TL_GAINS})
     zero = jnp.zeros((), dtype)
@@ -149,23 +152,42 @@ def build_run_inputs(cfg: SweepConfig, index, u_qmc=None, sampled=None, seed=Non
 SEED = "seed"
 
 
+#: The key of a program's inputs (`with_seed`) that holds the controller's gains.
+GAINS = "gains"
+
+
+def gain_values(cfg: SweepConfig) -> dict:
+    """Every field of TLGains and FFGains -> its value (Python floats): the defaults (Sec. VII),
+    with the config's [gains] over them."""
+    fields = [f.name for cls in (TLGains, FFGains) for f in dataclasses.fields(cls)]
+    defaults = {**dataclasses.asdict(TLGains()), **dataclasses.asdict(FFGains())}
+    return {k: float(dict(cfg.gains).get(k, defaults[k])) for k in fields}
+
+
 def with_seed(cfg: SweepConfig, sampled: dict) -> dict:
     """The inputs of a `make_chunk_fn(..., given=True)` program (and of `run_curves`'s): the
-    sampled values (axis name -> (B,) or scalar) and the config's seed under `SEED`, as
-    uint32 of their shape. As an input, not a constant of the program, the seed leaves a
-    sweep's compiled program the same for every seed (`SweepConfig.static_key`): a sweep
-    of the same config under another seed compiles nothing. key(uint32 s) is key(s) for every
-    seed the config allows (32 bits), so the runs are those of the seed as a constant."""
+    sampled values (axis name -> (B,) or scalar), the config's seed under `SEED`, as uint32
+    of their shape, and the controller's gains under `GAINS` (`gain_values`, each of that
+    shape, in the sweep's precision). As inputs, not constants of the program, the seed and
+    the gains leave a sweep's compiled program the same for every seed and gain
+    (`SweepConfig.static_key`): a sweep of the same config under another seed, or with other
+    gains, compiles nothing. key(uint32 s) is key(s) for every seed the config allows (32
+    bits), so the runs are those of the seed as a constant; and a gain as an input is the
+    same number the controller held as a constant (`jnp.asarray(value, dtype)`)."""
     shape = np.shape(next(iter(sampled.values())))
-    return {**sampled, SEED: jnp.full(shape, cfg.seed, jnp.uint32)}
+    dtype = _dtype(cfg)
+    return {**sampled, SEED: jnp.full(shape, cfg.seed, jnp.uint32),
+            GAINS: {k: jnp.full(shape, v, dtype) for k, v in gain_values(cfg).items()}}
 
 
 def _split_seed(inputs: dict):
-    """(sampled values, seed) of a given=True program's inputs (`with_seed`)."""
-    if SEED not in inputs:
-        raise ValueError(f"the program's inputs hold no {SEED!r}: build them with "
-                         "sweep.with_seed(cfg, sampled)")
-    return {k: v for k, v in inputs.items() if k != SEED}, inputs[SEED]
+    """(sampled values, seed, gains) of a given=True program's inputs (`with_seed`)."""
+    for key in (SEED, GAINS):
+        if key not in inputs:
+            raise ValueError(f"the program's inputs hold no {key!r}: build them with "
+                             "sweep.with_seed(cfg, sampled)")
+    return ({k: v for k, v in inputs.items() if k not in (SEED, GAINS)}, inputs[SEED],
+            inputs[GAINS])
 
 
 _TL_GAINS = ("kp_alpha", "kd_alpha", "kp_theta", "kd_theta")
@@ -297,9 +319,9 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
     padded with copies of the last run to one fixed width, cfg.chunk rounded up to a multiple
     of n_devices, so every chunk runs the same compiled program). Their uncertain values are sampled
     by `make_sampler`, then enter the simulation program as inputs (`make_chunk_fn`,
-    given=True) with the seed (`with_seed`), so that program is compiled once per static
-    config (`static_key`): sweeps that differ only in their uncertainty axes, design.sigma2,
-    run counts, sampling or seed share it, in this
+    given=True) with the seed and the gains (`with_seed`), so that program is compiled once
+    per static config (`static_key`): sweeps that differ only in their uncertainty axes,
+    design.sigma2, gains, run counts, sampling or seed share it, in this
     process and through a persistent compilation cache. The CLI's sweep, resume and replay go
     through here."""
     sim = make_chunk_fn(cfg, n_devices, given=True)[1]
@@ -329,7 +351,8 @@ def sweep_chunk_fn(cfg: SweepConfig, n_devices: int = 1):
 def _sample_runs(cfg: SweepConfig, sampler, table, idx):
     """(indices (n,) int32, inputs): runs `idx` (host ints) sampled as the sweep samples them,
     by `sampler` (make_sampler) from their rows of `table` (qmc_table), the inputs a dict of
-    (n,) values by axis name and the seed, (n,) uint32 under `SEED` (`with_seed`)."""
+    (n,) values by axis name, the seed, (n,) uint32 under `SEED`, and the gains under
+    `GAINS` (`with_seed`)."""
     u = np.zeros((len(idx), 0)) if table is None else table[np.asarray(idx) % cfg.runs]
     i = jnp.asarray(idx, jnp.int32)
     return i, with_seed(cfg, sampler(i, jnp.asarray(u, _dtype(cfg))))
@@ -368,7 +391,8 @@ class RunCurves(NamedTuple):
 def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
     """Sweep run k's curves (`RunCurves`): its uncertain values sampled as the sweep samples
     them (`make_sampler`), then one run simulated with its trajectory kept. Like the chunk
-    program, the simulation program takes the sampled values and the seed as inputs and
+    program, the simulation program takes the sampled values, the seed and the gains as
+    inputs and
     depends on the static config alone; it runs through the same exported path
     (`_exported_call`), so a process that finds it in `program_cache`'s store does not trace
     it (the report's
@@ -378,7 +402,7 @@ def run_curves(cfg: SweepConfig, k: int) -> RunCurves:
     if digest not in _SAMPLERS:  # a sweep's several worst runs: one sampling program
         _SAMPLERS[digest] = (make_sampler(cfg), qmc_table(cfg))
     i, s = _sample_runs(cfg, *_SAMPLERS[digest], [k])
-    i, s = i[0], {a: v[0] for a, v in s.items()}
+    i, s = i[0], jax.tree_util.tree_map(lambda v: v[0], s)  # the run's scalars
     static = cfg.static_key()
     key = (static, "curves", program_cache.trace_settings())
     if key not in _CALLS:
@@ -395,10 +419,10 @@ def _make_curves_fn(cfg: SweepConfig):
     lib = trig.using_library()  # as in _make_chunk_fn
 
     def curves(index, inputs):
-        sampled, seed = _split_seed(inputs)
+        sampled, seed, gains = _split_seed(inputs)
         with trig.library(lib):
             params, ctrl, sensor, mode0, xi0, dxi0, key, _ = build_run_inputs(
-                cfg, index, sampled=sampled, seed=seed)
+                cfg, index, sampled=sampled, seed=seed, gains=gains)
             traj = simulate(params, mode0, xi0, ctrl, cfg.t_final, cfg.dt, sensor=sensor,
                             key=key, dxi0=dxi0, hold=cfg.hold, zoh=cfg.hold > 1)
             err, x_ref, u_ref = tracking_errors(ctrl, traj, params)
@@ -465,10 +489,11 @@ def make_chunk_fn(cfg: SweepConfig, n_devices: int = 1, given: bool = False, unr
     u_qmc holds the quasi-random points of the runs (d = 0 for plain random sampling).
 
     given=True: the function takes (indices (B,), inputs) instead, `inputs` a dict axis name
-    -> (B,) values (every name of AXES) and the seed, (B,) uint32 (`with_seed`), so the
-    uncertainty and the seed enter as traced values: configs that differ only in their axes
-    or seed share one compiled program (`SweepConfig.static_key`; the claims' bisections and
-    property tests rely on it). Run i's key is still fold_in(key(seed), i) (its noise key
+    -> (B,) values (every name of AXES), the seed, (B,) uint32, and the controller's gains
+    (`with_seed`), so the uncertainty, the seed and the gains enter as traced values: configs
+    that differ only in their axes, seed or gains share one compiled program
+    (`SweepConfig.static_key`; the claims' bisections and property tests rely on it). Run
+    i's key is still fold_in(key(seed), i) (its noise key
     fold_in(run key, 0), `build_run_inputs`), so a run given its sampled values equals the
     sweep's run i.
 
@@ -496,10 +521,10 @@ def _make_chunk_fn(cfg: SweepConfig, n_devices: int, given: bool, unroll: int = 
 
     def _local(indices, u_qmc):
         B = indices.shape[0]
-        if given:  # u_qmc is the dict of sampled values and the seed (`with_seed`)
-            vals, seeds = _split_seed(u_qmc)
-            inputs = jax.vmap(lambda i, s, sd: build_run_inputs(cfg, i, sampled=s, seed=sd))(
-                indices, vals, seeds)
+        if given:  # u_qmc is the dict of sampled values, the seed and the gains (`with_seed`)
+            vals, seeds, gains = _split_seed(u_qmc)
+            inputs = jax.vmap(lambda i, s, sd, g: build_run_inputs(
+                cfg, i, sampled=s, seed=sd, gains=g))(indices, vals, seeds, gains)
         elif not use_qmc:  # u_qmc is a (B, 0) placeholder
             inputs = jax.vmap(lambda i: build_run_inputs(cfg, i))(indices)
         else:

@@ -234,7 +234,8 @@ def test_sec6_negative_control_noise_above_sigma2_latches_the_ff_law_at_once():
 @pytest.mark.slow
 def test_thm3_negative_control_weak_ff_attitude_gain_loses_theta():
     # Thm. 3 needs K_P > K_P2*: the FF attitude gain far below the paper's (70 -> 0.5) lets θ
-    # drift past π/2 − γ − ε within 4 s (gains and horizon are static: a program of its own).
+    # drift past π/2 − γ − ε within 4 s (the gains are inputs of the program, the horizon is
+    # static: a program of its own).
     cfg = load("thm3_ff_law_in_tl")
     weak = cfg.replace(gains=(("KP", 0.5),), t_final=4.0)
     assert weak.static_key() != cfg.static_key()

@@ -757,6 +757,24 @@ def test_another_uncertainty_spec_reuses_the_compiled_program(reference_sweep, t
     assert all(a != b for a, b in zip(d["err_x"][:8], ref["err_x"][:8]))
 
 
+def _sweep_reading_both_programs_back(text, tmp_path, cache_env, cli_cache_dir):
+    """The dataset of a CLI sweep of `text` that must read the reference's chunk and worst-run
+    programs back: only the two programs' wrappers traced (as in the reference's second run
+    above), both compiled programs read from the cache, no new entry written in either store."""
+    before = {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")}
+    programs = set(os.listdir(cli_cache_dir / "programs"))
+    out = tmp_path / "out"
+    r = cli("sweep", str(write(tmp_path, text)), "--out", str(out),
+            env=dict(cache_env, JAX_LOG_COMPILES="1"))
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("Finished tracing local for jit") == 2, r.stderr
+    assert "Finished tracing curves" not in r.stderr, r.stderr
+    assert r.stderr.count("Persistent compilation cache hit for 'jit_local'") == 2, r.stderr
+    assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
+    assert set(os.listdir(cli_cache_dir / "programs")) == programs
+    return dataset(out)
+
+
 def test_another_seed_reuses_the_compiled_programs(reference_sweep, tmp_path, cache_env,
                                                    cli_cache_dir):
     # The seed enters the chunk's and the worst run's programs as an input (sweep.with_seed):
@@ -764,21 +782,24 @@ def test_another_seed_reuses_the_compiled_programs(reference_sweep, tmp_path, ca
     # and simulates seed 4's runs. (That the programs of two seeds are one program, no
     # constant of the seed left in them: the test below.)
     _, ref, _ = reference_sweep
-    before = {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")}
-    programs = set(os.listdir(cli_cache_dir / "programs"))
-    out = tmp_path / "out"
-    r = cli("sweep", str(write(tmp_path, REFERENCE.replace("seed = 3", "seed = 4"))), "--out",
-            str(out), env=dict(cache_env, JAX_LOG_COMPILES="1"))
-    assert r.returncode == 0, r.stderr
-    # the two programs' wrappers alone are traced, as in the reference's second run above
-    assert r.stderr.count("Finished tracing local for jit") == 2, r.stderr
-    assert "Finished tracing curves" not in r.stderr, r.stderr
-    assert r.stderr.count("Persistent compilation cache hit for 'jit_local'") == 2, r.stderr
-    assert {n for n in os.listdir(cli_cache_dir) if n.startswith("jit_local")} == before
-    assert set(os.listdir(cli_cache_dir / "programs")) == programs
-    d = dataset(out)
+    d = _sweep_reading_both_programs_back(REFERENCE.replace("seed = 3", "seed = 4"), tmp_path,
+                                          cache_env, cli_cache_dir)
     # seed 4's own draws: every sampled λx differs from seed 3's run of the same index
     assert all(a != b for a, b in zip(d["lam_x"], ref["lam_x"]))
+
+
+def test_other_gains_reuse_the_compiled_programs(reference_sweep, tmp_path, cache_env,
+                                                 cli_cache_dir):
+    # The controller's gains enter the chunk's and the worst run's programs as inputs
+    # (sweep.with_seed): the reference with weaker attitude gains (the TL θ law's K_P 40 ->
+    # 30, eq. (17)'s K_P 70 -> 35) reads both programs back (traces neither, writes no new
+    # one) and simulates the other controller: the same draws (the same seed), and in every
+    # run another largest θ error (the θ law acts from every take-off's first step).
+    _, ref, _ = reference_sweep
+    d = _sweep_reading_both_programs_back(REFERENCE + "[gains]\nkp_theta = 30.0\nKP = 35.0\n",
+                                          tmp_path, cache_env, cli_cache_dir)
+    assert d["lam_x"] == ref["lam_x"] and d["noise_uniform"] == ref["noise_uniform"]
+    assert all(a != b for a, b in zip(d["err_theta"], ref["err_theta"]))
 
 
 def test_a_grid_over_sigma2_reuses_the_compiled_program_and_latches_in_order(
@@ -833,22 +854,49 @@ def test_a_grid_over_sigma2_reuses_the_compiled_program_and_latches_in_order(
 
 def test_the_programs_of_two_seeds_are_one_program():
     # The chunk's program (given=True) and the worst run's (sweep._make_curves_fn), each
-    # traced for seeds 3 and 4: the same jaxpr, so nothing in them depends on the config's
-    # seed but the input. The check sees a seed: the chunk's program with the sampling inside
-    # (given=False), where the seed is a constant, differs between the two.
+    # traced for seeds 3 and 4, and for seed 3 with other gains: the same jaxpr, so nothing
+    # in them depends on the config's seed or gains but the inputs. The check sees a seed and
+    # a gain: the chunk's program with the sampling inside (given=False), where the seed and
+    # the gains are constants, differs between each two.
     from quadhybrid import sweep
 
-    cfgs = [parse_config(SMALL.format(chunk=4).replace("seed = 3", f"seed = {k}"))
-            for k in (3, 4)]
+    cfgs = [parse_config(SMALL.format(chunk=4).replace("seed = 3", f"seed = {k}") + extra)
+            for k, extra in ((3, ""), (4, ""), (3, "[gains]\nKP = 35.0\nkd_theta = 3.0\n"))]
+    assert len({c.static_key() for c in cfgs}) == 1 and cfgs[2].gains
     chunk = [str(sweep._make_chunk_fn(c, 1, True)[0].trace(*_four_runs_inputs(c)).jaxpr)
              for c in cfgs]
-    assert chunk[0] == chunk[1]
-    one = [(jnp.int32(0), {k: v[0] for k, v in _four_runs_inputs(c)[1].items()}) for c in cfgs]
+    assert chunk[0] == chunk[1] == chunk[2]
+    one = [(jnp.int32(0), jax.tree_util.tree_map(lambda v: v[0], _four_runs_inputs(c)[1]))
+           for c in cfgs]
     curves = [str(sweep._make_curves_fn(c).trace(*a).jaxpr) for c, a in zip(cfgs, one)]
-    assert curves[0] == curves[1]
+    assert curves[0] == curves[1] == curves[2]
     placeholder = (jnp.arange(4, dtype=jnp.int32), jnp.zeros((4, 0), jnp.float32))
     inside = [str(sweep._make_chunk_fn(c, 1, False)[0].trace(*placeholder).jaxpr) for c in cfgs]
-    assert inside[0] != inside[1]
+    assert inside[0] != inside[1] and inside[0] != inside[2]
+
+
+def test_gains_as_inputs_are_the_controllers_gains_as_constants(dtype):
+    # The program's gains (sweep.with_seed, under GAINS) build the controller that the
+    # config's [gains] built as constants, leaf for leaf and in the sweep's precision: the
+    # overridden ones (KP = 35, kd_theta = 3) and the others at Sec. VII's values (K_P = 40,
+    # K_D = 2 in TL; eq. (17)'s K1 = 2 ... k2 = 10, control.FFGains).
+    from quadhybrid import sweep
+
+    precision = "float64" if dtype == jnp.float64 else "float32"
+    cfg = parse_config(SMALL.format(chunk=4).replace('"float32"', f'"{precision}"')
+                       + "[gains]\nKP = 35.0\nkd_theta = 3.0\n")
+    gains = sweep.with_seed(cfg, {a: jnp.ones(4, dtype) for a in AXES})[sweep.GAINS]
+    assert {k: float(v[0]) for k, v in gains.items()} == {
+        "kp_alpha": 40.0, "kd_alpha": 2.0, "kp_theta": 40.0, "kd_theta": 3.0, "K1": 2.0,
+        "K2": 1.0, "lam1": 0.2 if dtype == jnp.float64 else float(np.float32(0.2)),
+        "lam2": 3.0, "KP": 35.0, "KD": 1.0, "k1": 10.0, "k2": 10.0}
+    const = sweep.build_run_inputs(cfg, 0)[1]
+    given = jax.jit(lambda g: sweep.build_run_inputs(cfg, 0, gains=g)[1])(
+        {k: v[0] for k, v in gains.items()})
+    for a, b in zip(jax.tree_util.tree_leaves(const), jax.tree_util.tree_leaves(given)):
+        assert a.dtype == b.dtype == dtype
+        np.testing.assert_array_equal(a, b)
+    assert const.ff_gains.KP == 35.0 and const.tl_gains.kd_theta == 3.0
 
 
 def test_a_seed_as_an_input_gives_the_keys_of_the_seed_as_a_constant():
