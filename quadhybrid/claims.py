@@ -172,8 +172,8 @@ class ClaimResult:
 def run_claim(cfg, runs: int | None = None, sequential: bool | None = None,
               progress=None, n_devices: int | None = None) -> ClaimResult:
     """Check a claim config in-process, chunk by chunk (one compiled program per static config;
-    the sampled values enter as inputs). runs defaults to what the bound needs (at least
-    cfg.runs); sequential defaults to the config's rule."""
+    the sampled values, the seed and the gains enter as inputs). runs defaults to what the
+    bound needs (at least cfg.runs); sequential defaults to the config's rule."""
     import jax
 
     from .runner import chunk_rows

@@ -21,7 +21,8 @@ and the value. The schema (every section but [sweep] is optional):
                   {linspace = [a, b, n]}, every value > sigma1; not a distribution): like the
                   uncertainty axes it is an input of the compiled program (`DESIGN_AXES`)
     [gains]       overrides of the TL gains (kp_alpha, kd_alpha, kp_theta, kd_theta) and the
-                  FF gains of eq. (17) (K1, K2, lam1, lam2, KP, KD, k1, k2)
+                  FF gains of eq. (17) (K1, K2, lam1, lam2, KP, KD, k1, k2): numbers, inputs
+                  of the compiled program (`sweep.with_seed`), so other gains compile nothing
     [initial]     height [m] (landing: the hover height the approach starts from);
                   theta [rad] (take-off: start tilted on the foot P2 in TL at rest, with
                   design.theta_start = theta so that θ* is held there; 0: start landed)

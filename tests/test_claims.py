@@ -11,7 +11,8 @@ Negative controls break one hypothesis of each claim on purpose and assert that 
 *finds* a violating batch (`hypothesis.find`), so none of these properties is vacuous.
 
 The take-off claims share one program and run in CI; the hover (Prop. 2), landing and weak-gain
-programs, and the take-off claims' in float64, cost a compile each and are marked slow
+programs (the last for its 4-s horizon: the gains are inputs of the program), and the take-off
+claims' in float64, cost a compile each and are marked slow
 (`python -m pytest -m slow tests/`).
 """
 

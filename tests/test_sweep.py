@@ -798,7 +798,7 @@ def test_other_gains_reuse_the_compiled_programs(reference_sweep, tmp_path, cach
     _, ref, _ = reference_sweep
     d = _sweep_reading_both_programs_back(REFERENCE + "[gains]\nkp_theta = 30.0\nKP = 35.0\n",
                                           tmp_path, cache_env, cli_cache_dir)
-    assert d["lam_x"] == ref["lam_x"] and d["noise_uniform"] == ref["noise_uniform"]
+    assert d["lam_x"] == ref["lam_x"] and d["lam_h"] == ref["lam_h"]  # drawn, not a grid
     assert all(a != b for a, b in zip(d["err_theta"], ref["err_theta"]))
 
 
@@ -879,13 +879,17 @@ def test_gains_as_inputs_are_the_controllers_gains_as_constants(dtype):
     # The program's gains (sweep.with_seed, under GAINS) build the controller that the
     # config's [gains] built as constants, leaf for leaf and in the sweep's precision: the
     # overridden ones (KP = 35, kd_theta = 3) and the others at Sec. VII's values (K_P = 40,
-    # K_D = 2 in TL; eq. (17)'s K1 = 2 ... k2 = 10, control.FFGains).
+    # K_D = 2 in TL; eq. (17)'s K1 = 2 ... k2 = 10, control.FFGains). And the gains given are
+    # the ones used: the default config's gains, given to this config, build the default
+    # config's controller.
     from quadhybrid import sweep
 
     precision = "float64" if dtype == jnp.float64 else "float32"
-    cfg = parse_config(SMALL.format(chunk=4).replace('"float32"', f'"{precision}"')
-                       + "[gains]\nKP = 35.0\nkd_theta = 3.0\n")
-    gains = sweep.with_seed(cfg, {a: jnp.ones(4, dtype) for a in AXES})[sweep.GAINS]
+    base = SMALL.format(chunk=4).replace('"float32"', f'"{precision}"')
+    cfg = parse_config(base + "[gains]\nKP = 35.0\nkd_theta = 3.0\n")
+    default = parse_config(base)
+    inputs = {a: jnp.ones(4, dtype) for a in AXES}
+    gains = sweep.with_seed(cfg, inputs)[sweep.GAINS]
     assert {k: float(v[0]) for k, v in gains.items()} == {
         "kp_alpha": 40.0, "kd_alpha": 2.0, "kp_theta": 40.0, "kd_theta": 3.0, "K1": 2.0,
         "K2": 1.0, "lam1": 0.2 if dtype == jnp.float64 else float(np.float32(0.2)),
@@ -897,6 +901,11 @@ def test_gains_as_inputs_are_the_controllers_gains_as_constants(dtype):
         assert a.dtype == b.dtype == dtype
         np.testing.assert_array_equal(a, b)
     assert const.ff_gains.KP == 35.0 and const.tl_gains.kd_theta == 3.0
+    others = jax.jit(lambda g: sweep.build_run_inputs(cfg, 0, gains=g)[1])(
+        {k: v[0] for k, v in sweep.with_seed(default, inputs)[sweep.GAINS].items()})
+    assert jax.tree_util.tree_all(jax.tree_util.tree_map(
+        lambda a, b: bool(jnp.all(a == b)), others, sweep.build_run_inputs(default, 0)[1]))
+    assert others.ff_gains.KP == 70.0 and others.tl_gains.kd_theta == 2.0
 
 
 def test_a_seed_as_an_input_gives_the_keys_of_the_seed_as_a_constant():
