@@ -83,10 +83,13 @@ def _rates_by_sampled(cfg, d, viol, spur) -> dict:
     out = {}
     for a in cfg.dist_axes:
         edges, idx = sampled_bins(d[a.name])
-        out[a.name] = [  # an empty bin (tied quantiles) has nothing to estimate: left out
-            {"low": float(edges[i]), "high": float(edges[i + 1]), "runs": int(m.sum()),
-             **_rates(m, violation=viol, spurious=spur)}
-            for i, m in ((i, idx == i) for i in range(len(edges) - 1)) if m.any()]
+        rows = []
+        for i in range(len(edges) - 1):
+            m = idx == i
+            if m.any():  # an empty bin (tied quantiles) has nothing to estimate: left out
+                rows.append({"low": float(edges[i]), "high": float(edges[i + 1]),
+                             "runs": int(m.sum()), **_rates(m, violation=viol, spurious=spur)})
+        out[a.name] = rows
     return out
 
 

@@ -159,9 +159,9 @@ GAINS = "gains"
 def gain_values(cfg: SweepConfig) -> dict:
     """Every field of TLGains and FFGains -> its value (Python floats): the defaults (Sec. VII),
     with the config's [gains] over them."""
-    fields = [f.name for cls in (TLGains, FFGains) for f in dataclasses.fields(cls)]
     defaults = {**dataclasses.asdict(TLGains()), **dataclasses.asdict(FFGains())}
-    return {k: float(dict(cfg.gains).get(k, defaults[k])) for k in fields}
+    given = dict(cfg.gains)
+    return {k: float(given.get(k, v)) for k, v in defaults.items()}
 
 
 def with_seed(cfg: SweepConfig, sampled: dict) -> dict:
